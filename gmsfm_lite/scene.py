@@ -1,0 +1,460 @@
+"""The scene: what a MASt3R-like front end hands to the pipeline, and its file.
+
+A :class:`Scene` holds, for N views, per-view keypoints with their pointmap points
+and confidences, and for P view pairs the matches between those keypoints, plus
+optional ground truth. It is the only thing the pipeline reads, so any front end
+(the synthetic MASt3R emulator, the classical image matcher, an adapter for a real
+MASt3R run) plugs in by writing one ``.npz`` file of version 1 (``docs/scene-format.md``).
+
+Every Scene is validated when it is built, from a file or from arrays: a scene that
+breaks a rule raises :class:`~gmsfm_lite.errors.SceneFormatError` naming the key and
+the problem, and nothing half-valid is ever returned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import SceneFormatError
+
+FORMAT_NAME = "gmsfm-scene"
+FORMAT_VERSION = 1
+
+REQUIRED_KEYS = (
+    "view_names",
+    "image_sizes",
+    "kp_offsets",
+    "kp_xy",
+    "kp_pts3d",
+    "kp_conf",
+    "pair_index",
+    "match_offsets",
+    "match_kp",
+    "match_conf",
+)
+OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths")
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """MASt3R-like front-end output for one scene (validated on construction).
+
+    Shapes: N views, K keypoints in all, P pairs, M matches in all, Q true points.
+
+    Attributes:
+        view_names: (N,) str, unique.
+        image_sizes: (N, 2) int64, width and height in pixels.
+        kp_offsets: (N+1,) int64; view n's keypoints are rows ``kp_offsets[n]:kp_offsets[n+1]``.
+        kp_xy: (K, 2) float64 pixel coordinates.
+        kp_pts3d: (K, 3) float64 pointmap at the keypoint, in the view's own camera
+            frame, up to one unknown positive scale per view.
+        kp_conf: (K,) float64 pointmap confidence >= 0.
+        pair_index: (P, 2) int64 view indices ``i < j``, each pair once.
+        match_offsets: (P+1,) int64; pair p's matches are rows ``match_offsets[p]:match_offsets[p+1]``.
+        match_kp: (M, 2) int64 global keypoint rows (first in view i, second in view j).
+        match_conf: (M,) float64 match confidence >= 0.
+        gt_K: (N, 3, 3) true intrinsics, or None.
+        gt_cam_from_world: (N, 4, 4) true poses (NaN where unknown), or None.
+        gt_points3d: (Q, 3) true world points, or None.
+        gt_outlier: (N,) bool, views planted as outliers, or None.
+        image_paths: (N,) str image files relative to the scene file, or None.
+    """
+
+    view_names: np.ndarray
+    image_sizes: np.ndarray
+    kp_offsets: np.ndarray
+    kp_xy: np.ndarray
+    kp_pts3d: np.ndarray
+    kp_conf: np.ndarray
+    pair_index: np.ndarray
+    match_offsets: np.ndarray
+    match_kp: np.ndarray
+    match_conf: np.ndarray
+    gt_K: np.ndarray | None = None
+    gt_cam_from_world: np.ndarray | None = None
+    gt_points3d: np.ndarray | None = None
+    gt_outlier: np.ndarray | None = None
+    image_paths: np.ndarray | None = None
+
+    def __post_init__(self):
+        arrays = validate_scene_arrays({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
+        for name, value in arrays.items():
+            object.__setattr__(self, name, value)
+
+    # -- sizes ------------------------------------------------------------------
+    @property
+    def n_views(self) -> int:
+        return len(self.view_names)
+
+    @property
+    def n_keypoints(self) -> int:
+        return len(self.kp_xy)
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self.pair_index)
+
+    @property
+    def n_matches(self) -> int:
+        return len(self.match_kp)
+
+    @property
+    def has_gt_poses(self) -> bool:
+        return self.gt_cam_from_world is not None
+
+    # -- access -----------------------------------------------------------------
+    def keypoint_rows(self, view: int) -> slice:
+        """Rows of ``kp_*`` that belong to ``view``."""
+        return slice(int(self.kp_offsets[view]), int(self.kp_offsets[view + 1]))
+
+    def match_rows(self, pair: int) -> slice:
+        """Rows of ``match_*`` that belong to pair ``pair``."""
+        return slice(int(self.match_offsets[pair]), int(self.match_offsets[pair + 1]))
+
+    def keypoint_view(self) -> np.ndarray:
+        """(K,) int64 view index of every keypoint."""
+        return np.repeat(np.arange(self.n_views), np.diff(self.kp_offsets))
+
+    def match_pair(self) -> np.ndarray:
+        """(M,) int64 pair index of every match."""
+        return np.repeat(np.arange(self.n_pairs), np.diff(self.match_offsets))
+
+    def matches_per_pair(self) -> np.ndarray:
+        """(P,) int64 number of matches of each pair."""
+        return np.diff(self.match_offsets)
+
+    def confidence_per_pair(self) -> np.ndarray:
+        """(P,) float64 sum of match confidences of each pair (MASt3R's raw pair score)."""
+        sums = np.zeros(self.n_pairs)
+        np.add.at(sums, self.match_pair(), self.match_conf)
+        return sums
+
+    def pair_lookup(self) -> dict[tuple[int, int], int]:
+        """``{(i, j): p}`` for every pair, with ``i < j``."""
+        return {(int(i), int(j)): p for p, (i, j) in enumerate(self.pair_index)}
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """All keys of the scene file, ``format`` and ``version`` included (optional ones only if set)."""
+        out: dict[str, np.ndarray] = {"format": np.array(FORMAT_NAME), "version": np.array(FORMAT_VERSION)}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is not None:
+                out[f.name] = value
+        return out
+
+    def replace(self, **changes: Any) -> "Scene":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def subset(self, views) -> "Scene":
+        """The scene restricted to ``views`` (in that order), keypoints and matches re-indexed."""
+        views = np.asarray(views, dtype=np.int64)
+        if len(np.unique(views)) != len(views) or views.min(initial=0) < 0 or views.max(initial=0) >= self.n_views:
+            raise SceneFormatError("view_names", f"subset needs distinct view indices in [0, {self.n_views})")
+        counts = np.diff(self.kp_offsets)[views]
+        kp_rows = np.concatenate([np.arange(self.kp_offsets[v], self.kp_offsets[v + 1]) for v in views]) if len(views) else np.zeros(0, np.int64)
+        new_kp = np.full(self.n_keypoints, -1, dtype=np.int64)
+        new_kp[kp_rows] = np.arange(len(kp_rows))
+        new_view = np.full(self.n_views, -1, dtype=np.int64)
+        new_view[views] = np.arange(len(views))
+        pairs, match_rows, flips = [], [], []
+        for p, (i, j) in enumerate(self.pair_index):
+            a, b = new_view[i], new_view[j]
+            if a < 0 or b < 0:
+                continue
+            pairs.append((min(a, b), max(a, b)))
+            match_rows.append(np.arange(self.match_offsets[p], self.match_offsets[p + 1]))
+            flips.append(a > b)
+        order = sorted(range(len(pairs)), key=lambda q: pairs[q])
+        match_kp, match_conf, lengths = [], [], []
+        for q in order:
+            rows = match_rows[q]
+            mk = new_kp[self.match_kp[rows]]
+            match_kp.append(mk[:, ::-1] if flips[q] else mk)
+            match_conf.append(self.match_conf[rows])
+            lengths.append(len(rows))
+
+        def pick(a):
+            return None if a is None else a[views]
+
+        return Scene(
+            view_names=self.view_names[views],
+            image_sizes=self.image_sizes[views],
+            kp_offsets=np.concatenate([[0], np.cumsum(counts)]),
+            kp_xy=self.kp_xy[kp_rows],
+            kp_pts3d=self.kp_pts3d[kp_rows],
+            kp_conf=self.kp_conf[kp_rows],
+            pair_index=np.array([pairs[q] for q in order], dtype=np.int64).reshape(-1, 2),
+            match_offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+            match_kp=np.concatenate(match_kp).reshape(-1, 2) if match_kp else np.zeros((0, 2), np.int64),
+            match_conf=np.concatenate(match_conf) if match_conf else np.zeros(0),
+            gt_K=pick(self.gt_K),
+            gt_cam_from_world=pick(self.gt_cam_from_world),
+            gt_points3d=self.gt_points3d,
+            gt_outlier=pick(self.gt_outlier),
+            image_paths=pick(self.image_paths),
+        )
+
+    def summary(self) -> str:
+        """A few lines a person can read: sizes, match statistics, ground truth present."""
+        per_pair = self.matches_per_pair()
+        lines = [
+            f"{self.n_views} views, {self.n_keypoints} keypoints, {self.n_pairs} pairs, {self.n_matches} matches",
+            f"matches per pair: median {np.median(per_pair) if len(per_pair) else 0:.0f}, max {per_pair.max(initial=0)}",
+        ]
+        if len(self.match_conf):
+            lines.append(f"match confidence: median {np.median(self.match_conf):.2f}, "
+                         f"pair sums median {np.median(self.confidence_per_pair()):.0f}")
+        gt = [k for k in OPTIONAL_KEYS if getattr(self, k) is not None]
+        lines.append("optional keys: " + (", ".join(gt) if gt else "none"))
+        if self.gt_outlier is not None and self.gt_outlier.any():
+            lines.append("planted outlier views: " + ", ".join(self.view_names[self.gt_outlier]))
+        return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- file
+
+
+def write_scene(scene: Scene, path: str | os.PathLike) -> Path:
+    """Write ``scene`` to ``path`` (.npz, version 1), atomically.
+
+    The arrays go to a temporary file in the same folder that is renamed into place
+    only once complete, so a crash never leaves a half-written scene file.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, **scene.to_arrays())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file ordinary permissions
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def read_scene(path: str | os.PathLike) -> Scene:
+    """Read and validate a scene file. Raises SceneFormatError naming the bad key."""
+    path = Path(path)
+    if not path.is_file():
+        raise SceneFormatError(None, f"{path} does not exist or is not a file")
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except Exception as exc:  # numpy raises several types for a damaged archive
+        raise SceneFormatError(None, f"cannot open {path} as a .npz archive (truncated or corrupt?): {exc}") from exc
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise SceneFormatError(None, f"{path} holds a single array, not a .npz archive of named arrays")
+    arrays: dict[str, np.ndarray] = {}
+    with archive:
+        for key in archive.files:
+            try:
+                arrays[key] = archive[key]
+            except ValueError as exc:
+                if "pickle" in str(exc).lower():
+                    raise SceneFormatError(key, "holds Python objects (needs pickle); the format allows only plain arrays") from exc
+                raise SceneFormatError(key, f"cannot be read: {exc}") from exc
+            except (zipfile.BadZipFile, EOFError, OSError) as exc:
+                raise SceneFormatError(key, f"cannot be read (truncated or corrupt data): {exc}") from exc
+    return scene_from_arrays(arrays)
+
+
+def scene_from_arrays(arrays: Mapping[str, Any]) -> Scene:
+    """Build a Scene from a mapping of scene-file keys (``format`` and ``version`` required)."""
+    _check_header(arrays)
+    fields = {k: arrays[k] for k in REQUIRED_KEYS + OPTIONAL_KEYS if k in arrays}
+    for key in REQUIRED_KEYS:
+        if key not in fields:
+            raise SceneFormatError(key, "is required but missing")
+    return Scene(**fields)
+
+
+def _check_header(arrays: Mapping[str, Any]) -> None:
+    for key in ("format", "version"):
+        if key not in arrays:
+            raise SceneFormatError(key, "is required but missing")
+    fmt = np.asarray(arrays["format"])
+    if fmt.size != 1 or fmt.dtype.kind not in "US" or str(fmt.reshape(-1)[0]) != FORMAT_NAME:
+        raise SceneFormatError("format", f"must be the string '{FORMAT_NAME}', got {fmt!r}")
+    ver = np.asarray(arrays["version"])
+    if ver.size != 1 or ver.dtype.kind not in "iu" or int(ver.reshape(-1)[0]) != FORMAT_VERSION:
+        raise SceneFormatError("version", f"must be the integer {FORMAT_VERSION}, got {ver!r}")
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _as_int(key: str, value: Any) -> np.ndarray:
+    a = np.asarray(value)
+    if a.dtype.kind not in "iu":
+        raise SceneFormatError(key, f"must hold integers, got dtype {a.dtype}")
+    if a.dtype.kind == "u" and a.size and a.max() > np.iinfo(np.int64).max:
+        raise SceneFormatError(key, "holds integers too large for int64")
+    return a.astype(np.int64, copy=False)
+
+
+def _as_float(key: str, value: Any, allow_nan: bool = False) -> np.ndarray:
+    a = np.asarray(value)
+    if a.dtype.kind not in "fiu":
+        raise SceneFormatError(key, f"must hold real numbers, got dtype {a.dtype}")
+    a = a.astype(np.float64, copy=False)
+    bad = ~np.isfinite(a) if not allow_nan else np.isinf(a)
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise SceneFormatError(key, f"holds a non-finite value ({a[first]}) at index {first}")
+    return a
+
+
+def _as_str(key: str, value: Any) -> np.ndarray:
+    a = np.asarray(value)
+    if a.dtype.kind == "S":
+        try:
+            a = np.char.decode(a, "utf-8")
+        except UnicodeDecodeError as exc:
+            raise SceneFormatError(key, "holds bytes that are not UTF-8 text") from exc
+    if a.dtype.kind != "U":
+        raise SceneFormatError(key, f"must hold strings, got dtype {a.dtype}")
+    return a
+
+
+def _check_shape(key: str, a: np.ndarray, shape: tuple) -> None:
+    """``shape`` entries are ints or None (any length)."""
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise SceneFormatError(key, f"must have shape {want}, got {a.shape}")
+
+
+def _check_offsets(key: str, offsets: np.ndarray, n: int, total: int, total_key: str) -> None:
+    _check_shape(key, offsets, (n + 1,))
+    if offsets[0] != 0:
+        raise SceneFormatError(key, f"must start at 0, got {offsets[0]}")
+    if np.any(np.diff(offsets) < 0):
+        raise SceneFormatError(key, "must be non-decreasing")
+    if offsets[-1] != total:
+        raise SceneFormatError(key, f"must end at the number of rows of '{total_key}' ({total}), got {offsets[-1]}")
+
+
+def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | None]:
+    """Check every rule of the scene format; return the arrays in canonical dtypes.
+
+    Raises SceneFormatError for the first broken rule (naming the key).
+    """
+    out: dict[str, np.ndarray | None] = {}
+    names = _as_str("view_names", arrays["view_names"])
+    _check_shape("view_names", names, (None,))
+    n = len(names)
+    if n == 0:
+        raise SceneFormatError("view_names", "must name at least one view")
+    if any(len(s) == 0 or "\n" in s or "\r" in s for s in names):
+        raise SceneFormatError("view_names", "names must be non-empty single-line strings")
+    uniq, counts = np.unique(names, return_counts=True)
+    if (counts > 1).any():
+        raise SceneFormatError("view_names", f"names must be unique; '{uniq[counts > 1][0]}' repeats")
+    out["view_names"] = names
+
+    sizes = _as_int("image_sizes", arrays["image_sizes"])
+    _check_shape("image_sizes", sizes, (n, 2))
+    if (sizes <= 0).any():
+        raise SceneFormatError("image_sizes", "widths and heights must be positive")
+    out["image_sizes"] = sizes
+
+    kp_xy = _as_float("kp_xy", arrays["kp_xy"])
+    _check_shape("kp_xy", kp_xy, (None, 2))
+    k = len(kp_xy)
+    kp_offsets = _as_int("kp_offsets", arrays["kp_offsets"])
+    _check_offsets("kp_offsets", kp_offsets, n, k, "kp_xy")
+    kp_pts3d = _as_float("kp_pts3d", arrays["kp_pts3d"])
+    _check_shape("kp_pts3d", kp_pts3d, (k, 3))
+    kp_conf = _as_float("kp_conf", arrays["kp_conf"])
+    _check_shape("kp_conf", kp_conf, (k,))
+    if (kp_conf < 0).any():
+        raise SceneFormatError("kp_conf", "confidences must be >= 0")
+    out.update(kp_xy=kp_xy, kp_offsets=kp_offsets, kp_pts3d=kp_pts3d, kp_conf=kp_conf)
+
+    pairs = _as_int("pair_index", arrays["pair_index"])
+    if pairs.size == 0:
+        pairs = pairs.reshape(0, 2)
+    _check_shape("pair_index", pairs, (None, 2))
+    if ((pairs < 0) | (pairs >= n)).any():
+        raise SceneFormatError("pair_index", f"view indices must lie in [0, {n})")
+    if (pairs[:, 0] >= pairs[:, 1]).any():
+        raise SceneFormatError("pair_index", "every pair must have i < j")
+    if len(np.unique(pairs, axis=0)) != len(pairs):
+        raise SceneFormatError("pair_index", "a pair (i, j) appears more than once")
+    p = len(pairs)
+    out["pair_index"] = pairs
+
+    match_kp = _as_int("match_kp", arrays["match_kp"])
+    if match_kp.size == 0:
+        match_kp = match_kp.reshape(0, 2)
+    _check_shape("match_kp", match_kp, (None, 2))
+    m = len(match_kp)
+    match_offsets = _as_int("match_offsets", arrays["match_offsets"])
+    _check_offsets("match_offsets", match_offsets, p, m, "match_kp")
+    if ((match_kp < 0) | (match_kp >= k)).any():
+        raise SceneFormatError("match_kp", f"keypoint rows must lie in [0, {k})")
+    pair_of_match = np.repeat(np.arange(p), np.diff(match_offsets))
+    for col in (0, 1):
+        view = pairs[pair_of_match, col]
+        rows = match_kp[:, col]
+        inside = (rows >= kp_offsets[view]) & (rows < kp_offsets[view + 1])
+        if not inside.all():
+            bad = int(np.flatnonzero(~inside)[0])
+            raise SceneFormatError(
+                "match_kp",
+                f"match {bad} (pair {pair_of_match[bad]}) column {col} is keypoint {rows[bad]}, "
+                f"which is not a keypoint of view {view[bad]}",
+            )
+    match_conf = _as_float("match_conf", arrays["match_conf"])
+    _check_shape("match_conf", match_conf, (m,))
+    if (match_conf < 0).any():
+        raise SceneFormatError("match_conf", "confidences must be >= 0")
+    out.update(match_kp=match_kp, match_offsets=match_offsets, match_conf=match_conf)
+
+    out.update({key: None for key in OPTIONAL_KEYS})
+    if arrays.get("gt_K") is not None:
+        gt_K = _as_float("gt_K", arrays["gt_K"])
+        _check_shape("gt_K", gt_K, (n, 3, 3))
+        out["gt_K"] = gt_K
+    if arrays.get("gt_cam_from_world") is not None:
+        T = _as_float("gt_cam_from_world", arrays["gt_cam_from_world"], allow_nan=True)
+        _check_shape("gt_cam_from_world", T, (n, 4, 4))
+        nan = np.isnan(T).reshape(n, -1)
+        if (nan.any(1) & ~nan.all(1)).any():
+            raise SceneFormatError("gt_cam_from_world", "a pose must be all finite or all NaN (unknown)")
+        known = ~nan.any(1)
+        R = T[known, :3, :3]
+        if known.any():
+            ortho = np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(3)).max()
+            if ortho > 1e-3 or (np.linalg.det(R) < 0).any():
+                raise SceneFormatError("gt_cam_from_world", "rotation blocks must be proper rotations (R R^T = I, det R = 1)")
+            if np.abs(T[known, 3] - [0, 0, 0, 1]).max() > 1e-6:
+                raise SceneFormatError("gt_cam_from_world", "the last row of each pose must be [0, 0, 0, 1]")
+        out["gt_cam_from_world"] = T
+    if arrays.get("gt_points3d") is not None:
+        gp = _as_float("gt_points3d", arrays["gt_points3d"])
+        _check_shape("gt_points3d", gp, (None, 3))
+        out["gt_points3d"] = gp
+    if arrays.get("gt_outlier") is not None:
+        go = np.asarray(arrays["gt_outlier"])
+        if go.dtype.kind != "b":
+            raise SceneFormatError("gt_outlier", f"must hold booleans, got dtype {go.dtype}")
+        _check_shape("gt_outlier", go, (n,))
+        out["gt_outlier"] = go
+    if arrays.get("image_paths") is not None:
+        ip = _as_str("image_paths", arrays["image_paths"])
+        _check_shape("image_paths", ip, (n,))
+        out["image_paths"] = ip
+    return out
