@@ -35,12 +35,61 @@ def _cmd_synth(args) -> int:
     return 0
 
 
+def _cmd_run(args) -> int:
+    from .export import write_outputs
+    from .pipeline import run
+    from .scene import read_scene
+
+    scene = read_scene(args.scene)
+    config = _pipeline_config(args)
+    result = run(scene, method=args.method, config=config, device=args.device, progress=not args.quiet)
+    write_outputs(result, scene, args.out, overwrite=args.overwrite)
+    print(f"{args.method}: registered {result.reconstruction.n_registered}/{scene.n_views} views, "
+          f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s -> {args.out}")
+    _print_metrics(result.metrics)
+    return 0
+
+
+def _pipeline_config(args):
+    import dataclasses
+
+    from .pipeline import PipelineConfig
+
+    cfg = PipelineConfig()
+    if args.ga_iterations is not None:
+        cfg = dataclasses.replace(cfg, alignment=dataclasses.replace(cfg.alignment, iterations=args.ga_iterations))
+    if args.ba_iterations is not None:
+        cfg = dataclasses.replace(cfg, ba=dataclasses.replace(cfg.ba, iterations=args.ba_iterations))
+    return cfg
+
+
+def _print_metrics(metrics: dict) -> None:
+    for key, label in (("paper", "all views (paper protocol)"), ("scene_views", "scene views only")):
+        m = metrics.get(key)
+        if m:
+            print(f"  {label:<27} RRE {m['rre_mean']:.3f}° (median {m['rre_median']:.3f})  "
+                  f"RTE {m['rte_mean']:.3f}° (median {m['rte_median']:.3f})  AUC@5 {m['auc5']:.1f}  "
+                  f"SfM rate {m['sfm_rate']:.0f}%")
+    if metrics.get("pruning") and metrics["pruning"]["n_planted"]:
+        p = metrics["pruning"]
+        print(f"  pruning: {p['n_pruned']} pruned, {p['n_planted']} planted, precision {p['precision']:.2f}, "
+              f"recall {p['recall']:.2f}")
+
+
 def _cmd_demo(args) -> int:
+    from .pipeline import run
     from .synthetic import load_saved_scene
 
-    scene = load_saved_scene(args.scene)
-    print(f"scene '{args.scene}':")
-    print(scene.summary())
+    for name in args.scenes:
+        scene = load_saved_scene(name)
+        print(f"== scene '{name}' (data/synthetic/{name}.npz)")
+        print(scene.summary())
+        for method in args.methods:
+            result = run(scene, method=method, device=args.device, progress=not args.quiet)
+            print(f"-- {method}: registered {result.reconstruction.n_registered}/{scene.n_views}, "
+                  f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s")
+            _print_metrics(result.metrics)
+        print()
     return 0
 
 
@@ -60,8 +109,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--saved", metavar="DIR", help="rewrite the saved scenes and manifest in DIR")
     p.set_defaults(func=_cmd_synth)
 
-    p = sub.add_parser("demo", help="the quick-start demo")
-    p.add_argument("--scene", default="orbit-outliers", help="saved synthetic scene to use")
+    from .pipeline import METHODS
+
+    p = sub.add_parser("run", help="reconstruct a scene file with one method")
+    p.add_argument("scene", help="scene file (.npz, docs/scene-format.md)")
+    p.add_argument("--method", default="mast3r-sfm", choices=sorted(METHODS))
+    p.add_argument("--out", required=True, help="output directory (colmap/, points.ply, report.json)")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--ga-iterations", type=int, help="global alignment iterations (default 500)")
+    p.add_argument("--ba-iterations", type=int, help="bundle adjustment iterations (default 500)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("demo", help="the quick-start demo: the methods on saved synthetic scenes")
+    p.add_argument("--scenes", nargs="+", default=["orbit-clean", "orbit-outliers"], help="saved synthetic scenes")
+    p.add_argument("--methods", nargs="+", default=["mast3r-sfm"], choices=sorted(METHODS))
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_demo)
     return parser
 

@@ -94,6 +94,19 @@ def quat_wxyz_to_rotmat(q: np.ndarray) -> np.ndarray:
     )
 
 
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation closest (Frobenius) to each matrix (..., 3, 3): ``U diag(1, 1, det) V^T``.
+
+    Used to clean float32 optimiser output before it is stored or exported.
+    """
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64))
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.zeros(U.shape)
+    D[..., 0, 0] = D[..., 1, 1] = 1.0
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)
+    return U @ D @ Vt
+
+
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     """Geodesic angle of rotation matrices (..., 3, 3) in degrees, in [0, 180].
 

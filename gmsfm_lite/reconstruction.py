@@ -57,3 +57,72 @@ class Reconstruction:
     @property
     def n_registered(self) -> int:
         return int(self.registered.sum())
+
+
+def tracks_from_matches(kp_a: np.ndarray, kp_b: np.ndarray, kp_view: np.ndarray):
+    """Group matched keypoints into tracks (connected components of the match graph).
+
+    A track that holds two keypoints of the same view is inconsistent and dropped,
+    as is any track of fewer than two keypoints.
+
+    Args:
+        kp_a, kp_b: (M,) matched global keypoint rows.
+        kp_view: (K,) view of every keypoint.
+
+    Returns:
+        ``(track_offsets (Q+1,), track_kp (T,))``: track q holds keypoints
+        ``track_kp[track_offsets[q]:track_offsets[q+1]]``.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    k = len(kp_view)
+    graph = coo_matrix((np.ones(len(kp_a)), (kp_a, kp_b)), shape=(k, k))
+    _, label = connected_components(graph, directed=False)
+    used = np.zeros(k, bool)
+    used[kp_a] = used[kp_b] = True
+    rows = np.flatnonzero(used)
+    lab = label[rows]
+    order = np.lexsort((rows, lab))
+    rows, lab = rows[order], lab[order]
+    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
+    sizes = np.diff(np.r_[starts, len(rows)])
+    # a track is consistent when its views are all different
+    view_count = np.array([len(np.unique(kp_view[rows[s:s + n]])) for s, n in zip(starts, sizes)], dtype=np.int64)
+    good = (sizes >= 2) & (view_count == sizes)
+    keep = np.repeat(good, sizes)
+    track_kp = rows[keep]
+    track_offsets = np.concatenate([[0], np.cumsum(sizes[good])]).astype(np.int64)
+    return track_offsets, track_kp
+
+
+def build_reconstruction(scene, cam_from_world: np.ndarray, K: np.ndarray, registered: np.ndarray,
+                         pruned: np.ndarray, keypoint_world: np.ndarray, kp_a: np.ndarray, kp_b: np.ndarray,
+                         ) -> Reconstruction:
+    """Assemble a :class:`Reconstruction`: cameras of registered views and track points.
+
+    Points are the means of the world positions of their track's keypoints
+    (``keypoint_world`` (K, 3), NaN where unknown), over tracks whose keypoints all
+    lie in registered views.
+    """
+    registered = np.asarray(registered, bool)
+    kv = scene.keypoint_view()
+    ok = registered[kv[kp_a]] & registered[kv[kp_b]]
+    offsets, track_kp = tracks_from_matches(kp_a[ok], kp_b[ok], kv)
+    sizes = np.diff(offsets)
+    label = np.repeat(np.arange(len(sizes)), sizes)
+    pts = np.zeros((len(sizes), 3))
+    np.add.at(pts, label, keypoint_world[track_kp])
+    pts /= np.maximum(sizes, 1)[:, None]
+    conf = np.bincount(label, weights=scene.kp_conf[track_kp], minlength=len(sizes))
+    finite = np.isfinite(pts).all(1)
+    if not finite.all():  # drop tracks touching a keypoint without a position
+        keep = np.repeat(finite, sizes)
+        track_kp = track_kp[keep]
+        offsets = np.concatenate([[0], np.cumsum(sizes[finite])]).astype(np.int64)
+        pts, conf = pts[finite], conf[finite]
+    T = np.where(registered[:, None, None], cam_from_world, np.nan)
+    KK = np.where(registered[:, None, None], K, np.nan)
+    return Reconstruction(view_names=scene.view_names, image_sizes=scene.image_sizes, K=KK, cam_from_world=T,
+                          registered=registered, pruned=np.asarray(pruned, bool), points3d=pts, point_conf=conf,
+                          track_offsets=offsets, track_kp=track_kp)

@@ -71,7 +71,9 @@ class SynthConfig:
     wrong_match_fraction: float = 0.03
     match_angle_deg: float = 45.0  # viewing-angle change at which ~1/3 of true matches survive
     nonoverlap_matches: bool = False
-    hallucination_fraction: tuple[float, float] = (0.1, 0.5)
+    hallucination_fraction: tuple[float, float] = (0.05, 0.3)
+    hallucination_confidence: tuple[float, float] = (0.4, 0.9)
+    confusing_pair_rate: float = 0.08  # pairs confused like repeated structure: many confident fake matches
     n_outlier_views: int = 0
     n_noisy_views: int = 0
     noisy_factor: float = 5.0
@@ -414,11 +416,13 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
                 conf[sel] *= rng.uniform(0.5, 1.0, n_wrong)
                 is_true[sel] = b[sel] == kp_of[j, shared[keep]][sel]
             hall_a = hall_b = np.zeros(0, np.int64)
+            confusing = False
             if cfg.nonoverlap_matches:
                 weak = is_outlier[i] != is_outlier[j]
-                hall_a, hall_b = _hallucinate(i, j, vis, kp_of, kp_xy, offsets, trees, weak, cfg, rng)
-            conf_h = np.sqrt(kp_q_all[hall_a] * kp_q_all[hall_b]) * rng.uniform(0.5, 1.0) * (0.5 if (
-                is_outlier[i] != is_outlier[j]) else 1.0)
+                hall_a, hall_b, confusing = _hallucinate(i, j, vis, kp_of, kp_xy, offsets, trees, weak, cfg, rng)
+            lo, hi = (0.8, 1.0) if confusing else cfg.hallucination_confidence
+            conf_h = np.sqrt(kp_q_all[hall_a] * kp_q_all[hall_b]) * rng.uniform(lo, hi) * (
+                0.5 if is_outlier[i] != is_outlier[j] else 1.0)
             a = np.concatenate([a, hall_a])
             b = np.concatenate([b, hall_b])
             conf = np.concatenate([conf, conf_h])
@@ -476,11 +480,12 @@ def _hallucinate(i, j, vis, kp_of, kp_xy, offsets, trees, weak, cfg, rng):
     nearest keypoint (within 8 px). Returns global keypoint rows (a in i, b in j).
     """
     cand = kp_of[i, vis[i] & ~vis[j]] - offsets[i]
-    lo, hi = cfg.hallucination_fraction
+    confusing = rng.uniform() < cfg.confusing_pair_rate and not weak
+    lo, hi = (0.4, 0.7) if confusing else cfg.hallucination_fraction
     frac = rng.uniform(lo, hi) * (0.3 if weak else 1.0)
     n_target = int(frac * len(cand))
     if n_target < 8 or len(kp_xy[j]) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), False
     xy_i, xy_j = kp_xy[i][cand], kp_xy[j]
     got_a, got_b = [], []
     free = np.ones(len(cand), bool)  # patches are disjoint in view i
@@ -506,7 +511,7 @@ def _hallucinate(i, j, vis, kp_of, kp_xy, offsets, trees, weak, cfg, rng):
     keep = keep[np.sort(first_a)]
     if len(keep) > n_target:
         keep = rng.choice(keep, n_target, replace=False)
-    return offsets[i] + a[keep], offsets[j] + b[keep]
+    return offsets[i] + a[keep], offsets[j] + b[keep], confusing
 
 
 def make_scene(name_or_cfg: str | SynthConfig, seed: int = 0) -> Scene:

@@ -1,0 +1,398 @@
+"""Bundle adjustment (BA): the paper's Eq. 2, MASt3R-SfM's refinement stage.
+
+Unknowns: per view a pose ``cam_from_world`` (rotation, translation) and a focal
+length, per keypoint a depth ``d`` along its pixel's ray — a sparse depth map.
+A keypoint's world point is ``X = R^T (d K^-1 [x, 1] − t)``. Eq. 2 projects the
+world point of each match's keypoint in view m into view n and vice versa:
+
+    e_rep = Σ_(n,m)∈E Σ_p∈M_nm  c^p ( ρ(‖x_n^p − π_n(X_m^p)‖) + ρ(‖x_m^p − π_m(X_n^p)‖) )
+
+with the robust kernel ``ρ`` (g = 0.5, as MASt3R-SfM) on pixel residuals and the
+sum divided by ``Σ c^p``. Depths are optimised as logarithms, so they stay
+positive. The principal point stays at the image centre unless asked otherwise.
+
+:class:`BundleAdjuster` keeps the parameters between calls and can optimise any
+subset of views with the rest held fixed — the engine of MSO (``mso.py``).
+The reported error, e_rep in the figures, is the plain mean of the residual norms
+in pixels over both directions (no weights, no kernel), which is what a reader
+of "reprojection error" expects.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .alignment import AlignmentResult
+from .correspondences import Correspondences
+from .errors import ConfigError
+from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation, rigid_matrix
+from .optim import ViewChunks, cosine_lr, resolve_device
+from .pointmaps import focals_from_scene, principal_point_centre
+from .scene import Scene
+
+
+@dataclass(frozen=True)
+class BAConfig:
+    """Settings of the bundle adjustment.
+
+    500 iterations as in the paper. MASt3R-SfM uses lr 0.01 for everything; here
+    0.005 with a 20-step warm-up, and the focal at 0.2 x that rate, measured on the
+    synthetic scenes: at 0.01 Adam's ±lr steps push an exact start off by ~0.1°
+    and slide the focal along the focal/depth valley (``docs/optimisation.md``).
+    """
+
+    iterations: int = 500
+    lr: float = 0.005
+    robust_g: float = 0.5
+    shared_focal: bool = False
+    optimize_focal: bool = True
+    optimize_principal_point: bool = False
+    betas: tuple[float, float] = (0.9, 0.9)
+    warmup: int = 20
+    focal_lr_scale: float = 0.2
+
+    def __post_init__(self):
+        if self.iterations < 0:
+            raise ConfigError(f"iterations must be >= 0, got {self.iterations}")
+        if self.lr <= 0:
+            raise ConfigError(f"lr must be > 0, got {self.lr}")
+
+
+@dataclass
+class BAResult:
+    """Outcome of :func:`bundle_adjust`.
+
+    Attributes:
+        cam_from_world: (N, 4, 4) (NaN for views not adjusted).
+        K: (N, 3, 3) intrinsics (NaN for views not adjusted).
+        depth: (K,) keypoint depths in world units (NaN for keypoints in no match).
+        error_history: e_rep (mean px) at each iteration, before its step.
+        final_error: e_rep after the last step.
+        seconds: wall time.
+    """
+
+    cam_from_world: np.ndarray
+    K: np.ndarray
+    depth: np.ndarray
+    error_history: list[float] = field(default_factory=list)
+    final_error: float = float("nan")
+    seconds: float = 0.0
+
+
+class BundleAdjuster:
+    """The parameters of Eq. 2 for the views ``views``, optimisable piece by piece.
+
+    Args:
+        scene: keypoints and image sizes.
+        corr: the matches of Eq. 2 (only those between ``views`` are used).
+        cam_from_world: (N, 4, 4) start poses (rows outside ``views`` ignored).
+        focal: (N,) start focal lengths in pixels.
+        depth: (K,) start depths of the keypoints (world units, > 0 where used).
+        views: the views that take part.
+        config: learning rate, kernel, focal options.
+        device: torch device.
+    """
+
+    def __init__(self, scene: Scene, corr: Correspondences, cam_from_world: np.ndarray, focal: np.ndarray,
+                 depth: np.ndarray, views, config: BAConfig = BAConfig(), device=None):
+        self.scene, self.config = scene, config
+        self.dev = dev = resolve_device(device)
+        n = scene.n_views
+        self.views = np.asarray(sorted(set(np.asarray(views, dtype=np.int64).tolist())), dtype=np.int64)
+        self.corr = corr.select(corr.within(self.views))
+        ka, kb = self.corr.kp_a, self.corr.kp_b
+        self.used_kp, inverse = np.unique(np.concatenate([ka, kb]), return_inverse=True)
+        kv = scene.keypoint_view()[self.used_kp]
+        if not (np.asarray(depth)[self.used_kp] > 0).all():
+            raise ConfigError("every keypoint in a match needs a positive start depth")
+        f32 = torch.float32
+        self._ia, self._ib = inverse[: len(ka)], inverse[len(ka):]
+        self._kv = torch.tensor(kv, device=dev)
+        self._kp_chunks = ViewChunks(kv)  # used_kp is sorted, hence sorted by view
+        self._xy = torch.tensor(scene.kp_xy[self.used_kp].T.copy(), dtype=f32, device=dev)  # (2, Ku)
+        self._row_cache: dict = {}
+
+        safe = np.where(np.isfinite(cam_from_world).all((1, 2))[:, None, None], cam_from_world, np.eye(4))
+        self._R_base = torch.tensor(safe[:, :3, :3], dtype=f32, device=dev)
+        self._rotvec = torch.zeros((n, 3), dtype=f32, device=dev, requires_grad=True)
+        self._t = torch.tensor(safe[:, :3, 3], dtype=f32, device=dev, requires_grad=True)
+        f0 = np.where(np.isfinite(focal), focal, 1.0)
+        if config.shared_focal:
+            f0 = np.full(n, np.exp(np.mean(np.log(f0[self.views]))))
+        self._logf = torch.tensor(np.log(f0), dtype=f32, device=dev, requires_grad=True)
+        pp = np.array([principal_point_centre(s) for s in scene.image_sizes]).T.copy()  # (2, N)
+        self._pp = torch.tensor(pp, dtype=f32, device=dev, requires_grad=True)
+        self._logd = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=f32, device=dev, requires_grad=True)
+        self.iterations_done = 0
+
+    # -- model -------------------------------------------------------------------------
+    def _focal(self, free_view: torch.Tensor):
+        logf = self._logf
+        if self.config.shared_focal:
+            logf = logf[self.views].mean().expand(self.scene.n_views)
+        if not self.config.optimize_focal:
+            return torch.exp(logf.detach())
+        return torch.exp(torch.where(free_view, logf, logf.detach()))
+
+    def _params(self, free_view: torch.Tensor, free_pose: torch.Tensor):
+        """Current R (N,3,3), t (N,3), f (N,), pp (2,N), log-depth (Ku,) with fixed parts detached."""
+        R = axis_angle_to_rotmat(self._rotvec * free_pose[:, None]) @ self._R_base
+        t = torch.where(free_pose[:, None], self._t, self._t.detach())
+        f = self._focal(free_view)
+        pp = self._pp if self.config.optimize_principal_point else self._pp.detach()
+        pp = torch.where(free_view[None, :], pp, pp.detach())
+        logd = torch.where(free_view[self._kv], self._logd, self._logd.detach())
+        return R, t, f, pp, logd
+
+    def _world_points(self, params) -> torch.Tensor:
+        """World point of every used keypoint, ``R^T (d K^-1 [x, 1] - t)``, as columns. (3, Ku)"""
+        R, t, f, pp, logd = params
+        kv = self._kv
+        d_over_f = torch.exp(logd) / f.index_select(0, kv)
+        pk = pp.index_select(1, kv)
+        d = torch.exp(logd)
+        X_cam = torch.stack([(self._xy[0] - pk[0]) * d_over_f, (self._xy[1] - pk[1]) * d_over_f, d])
+        return self._kp_chunks.rigid(R, t, X_cam, inverse=True)
+
+    def _plan(self, rows: np.ndarray):
+        """Both residual directions of match ``rows`` as one list, sorted by the view projected into.
+
+        Row r of the list projects the world point of keypoint ``src[r]`` into view
+        ``chunks`` assigns it to and compares with pixel ``observed[r]``; ``weight[r]``
+        is its ``c^p / Σ c^p``. Sorting by view makes the projection one dense product
+        per view. Cached for the current row set (MSO switches sets per stage).
+        """
+        key = rows.tobytes()
+        if key not in self._row_cache:
+            src = np.concatenate([self._ib[rows], self._ia[rows]])
+            dst = np.concatenate([self._ia[rows], self._ib[rows]])
+            view = np.concatenate([self.corr.view_a[rows], self.corr.view_b[rows]])
+            conf = np.tile(self.corr.conf[rows], 2)
+            order = np.argsort(view, kind="stable")
+            dev = self.dev
+            chunks = ViewChunks(view[order])
+            self._row_cache = {key: (
+                torch.tensor(src[order], device=dev),
+                self._xy.index_select(1, torch.tensor(dst[order], device=dev)),
+                chunks,
+                torch.tensor(conf[order] / max(conf.sum() / 2, 1e-12), dtype=torch.float32, device=dev),
+                chunks.row_view(dev),
+            )}
+        return self._row_cache[key]
+
+    def _loss_and_residuals(self, rows: np.ndarray, params):
+        """Eq. 2 (normalised, robust) and the pixel residual norms (2R,) of both directions."""
+        R, t, f, pp, _ = params
+        src, observed, chunks, weight, row_view = self._plan(rows)
+        Y = chunks.rigid(R, t, self._world_points(params).index_select(1, src))  # index_select: backward is index_add
+        return ReprojectionLoss.apply(Y, f, pp, observed, weight, row_view, chunks, self.config.robust_g)
+
+    def _masks(self, free_views, fixed_views):
+        free = np.zeros(self.scene.n_views, bool)
+        free[np.asarray(free_views, dtype=np.int64)] = True
+        pose = free.copy()
+        pose[np.asarray(fixed_views, dtype=np.int64)] = False
+        return torch.tensor(free, device=self.dev), torch.tensor(pose, device=self.dev)
+
+    # -- public -----------------------------------------------------------------------
+    def rows_within(self, views) -> np.ndarray:
+        """Indices of this adjuster's matches whose two views are both in ``views``."""
+        return np.flatnonzero(self.corr.within(views))
+
+    @torch.no_grad()
+    def mean_error(self, rows=None) -> float:
+        """e_rep in pixels (mean residual norm, both directions) over match ``rows`` (default all)."""
+        rows = np.arange(len(self.corr)) if rows is None else np.asarray(rows, dtype=np.int64)
+        if len(rows) == 0:
+            return float("nan")
+        everything = torch.ones(self.scene.n_views, dtype=torch.bool, device=self.dev)
+        return float(self._loss_and_residuals(rows, self._params(everything, everything))[1].mean())
+
+    def optimize(self, iterations: int, rows=None, free_views=None, fixed_views=(), lr: Callable[[int], float] | None = None,
+                 stop: Callable[[list[float]], bool] | None = None, on_step: Callable[[float], None] | None = None,
+                 progress: bool = False, desc: str = "bundle adjustment (Eq. 2)") -> list[float]:
+        """Run Adam on Eq. 2 restricted to match ``rows``, moving only ``free_views``.
+
+        A fresh Adam each call: parameters outside the sub-problem get exactly zero
+        gradient and so do not move; the poses of ``fixed_views`` stay put (gauge).
+
+        Args:
+            iterations: at most this many steps.
+            rows: match indices (see :meth:`rows_within`); default all.
+            free_views: views whose pose, focal and depths move; default all views.
+            fixed_views: views of ``free_views`` whose *pose* is held (the gauge).
+            lr: learning rate per step index of this call; default cosine decay from ``config.lr``.
+            stop: called with the error history after each step; True ends the call.
+            on_step: called with e_rep after each step (e.g. to record a global trace).
+
+        Returns:
+            e_rep (mean px over ``rows``) before each step.
+        """
+        if rows is None:
+            rows = np.arange(len(self.corr))
+        if free_views is None:
+            free_views = self.views
+        rows = np.asarray(rows, dtype=np.int64)
+        free, pose = self._masks(free_views, fixed_views)
+        groups = [{"params": [self._rotvec, self._t, self._logd], "scale": 1.0},
+                  {"params": [self._logf], "scale": self.config.focal_lr_scale}]
+        if self.config.optimize_principal_point:
+            groups.append({"params": [self._pp], "scale": 1.0})
+        opt = torch.optim.Adam(groups, lr=self.config.lr, betas=self.config.betas)
+        schedule = lr or (lambda i: cosine_lr(self.config.lr, i, iterations, self.config.warmup))
+        history: list[float] = []
+        if len(rows) == 0:
+            return history
+        for it in tqdm(range(iterations), desc=desc, disable=not progress, leave=False):
+            for group in opt.param_groups:
+                group["lr"] = schedule(it) * group["scale"]
+            loss, r = self._loss_and_residuals(rows, self._params(free, pose))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            history.append(float(r.detach().mean()))
+            self.iterations_done += 1
+            if on_step is not None:
+                on_step(history[-1])
+            if stop is not None and stop(history):
+                break
+        self._bake(pose)
+        return history
+
+    @torch.no_grad()
+    def _bake(self, free_pose: torch.Tensor):
+        """Fold the rotation increments of the moved views into their base rotations.
+
+        Only those views are touched, so a fixed view stays bit-for-bit the same; a
+        product of two rotations stays orthonormal to float precision.
+        """
+        R = axis_angle_to_rotmat(self._rotvec) @ self._R_base
+        self._R_base = torch.where(free_pose[:, None, None], R, self._R_base)
+        self._rotvec.zero_()
+
+    # -- read out ----------------------------------------------------------------------
+    @torch.no_grad()
+    def cam_from_world(self) -> np.ndarray:
+        """(N, 4, 4); NaN for views not in this adjuster."""
+        everything = torch.ones(self.scene.n_views, dtype=torch.bool, device=self.dev)
+        R, t, *_ = self._params(everything, everything)
+        out = np.full((self.scene.n_views, 4, 4), np.nan)
+        out[self.views] = rigid_matrix(nearest_rotation(R.double().cpu().numpy()), t.double().cpu().numpy())[self.views]
+        return out
+
+    @torch.no_grad()
+    def intrinsics(self) -> np.ndarray:
+        """(N, 3, 3); NaN for views not in this adjuster."""
+        everything = torch.ones(self.scene.n_views, dtype=torch.bool, device=self.dev)
+        f = self._focal(everything).double().cpu().numpy()
+        pp = self._pp.double().cpu().numpy()
+        K = np.full((self.scene.n_views, 3, 3), np.nan)
+        K[self.views] = intrinsics_matrix(f, f, pp[0], pp[1])[self.views]
+        return K
+
+    @torch.no_grad()
+    def depths(self) -> np.ndarray:
+        """(K,) keypoint depths; NaN for keypoints in no match of this adjuster."""
+        out = np.full(self.scene.n_keypoints, np.nan)
+        out[self.used_kp] = torch.exp(self._logd).double().cpu().numpy()
+        return out
+
+    @torch.no_grad()
+    def world_points(self) -> np.ndarray:
+        """(K, 3) world point of every keypoint in a match (NaN elsewhere)."""
+        everything = torch.ones(self.scene.n_views, dtype=torch.bool, device=self.dev)
+        out = np.full((self.scene.n_keypoints, 3), np.nan)
+        out[self.used_kp] = self._world_points(self._params(everything, everything)).T.double().cpu().numpy()
+        return out
+
+
+class ReprojectionLoss(torch.autograd.Function):
+    """``Σ_r w_r ρ(‖x_r − π(Y_r)‖)`` with its gradient written out (the BA hot spot).
+
+    ``π(Y) = f · (Y_x, Y_y)/Y_z + pp`` is the pinhole projection of a point Y given
+    in the camera frame of the view it is projected into. With ``e = x − π(Y)``,
+    ``r = ‖e‖``, ``g_e = ∂L/∂π = −w ρ'(r) e / r`` and ρ the robust kernel, the chain rule gives
+
+        ∂L/∂Y_x = g_ex f / Y_z        ∂L/∂Y_y = g_ey f / Y_z
+        ∂L/∂Y_z = −(g_ex f Y_x + g_ey f Y_y) / Y_z²
+        ∂L/∂f   = Σ (g_ex Y_x + g_ey Y_y) / Y_z     ∂L/∂pp = Σ g_e     (sums per view)
+
+    Written by hand this is a dozen array operations instead of the many autograd
+    would record; ``tests/test_bundle_adjustment.py`` checks it with ``gradcheck``.
+
+    Inputs: Y (3, R) camera-frame points, f (N,), pp (2, N), observed (2, R), weight (R,),
+    view (R,) int64, chunks (the :class:`~gmsfm_lite.optim.ViewChunks` the points are
+    sorted by), g (kernel exponent).
+    Returns: (loss, residual norms (R,) — not differentiable).
+    """
+
+    @staticmethod
+    def forward(ctx, Y, f, pp, observed, weight, view, chunks, g):
+        z = Y[2].clamp(min=1e-6)
+        fr = f.index_select(0, view)
+        px, py = Y[0] / z, Y[1] / z
+        ppr = pp.index_select(1, view)
+        ex = observed[0] - (fr * px + ppr[0])
+        ey = observed[1] - (fr * py + ppr[1])
+        r = torch.sqrt(ex * ex + ey * ey)
+        o = (1.0 / g) ** (1.0 / (g - 1.0))
+        loss = (weight * ((r + o) ** g - o**g)).sum()
+        ctx.save_for_backward(ex, ey, r, z, fr, px, py, weight)
+        ctx.g, ctx.o, ctx.n_views, ctx.chunks = g, o, f.shape[0], chunks
+        ctx.mark_non_differentiable(r)
+        return loss, r
+
+    @staticmethod
+    def backward(ctx, grad_loss, _grad_r):
+        ex, ey, r, z, fr, px, py, weight = ctx.saved_tensors
+        g, o = ctx.g, ctx.o
+        # ∂L/∂π = −w ρ'(r) e / r, with e / r := 0 at r = 0
+        coef = -grad_loss * weight * g * (r + o) ** (g - 1.0) / r.clamp(min=1e-12)
+        gx, gy = coef * ex, coef * ey
+        f_over_z = fr / z
+        dY = torch.stack([gx * f_over_z, gy * f_over_z, -(gx * px + gy * py) * f_over_z])
+        df = ctx.chunks.sum_per_view(gx * px + gy * py, ctx.n_views)
+        dpp = ctx.chunks.sum_per_view(torch.stack([gx, gy]), ctx.n_views)
+        return dY, df, dpp, None, None, None, None, None
+
+
+def start_from_alignment(scene: Scene, alignment: AlignmentResult):
+    """BA start values from GA: poses, pointmap focals, depths ``scale · z`` of the pointmaps.
+
+    Returns ``(cam_from_world (N,4,4), focal (N,), depth (K,))``. A keypoint whose
+    pointmap is invalid (z <= 0) starts at its view's median depth; keypoints of
+    views GA did not align get NaN.
+    """
+    focal = focals_from_scene(scene)
+    kv = scene.keypoint_view()
+    z = scene.kp_pts3d[:, 2]
+    depth = np.where(z > 0, z, np.nan) * alignment.scale[kv]
+    for v in np.flatnonzero(alignment.aligned):
+        rows = scene.keypoint_rows(v)
+        d = depth[rows]
+        if np.isnan(d).any():
+            d[np.isnan(d)] = np.nanmedian(d) if (~np.isnan(d)).any() else alignment.scale[v]
+    return alignment.cam_from_world, focal, depth
+
+
+def bundle_adjust(scene: Scene, corr: Correspondences, alignment: AlignmentResult, config: BAConfig = BAConfig(),
+                  device=None, progress: bool = False) -> tuple[BAResult, BundleAdjuster]:
+    """Single-stage BA of Eq. 2 over all aligned views (MASt3R-SfM's refinement).
+
+    The GA anchor's pose is held to fix the gauge. Returns the result and the
+    adjuster (for further stages or inspection).
+    """
+    t0 = time.perf_counter()
+    views = np.flatnonzero(alignment.aligned)
+    cam_from_world, focal, depth = start_from_alignment(scene, alignment)
+    ba = BundleAdjuster(scene, corr, cam_from_world, focal, depth, views, config, device)
+    history = ba.optimize(config.iterations, fixed_views=[alignment.anchor], progress=progress)
+    result = BAResult(cam_from_world=ba.cam_from_world(), K=ba.intrinsics(), depth=ba.depths(),
+                      error_history=history, final_error=ba.mean_error(), seconds=time.perf_counter() - t0)
+    return result, ba

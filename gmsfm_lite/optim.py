@@ -1,0 +1,92 @@
+"""Small pieces both optimisers share: the robust kernel, the learning-rate schedule, devices."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+import torch
+
+from .errors import ConfigError
+
+
+def robust_kernel(r: torch.Tensor, g: float) -> torch.Tensor:
+    """``rho_g(r) = (r + o)^g - o^g`` with ``o = (1/g)^(1/(g-1))``, so ``rho(0) = 0``, ``rho'(0) = 1``.
+
+    ``g = 1`` would be plain ``r``; ``g < 1`` grows slower than ``r`` (robust to outliers,
+    MASt3R-SfM uses 0.5 for reprojection errors), ``1 < g < 2`` lies between L1 and L2
+    (1.5 for 3D distances). ``r``: (...) non-negative residual norms.
+    """
+    if g <= 0 or g == 1:
+        raise ConfigError(f"robust kernel exponent g must be > 0 and != 1, got {g}")
+    o = (1.0 / g) ** (1.0 / (g - 1.0))
+    return (r + o) ** g - o**g
+
+
+def cosine_lr(base: float, i: int, total: int, warmup: int = 0) -> float:
+    """Linear warm-up over ``warmup`` steps, then cosine decay from ``base`` to 0 at ``i = total``.
+
+    The warm-up matters for Adam: its bias correction makes the first steps about
+    ``lr`` long whatever the gradient, which would kick an already good start away.
+    """
+    ramp = min(1.0, (i + 1) / warmup) if warmup > 0 else 1.0
+    return ramp * base * 0.5 * (1.0 + math.cos(math.pi * min(i, total) / max(total, 1)))
+
+
+def resolve_device(device: str | torch.device | None) -> torch.device:
+    """``None``/"cpu" -> CPU; "cuda" must be available, with a clear error otherwise."""
+    dev = torch.device(device or "cpu")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device 'cuda' was asked for but torch sees no CUDA GPU; use --device cpu")
+    return dev
+
+
+class ViewChunks:
+    """Points sorted by view, cut into one contiguous chunk per view.
+
+    Optimisers move many points by the pose of the view each belongs to. Gathering
+    a 3x3 matrix per point and scattering its gradient back is slow on a CPU; one
+    dense ``(3, 3) @ (3, n_v)`` product per view is fast forward and backward.
+    Points are stored as columns, ``(3, R)``: x, y and z are then contiguous rows,
+    which keeps the element-wise arithmetic around these products fast too.
+
+    Args:
+        view_of_row: (R,) int64 view of each point; points must be sorted by view.
+    """
+
+    def __init__(self, view_of_row: np.ndarray):
+        view_of_row = np.asarray(view_of_row, dtype=np.int64)
+        if len(view_of_row) and np.any(np.diff(view_of_row) < 0):
+            raise ConfigError("ViewChunks needs points sorted by view")
+        views, counts = np.unique(view_of_row, return_counts=True)
+        self.views = views.tolist()
+        self.counts = counts.tolist()
+
+    def rigid(self, R: torch.Tensor, t: torch.Tensor, X: torch.Tensor, scale: torch.Tensor | None = None,
+              inverse: bool = False) -> torch.Tensor:
+        """``s_v R_v x + t_v`` for every column x. R: (N, 3, 3), t: (N, 3), X: (3, R) -> (3, R).
+
+        ``inverse=True`` computes ``R_v^T (x - t_v)`` instead (no scale).
+        """
+        out = []
+        for v, chunk in zip(self.views, torch.split(X, self.counts, dim=1)):
+            if inverse:
+                out.append(R[v].T @ (chunk - t[v][:, None]))
+            else:
+                y = R[v] @ chunk
+                if scale is not None:
+                    y = y * scale[v]
+                out.append(y + t[v][:, None])
+        return torch.cat(out, 1) if out else X[:, :0]
+
+    def row_view(self, device=None) -> torch.Tensor:
+        """(R,) int64 view of each point."""
+        return torch.repeat_interleave(torch.tensor(self.views, device=device), torch.tensor(self.counts, device=device))
+
+    def sum_per_view(self, values: torch.Tensor, n_views: int) -> torch.Tensor:
+        """Sum ``values`` (..., R) over each view's points into (..., n_views): chunk sums, no scatter."""
+        out = values.new_zeros(values.shape[:-1] + (n_views,))
+        for v, chunk in zip(self.views, torch.split(values, self.counts, dim=-1)):
+            out[..., v] = chunk.sum(-1)
+        return out

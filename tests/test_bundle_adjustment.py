@@ -1,0 +1,84 @@
+"""Bundle adjustment (Eq. 2): gradient, subsets, accuracy on synthetic orbits."""
+
+import numpy as np
+import pytest
+import torch
+
+from gmsfm_lite.alignment import global_alignment
+from gmsfm_lite.bundle_adjustment import BAConfig, BundleAdjuster, ReprojectionLoss, bundle_adjust, start_from_alignment
+from gmsfm_lite.correspondences import Correspondences
+from gmsfm_lite.metrics import pose_metrics
+from gmsfm_lite.optim import ViewChunks
+from gmsfm_lite.synthetic import make_scene
+
+
+def test_hand_written_gradient_matches_autograd():
+    torch.manual_seed(0)
+    view = np.array([0, 0, 1, 1, 1, 2])
+    chunks = ViewChunks(view)
+    Y = torch.randn(3, 6, dtype=torch.float64)
+    Y[2] = Y[2].abs() + 2
+    f = torch.tensor([300.0, 350.0, 400.0], dtype=torch.float64)
+    pp = torch.randn(2, 3, dtype=torch.float64) * 5 + 100
+    obs = torch.randn(2, 6, dtype=torch.float64) * 30 + 100
+    w = torch.rand(6, dtype=torch.float64)
+    view_t = torch.tensor(view)
+
+    def fn(Y, f, pp):
+        return ReprojectionLoss.apply(Y, f, pp, obs, w, view_t, chunks, 0.5)[0]
+
+    assert torch.autograd.gradcheck(fn, (Y.requires_grad_(), f.requires_grad_(), pp.requires_grad_()))
+
+
+@pytest.fixture(scope="module")
+def orbit_clean():
+    scene = make_scene("orbit-clean", seed=0)
+    corr = Correspondences.from_scene(scene)
+    return scene, corr, global_alignment(scene, corr)
+
+
+def test_clean_orbit_meets_the_accuracy_targets(orbit_clean):
+    """Issue 3: 20-view clean orbit, GA + BA: RRE < 0.5°, RTE < 1°, AUC@5 > 90."""
+    scene, corr, ga = orbit_clean
+    result, _ = bundle_adjust(scene, corr, ga)
+    m = pose_metrics(result.cam_from_world, scene.gt_cam_from_world, ga.aligned)
+    print(f"clean orbit GA+BA: RRE {m.rre_mean:.3f} RTE {m.rte_mean:.3f} AUC@5 {m.auc5:.1f}")
+    assert m.rre_mean < 0.5 and m.rte_mean < 1.0 and m.auc5 > 90
+    assert result.final_error < result.error_history[0]
+    assert len(result.error_history) == 500
+
+
+def test_noise_free_orbit_is_nearly_exact():
+    scene = make_scene("orbit-noisefree", seed=0)
+    corr = Correspondences.from_scene(scene)
+    result, _ = bundle_adjust(scene, corr, global_alignment(scene, corr))
+    m = pose_metrics(result.cam_from_world, scene.gt_cam_from_world, np.ones(scene.n_views, bool))
+    print(f"noise-free orbit GA+BA: RRE {m.rre_mean:.4f}")
+    assert m.rre_mean < 0.05
+    assert np.allclose(result.K[:, 0, 0], scene.gt_K[:, 0, 0], rtol=0.01)
+
+
+def test_subset_moves_only_its_views(orbit_clean):
+    scene, corr, ga = orbit_clean
+    c, f, d = start_from_alignment(scene, ga)
+    ba = BundleAdjuster(scene, corr, c, f, d, np.arange(scene.n_views), BAConfig())
+    before_T, before_d = ba.cam_from_world(), ba.depths()
+    group = [1, 2, 3, 4]
+    rows = ba.rows_within(group)
+    history = ba.optimize(30, rows=rows, free_views=group, fixed_views=[2])
+    after_T, after_d = ba.cam_from_world(), ba.depths()
+    moved = np.abs(after_T - before_T).max((1, 2)) > 0
+    assert moved[[1, 3, 4]].all()
+    assert not moved[[0, 2] + list(range(5, scene.n_views))].any(), "views outside the group or fixed must not move"
+    kv = scene.keypoint_view()
+    outside = ~np.isin(kv, group) & np.isfinite(before_d)
+    np.testing.assert_array_equal(after_d[outside], before_d[outside])
+    assert history[-1] < history[0]
+    assert ba.mean_error(rows) == pytest.approx(ba.mean_error(rows))
+
+
+def test_depths_stay_positive(orbit_clean):
+    scene, corr, ga = orbit_clean
+    result, _ = bundle_adjust(scene, corr, ga, BAConfig(iterations=20))
+    d = result.depth[np.isfinite(result.depth)]
+    assert (d > 0).all()
