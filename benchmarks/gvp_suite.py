@@ -1,0 +1,84 @@
+"""GVP on a suite of synthetic scenes: the numbers issue 4 asks for.
+
+    python benchmarks/gvp_suite.py [--seeds 5] [--skip-baseline]
+
+* pruned views vs planted outliers on scenes with outliers (orbit and courtyard,
+  seeds 0..S-1): precision and recall over all scenes together;
+* views pruned on the same layouts without outliers;
+* edges: share of non-overlapping pairs (< 30 true matches) without an edge, and of
+  well-overlapping pairs (true matches summing to >= 1.5 x the threshold) with one;
+* MASt3R-SfM with and without GVP on the outlier scenes: mean RRE / RTE of the
+  scene views (the views not planted as outliers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from gmsfm_lite.gvp import GVPConfig, gvp
+from gmsfm_lite.pipeline import run
+from gmsfm_lite.synthetic import preset, synthesize
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per layout")
+    parser.add_argument("--skip-baseline", action="store_true", help="only GVP, no GA/BA runs")
+    args = parser.parse_args()
+    t_start = time.perf_counter()
+    threshold = GVPConfig().conf_threshold
+    tp = fp = fn = 0
+    non = non_edge = well = well_edge = 0
+    rows = []
+    for layout in ("orbit", "courtyard"):
+        for seed in range(args.seeds):
+            scene, truth = synthesize(preset(f"{layout}-outliers"), seed)
+            g = gvp(scene)
+            o = scene.gt_outlier
+            tp += int((g.pruned & o).sum())
+            fp += int((g.pruned & ~o).sum())
+            fn += int((~g.pruned & o).sum())
+            true_conf = np.bincount(scene.match_pair(), weights=scene.match_conf * truth.match_is_true,
+                                    minlength=scene.n_pairs)
+            nonoverlap = truth.true_matches_per_pair < 30
+            welloverlap = true_conf >= 1.5 * threshold
+            non += int(nonoverlap.sum())
+            non_edge += int((nonoverlap & g.edge_pairs).sum())
+            well += int(welloverlap.sum())
+            well_edge += int((welloverlap & g.edge_pairs).sum())
+            line = {"scene": f"{layout}-outliers seed {seed}", "pruned": int(g.pruned.sum()), "planted": int(o.sum())}
+            if not args.skip_baseline:
+                for method in ("mast3r-sfm", "mast3r-sfm+gvp"):
+                    m = run(scene, method).metrics["scene_views"]
+                    line[method] = (m["rre_mean"], m["rte_mean"])
+            rows.append(line)
+            print(line, flush=True)
+    clean_pruned = 0
+    for layout in ("orbit", "courtyard"):
+        for seed in range(args.seeds):
+            scene, _ = synthesize(preset(f"{layout}-clean"), seed)
+            clean_pruned += int(gvp(scene).pruned.sum())
+
+    n_scenes = 2 * args.seeds
+    print(f"\n## GVP on {n_scenes} scenes with planted outliers, {n_scenes} without")
+    print(f"- pruned vs planted: TP {tp}, FP {fp}, FN {fn}: precision {tp / max(tp + fp, 1):.3f}, "
+          f"recall {tp / max(tp + fn, 1):.3f}")
+    print(f"- views pruned on the {n_scenes} scenes without outliers: {clean_pruned}")
+    print(f"- non-overlapping pairs without an edge: {non - non_edge}/{non} ({100 * (non - non_edge) / max(non, 1):.1f} %)")
+    print(f"- well-overlapping pairs with an edge: {well_edge}/{well} ({100 * well_edge / max(well, 1):.1f} %)")
+    if not args.skip_baseline:
+        base = np.array([r["mast3r-sfm"] for r in rows])
+        with_gvp = np.array([r["mast3r-sfm+gvp"] for r in rows])
+        print("\n| scene views, mean over scenes | RRE ° | RTE ° |\n|---|---|---|")
+        print(f"| MASt3R-SfM | {base[:, 0].mean():.3f} | {base[:, 1].mean():.3f} |")
+        print(f"| MASt3R-SfM + GVP | {with_gvp[:, 0].mean():.3f} | {with_gvp[:, 1].mean():.3f} |")
+        better = int(((with_gvp[:, 0] < base[:, 0]) & (with_gvp[:, 1] < base[:, 1])).sum())
+        print(f"\nGVP + baseline better on both RRE and RTE in {better}/{n_scenes} scenes")
+    print(f"\n({time.perf_counter() - t_start:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

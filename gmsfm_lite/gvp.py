@@ -1,0 +1,483 @@
+"""Graph-based View Pruning (GVP), the paper's §3.2 and Eq. 3.
+
+1. **Geometric verification** of every pair: focal lengths from the pointmaps,
+   fundamental matrix by RANSAC on the matched pixels, relative pose from it,
+   then a reprojection check. What survives are the pair's *inliers*.
+2. **Scene graph**: one node per view, an edge where the summed confidence of a
+   pair's inliers exceeds a threshold (paper: 1,000).
+3. **Louvain communities** of that graph (resolution 1.0).
+4. **Spring layout** of the graph (Fruchterman–Reingold, repulsion k = 0.8, edge
+   weights as attraction).
+5. **Separation score** of each community (Eq. 3) and removal of communities whose
+   score exceeds 1.5:
+
+       s_i = min_{u ∈ C_i, v ∉ C_i} dist(u, v) / Scale · 1 / log(1 + |C_i|)
+
+Decisions the paper leaves open (each is a parameter; docs/gvp.md has the measurements):
+
+* **Which points are reprojected.** Triangulated RANSAC inliers always land near
+  their own matches, so "keep reprojections inside the image" alone checks
+  nothing. Here each view's *pointmap* is scaled to the estimated relative pose
+  (median ratio of triangulated to pointmap depth over the RANSAC inliers) and
+  moved into the other camera; a match is kept when, in both directions, the
+  point lands in front of the camera, inside the image and within
+  ``transfer_threshold`` (a fraction of the image diagonal) of its match. That
+  tests the agreement of MASt3R's own 3D with the epipolar geometry. On pairs
+  without overlap RANSAC still keeps the most coherent hallucinated patch (about
+  half of the hallucinated matches); this check removes some 40 % of those — a
+  locally planar patch can agree with some pose — and no such pair comes near
+  the edge threshold (docs/gvp.md).
+* **Scale in Eq. 3.** networkx rescales a layout into [-1, 1]², so with Scale = the
+  layout's diagonal every ratio is ≤ 1 and ``s_i ≤ 1/ln 2 ≈ 1.44`` — the paper's
+  1.5 could never fire. Here Scale is the **median length of the graph's edges in
+  the layout**: the separation counts typical neighbour distances, and 1.5 keeps
+  its meaning ("more than 1.5 · ln(1+|C|) neighbour steps from any other view").
+  ``score_scale="diagonal"`` gives the literal reading, which notebook 4 shows failing.
+* **Isolated views** (no verified edge) are singleton communities; the layout
+  pushes them away and Eq. 3 prunes them like any other separated community.
+* **A graph of one community** scores 0 (nothing to be separated from) and is kept.
+* **Never everything**: if every community scores above the threshold, the largest
+  (most views, then most internal edge weight) is kept.
+* RANSAC: OpenCV's USAC_MAGSAC with a 2 px threshold. At 1 px, with keypoint noise
+  of 0.7 px per image, a fifth of the true matches are lost (docs/gvp.md).
+* **Relative pose** from F and the pointmap focals: both ``K_j^T F K_i`` and the
+  five-point essential matrix on F's inliers are tried, and the one under which
+  more matches pass the transfer check wins. Alone, the first gave a 9° rotation
+  error on a near-planar pair with 678 inliers (F is ill-conditioned there), the
+  second a 60° error on a pair whose pointmap focals were 3 % off.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import networkx as nx
+import numpy as np
+from tqdm.auto import tqdm
+
+from .correspondences import Correspondences
+from .errors import ConfigError, ReconstructionError
+from .geometry import intrinsics_matrix
+from .pointmaps import focals_from_scene, principal_point_centre
+from .scene import Scene
+
+SCORE_SCALES = ("edge", "diagonal")
+
+
+@dataclass(frozen=True)
+class GVPConfig:
+    """Every threshold of GVP, with the paper's defaults where the paper gives one."""
+
+    conf_threshold: float = 1000.0  # paper: edge where summed inlier confidence > 1,000
+    louvain_resolution: float = 1.0  # paper
+    spring_k: float = 0.8  # paper
+    separation_threshold: float = 1.5  # paper
+    ransac_threshold: float = 2.0  # px, F-RANSAC (not in the paper)
+    ransac_confidence: float = 0.999
+    ransac_max_iters: int = 10000
+    transfer_threshold: float | None = 0.05  # fraction of the image diagonal; None: in-image check only
+    min_matches: int = 15  # fewer matches: the pair is not verified at all
+    score_scale: str = "edge"  # "edge" (median edge length) or "diagonal" (literal Eq. 3)
+    seed: int = 0  # Louvain, spring layout and RANSAC
+
+    def __post_init__(self):
+        if self.score_scale not in SCORE_SCALES:
+            raise ConfigError(f"score_scale must be one of {SCORE_SCALES}, got {self.score_scale!r}")
+        for name in ("conf_threshold", "louvain_resolution", "spring_k", "ransac_threshold"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.transfer_threshold is not None and self.transfer_threshold <= 0:
+            raise ConfigError(f"transfer_threshold must be > 0 or None, got {self.transfer_threshold}")
+        if self.min_matches < 8:
+            raise ConfigError(f"min_matches must be >= 8 (the eight-point minimum), got {self.min_matches}")
+
+
+# ----------------------------------------------------------------------------- 1. verification
+
+
+@dataclass
+class PairCheck:
+    """Geometric verification of one pair (matches in the scene's order for that pair).
+
+    Attributes:
+        ransac, cheirality, in_image, inlier: (M_p,) bool, each stage's survivors
+            (every mask implies the one before it).
+        cam_j_from_cam_i: (4, 4) relative pose with a unit translation, NaN if none.
+    """
+
+    ransac: np.ndarray
+    cheirality: np.ndarray
+    in_image: np.ndarray
+    inlier: np.ndarray
+    cam_j_from_cam_i: np.ndarray
+
+
+def _failed(n: int) -> PairCheck:
+    z = np.zeros(n, bool)
+    return PairCheck(z, z.copy(), z.copy(), z.copy(), np.full((4, 4), np.nan))
+
+
+def _project(K: np.ndarray, Y: np.ndarray, size) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (M, 2) of camera-frame points Y (M, 3) and whether each is in front and inside."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (Y @ K.T)[:, :2] / Y[:, 2:3]
+    w, h = size
+    ok = (Y[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    return uv, ok
+
+
+def verify_pair(scene: Scene, pair: int, focals: np.ndarray, config: GVPConfig = GVPConfig()) -> PairCheck:
+    """Geometric verification of pair ``pair`` (see the module docstring for the steps).
+
+    Two relative-pose hypotheses are tried — ``K_j^T F K_i`` decomposed, and the
+    five-point essential matrix on F's inliers — and the one under which more
+    matches pass the pointmap transfer check is kept. Each fails on its own kind of
+    pair (F on near-planar views, the calibrated fit where the pointmap focals are a
+    few percent off), and the transfer check is GVP's own final criterion.
+
+    Args:
+        scene: the scene.
+        pair: index into ``scene.pair_index``.
+        focals: (N,) focal length of every view from its pointmap.
+        config: thresholds.
+    """
+    i, j = (int(v) for v in scene.pair_index[pair])
+    rows = scene.match_rows(pair)
+    ka, kb = scene.match_kp[rows, 0], scene.match_kp[rows, 1]
+    n = len(ka)
+    if n < config.min_matches or not (np.isfinite(focals[[i, j]]).all()):
+        return _failed(n)
+    xa, xb = scene.kp_xy[ka], scene.kp_xy[kb]
+    cv2.setRNGSeed(config.seed)
+    try:
+        F, mask = cv2.findFundamentalMat(xa, xb, cv2.USAC_MAGSAC, config.ransac_threshold,
+                                         config.ransac_confidence, config.ransac_max_iters)
+    except cv2.error:  # USAC asserts on some degenerate inputs; such a pair verifies nothing
+        return _failed(n)
+    if F is None or F.shape[0] < 3 or mask is None:
+        return _failed(n)
+    ransac = mask.ravel().astype(bool)
+    if ransac.sum() < 8:
+        return _failed(n)
+    ci, cj = principal_point_centre(scene.image_sizes[i]), principal_point_centre(scene.image_sizes[j])
+    Ki, Kj = intrinsics_matrix(focals[i], focals[i], *ci), intrinsics_matrix(focals[j], focals[j], *cj)
+    na, nb = (xa - ci) / focals[i], (xb - cj) / focals[j]
+    idx = np.flatnonzero(ransac)
+    hypotheses = [Kj.T @ F[:3] @ Ki]
+    sub = idx[:: max(1, len(idx) // 200)]  # a few hundred F-inliers pin E down
+    tol = 4.0 * config.ransac_threshold / float(np.sqrt(focals[i] * focals[j]))  # focals are a few % off
+    try:
+        E, _ = cv2.findEssentialMat(na[sub], nb[sub], np.eye(3), cv2.USAC_MAGSAC, config.ransac_confidence, tol, 1000)
+        if E is not None and E.shape == (3, 3):
+            hypotheses.append(E)
+    except cv2.error:
+        pass
+    geometry = (xa, xb, na, nb, scene.kp_pts3d[ka], scene.kp_pts3d[kb], Ki, Kj,
+                scene.image_sizes[i], scene.image_sizes[j])
+    best = None
+    for E in hypotheses:
+        check = _check_pose(E, ransac, idx, geometry, config)
+        if check is not None and (best is None or check.inlier.sum() > best.inlier.sum()):
+            best = check
+    return best if best is not None else _failed(n)
+
+
+def _check_pose(E, ransac, idx, geometry, config) -> PairCheck | None:
+    """Cheirality and the pointmap transfer check under the pose decomposed from ``E``."""
+    xa, xb, na, nb, pa, pb, Ki, Kj, size_i, size_j = geometry
+    n = len(xa)
+    try:
+        _, R, t, front = cv2.recoverPose(E, na[idx], nb[idx], np.eye(3))
+    except cv2.error:
+        return None
+    cheirality = np.zeros(n, bool)
+    cheirality[idx] = front.ravel() > 0
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t.ravel()
+    nothing = np.zeros(n, bool)
+    if cheirality.sum() < 5:
+        return PairCheck(ransac, cheirality, nothing, nothing.copy(), T)
+
+    # Triangulate the surviving inliers to learn each pointmap's scale for this pose.
+    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P_j = np.hstack([R, t])
+    Xh = cv2.triangulatePoints(P_i, P_j, na[cheirality].T, nb[cheirality].T)
+    X_i = (Xh[:3] / Xh[3]).T
+    z_i, z_j = X_i[:, 2], (X_i @ R.T + t.ravel())[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio_i = z_i / pa[cheirality, 2]
+        ratio_j = z_j / pb[cheirality, 2]
+    ratio_i, ratio_j = ratio_i[np.isfinite(ratio_i) & (ratio_i > 0)], ratio_j[np.isfinite(ratio_j) & (ratio_j > 0)]
+    if len(ratio_i) < 5 or len(ratio_j) < 5:
+        return PairCheck(ransac, cheirality, nothing, nothing.copy(), T)
+    s_i, s_j = np.median(ratio_i), np.median(ratio_j)
+
+    # Move each view's scaled pointmap into the other camera and reproject it there.
+    uv_j, ok_j = _project(Kj, (s_i * pa) @ R.T + t.ravel(), size_j)
+    uv_i, ok_i = _project(Ki, (s_j * pb - t.ravel()) @ R, size_i)
+    in_image = cheirality & ok_i & ok_j
+    inlier = in_image.copy()
+    if config.transfer_threshold is not None:
+        tol_j = config.transfer_threshold * float(np.hypot(*size_j))
+        tol_i = config.transfer_threshold * float(np.hypot(*size_i))
+        with np.errstate(invalid="ignore"):
+            inlier &= (np.linalg.norm(uv_j - xb, axis=1) < tol_j) & (np.linalg.norm(uv_i - xa, axis=1) < tol_i)
+    return PairCheck(ransac, cheirality, in_image, inlier, T)
+
+
+@dataclass
+class Verification:
+    """Verification of every pair of a scene.
+
+    Attributes:
+        focals: (N,) pointmap focal of each view.
+        inlier: (M,) bool over all the scene's matches.
+        raw_conf: (P,) summed confidence of all matches (MASt3R's own pair score).
+        inlier_conf: (P,) summed confidence of the inliers (the edge weight candidate).
+        n_matches, n_ransac, n_cheirality, n_in_image, n_inliers: (P,) counts per stage.
+        cam_j_from_cam_i: (P, 4, 4) relative poses (unit translation; NaN where none).
+        seconds: wall time.
+    """
+
+    focals: np.ndarray
+    inlier: np.ndarray
+    raw_conf: np.ndarray
+    inlier_conf: np.ndarray
+    n_matches: np.ndarray
+    n_ransac: np.ndarray
+    n_cheirality: np.ndarray
+    n_in_image: np.ndarray
+    n_inliers: np.ndarray
+    cam_j_from_cam_i: np.ndarray
+    seconds: float = 0.0
+
+
+def verify_pairs(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -> Verification:
+    """:func:`verify_pair` for every pair of the scene."""
+    t0 = time.perf_counter()
+    focals = focals_from_scene(scene)
+    p_count = scene.n_pairs
+    inlier = np.zeros(scene.n_matches, bool)
+    counts = {k: np.zeros(p_count, np.int64) for k in ("n_ransac", "n_cheirality", "n_in_image", "n_inliers")}
+    poses = np.full((p_count, 4, 4), np.nan)
+    for p in tqdm(range(p_count), desc="GVP: verifying pairs", disable=not progress, leave=False):
+        check = verify_pair(scene, p, focals, config)
+        rows = scene.match_rows(p)
+        inlier[rows] = check.inlier
+        counts["n_ransac"][p] = check.ransac.sum()
+        counts["n_cheirality"][p] = check.cheirality.sum()
+        counts["n_in_image"][p] = check.in_image.sum()
+        counts["n_inliers"][p] = check.inlier.sum()
+        poses[p] = check.cam_j_from_cam_i
+    pair_of = scene.match_pair()
+    inlier_conf = np.bincount(pair_of, weights=scene.match_conf * inlier, minlength=p_count)
+    return Verification(focals=focals, inlier=inlier, raw_conf=scene.confidence_per_pair(), inlier_conf=inlier_conf,
+                        n_matches=scene.matches_per_pair(), cam_j_from_cam_i=poses,
+                        seconds=time.perf_counter() - t0, **counts)
+
+
+# ----------------------------------------------------------------------------- 2.-5. graph
+
+
+def scene_graph(n_views: int, pair_index: np.ndarray, weights: np.ndarray, threshold: float) -> nx.Graph:
+    """Graph over all ``n_views`` views with an edge (attribute ``weight``) where ``weights > threshold``."""
+    graph = nx.Graph()
+    graph.add_nodes_from(range(n_views))
+    for p in np.flatnonzero(np.asarray(weights) > threshold):
+        i, j = pair_index[p]
+        graph.add_edge(int(i), int(j), weight=float(weights[p]), pair=int(p))
+    return graph
+
+
+def communities_of(graph: nx.Graph, resolution: float = 1.0, seed: int = 0) -> list[list[int]]:
+    """Louvain communities (weighted), each sorted, ordered by their smallest view."""
+    found = nx.community.louvain_communities(graph, weight="weight", resolution=resolution, seed=seed)
+    return sorted((sorted(int(v) for v in c) for c in found), key=lambda c: c[0])
+
+
+def spring_positions(graph: nx.Graph, k: float = 0.8, seed: int = 0) -> np.ndarray:
+    """Spring-layout positions (N, 2) of the nodes 0..N-1 (edge weights attract)."""
+    pos = nx.spring_layout(graph, k=k, seed=seed, weight="weight")
+    return np.array([pos[v] for v in range(graph.number_of_nodes())], dtype=np.float64).reshape(-1, 2)
+
+
+def layout_scale(graph: nx.Graph, positions: np.ndarray, score_scale: str = "edge") -> float:
+    """``Scale`` of Eq. 3: median edge length in the layout ("edge"), or its bounding-box diagonal."""
+    if score_scale not in SCORE_SCALES:
+        raise ConfigError(f"score_scale must be one of {SCORE_SCALES}, got {score_scale!r}")
+    if score_scale == "edge" and graph.number_of_edges():
+        lengths = [np.linalg.norm(positions[u] - positions[v]) for u, v in graph.edges]
+        scale = float(np.median(lengths))
+    else:
+        scale = float(np.linalg.norm(positions.max(0) - positions.min(0))) if len(positions) else 0.0
+    return max(scale, 1e-12)
+
+
+def separation_scores(positions: np.ndarray, communities: list[list[int]], scale: float) -> np.ndarray:
+    """Eq. 3 for each community: ``min_{u∈C, v∉C} ‖p_u − p_v‖ / scale / ln(1 + |C|)``.
+
+    Args:
+        positions: (N, 2) layout positions of every view.
+        communities: lists of view indices (a partition of the views in the layout).
+        scale: ``Scale`` (see :func:`layout_scale`).
+
+    Returns:
+        (C,) scores; a community with no view outside it scores 0.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    members = np.zeros(len(positions), dtype=np.int64)
+    for c, views in enumerate(communities):
+        members[views] = c
+    out = np.zeros(len(communities))
+    for c, views in enumerate(communities):
+        others = np.flatnonzero(members != c)
+        if len(others) == 0:
+            continue
+        gap = np.linalg.norm(positions[views][:, None, :] - positions[others][None, :, :], axis=-1).min()
+        out[c] = gap / scale / np.log(1 + len(views))
+    return out
+
+
+# ----------------------------------------------------------------------------- result
+
+
+@dataclass
+class GVPResult:
+    """Everything GVP computed, for the pipeline and for the notebooks.
+
+    Attributes:
+        config: the settings used.
+        verification: per-pair verification.
+        graph: the scene graph (all views as nodes; edges with ``weight`` and ``pair``).
+        edge_pairs: (P,) bool, pair is an edge of the graph.
+        communities: Louvain communities (sorted lists of views).
+        community_of: (N,) community index of every view.
+        positions: (N, 2) spring-layout positions.
+        scale: ``Scale`` of Eq. 3.
+        scores: (C,) separation scores.
+        pruned_communities: indices of the removed communities.
+        kept, pruned: (N,) bool.
+    """
+
+    config: GVPConfig
+    verification: Verification
+    graph: nx.Graph
+    edge_pairs: np.ndarray
+    communities: list[list[int]]
+    community_of: np.ndarray
+    positions: np.ndarray
+    scale: float
+    scores: np.ndarray
+    pruned_communities: list[int]
+    kept: np.ndarray
+    pruned: np.ndarray
+    seconds: dict = field(default_factory=dict)
+
+    def correspondences(self, scene: Scene) -> Correspondences:
+        """The matches the optimisers use after GVP: inliers of graph edges between kept views."""
+        return Correspondences.from_scene(scene, pair_mask=self.edge_pairs, match_mask=self.verification.inlier,
+                                          views=np.flatnonzero(self.kept))
+
+    def kept_communities(self) -> list[list[int]]:
+        """The communities that were not pruned (MSO's Local groups)."""
+        return [c for k, c in enumerate(self.communities) if k not in self.pruned_communities]
+
+    def adjacent_communities(self) -> dict[int, set[int]]:
+        """``Adj(C_i)``: for each community, the other communities joined to it by an edge."""
+        adj: dict[int, set[int]] = {c: set() for c in range(len(self.communities))}
+        for u, v in self.graph.edges:
+            a, b = int(self.community_of[u]), int(self.community_of[v])
+            if a != b:
+                adj[a].add(b)
+                adj[b].add(a)
+        return adj
+
+
+def prune(graph: nx.Graph, communities: list[list[int]], scores: np.ndarray, threshold: float) -> list[int]:
+    """Indices of the communities with score > threshold — never all of them.
+
+    If every community would go, the largest (most views, then most internal edge
+    weight) is kept.
+    """
+    pruned = [c for c, s in enumerate(scores) if s > threshold]
+    if len(pruned) == len(communities) and communities:
+        def size(c):
+            sub = graph.subgraph(communities[c])
+            return (len(communities[c]), sub.size(weight="weight"))
+        keep = max(range(len(communities)), key=size)
+        pruned.remove(keep)
+    return pruned
+
+
+def graph_analysis(n_views: int, pair_index: np.ndarray, weights: np.ndarray, config: GVPConfig):
+    """Steps 2–5 on given edge weights: graph, communities, layout, Eq. 3, pruning.
+
+    Returns ``(graph, communities, community_of, positions, scale, scores, pruned_communities)``.
+    Used by :func:`gvp` with verified weights and by MSO without GVP on raw weights.
+    """
+    graph = scene_graph(n_views, pair_index, weights, config.conf_threshold)
+    communities = communities_of(graph, config.louvain_resolution, config.seed)
+    community_of = np.zeros(n_views, dtype=np.int64)
+    for c, views in enumerate(communities):
+        community_of[views] = c
+    positions = spring_positions(graph, config.spring_k, config.seed)
+    scale = layout_scale(graph, positions, config.score_scale)
+    scores = separation_scores(positions, communities, scale)
+    pruned_communities = prune(graph, communities, scores, config.separation_threshold)
+    return graph, communities, community_of, positions, scale, scores, pruned_communities
+
+
+def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -> GVPResult:
+    """Graph-based View Pruning of a scene (verification, graph, Louvain, layout, Eq. 3)."""
+    verification = verify_pairs(scene, config, progress)
+    t0 = time.perf_counter()
+    if not (verification.inlier_conf > config.conf_threshold).any():
+        raise ReconstructionError(
+            f"GVP: no pair has verified matches summing to more than {config.conf_threshold:g} "
+            f"(best: {verification.inlier_conf.max(initial=0):.0f}); lower conf_threshold or check the front end")
+    graph, communities, community_of, positions, scale, scores, pruned_c = graph_analysis(
+        scene.n_views, scene.pair_index, verification.inlier_conf, config)
+    pruned = np.zeros(scene.n_views, bool)
+    for c in pruned_c:
+        pruned[communities[c]] = True
+    edge_pairs = np.zeros(scene.n_pairs, bool)
+    edge_pairs[[d["pair"] for _, _, d in graph.edges(data=True)]] = True
+    return GVPResult(config=config, verification=verification, graph=graph, edge_pairs=edge_pairs,
+                     communities=communities, community_of=community_of, positions=positions, scale=scale,
+                     scores=scores, pruned_communities=pruned_c, kept=~pruned, pruned=pruned,
+                     seconds={"verification": verification.seconds, "graph": time.perf_counter() - t0})
+
+
+def random_groups(sizes: list[int], views: np.ndarray, pair_index: np.ndarray, pair_conf: np.ndarray,
+                  seed: int = 0) -> list[list[int]]:
+    """The ablation's "Random" view selection.
+
+    For each group size in turn: a random anchor among the views not yet grouped,
+    then the remaining views with the highest summed match confidence to it, until
+    the group has that size. Groups therefore match the communities in number and
+    size, but ignore the graph's structure.
+
+    Args:
+        sizes: group sizes (e.g. the community sizes).
+        views: the views to group (sum of sizes must equal their number).
+        pair_index: (P, 2) the scene's pairs; pair_conf: (P,) their summed confidence.
+        seed: random seed.
+    """
+    views = [int(v) for v in views]
+    if sum(sizes) != len(views):
+        raise ConfigError(f"group sizes sum to {sum(sizes)} but there are {len(views)} views")
+    conf = {}
+    for (i, j), c in zip(pair_index.tolist(), np.asarray(pair_conf, dtype=float)):
+        conf[(i, j)] = conf[(j, i)] = c
+    rng = np.random.default_rng(seed)
+    remaining = list(views)
+    groups = []
+    for size in sizes:
+        anchor = remaining[int(rng.integers(len(remaining)))]
+        others = sorted((v for v in remaining if v != anchor), key=lambda v: (-conf.get((anchor, v), 0.0), v))
+        group = sorted([anchor] + others[: size - 1])
+        groups.append(group)
+        remaining = [v for v in remaining if v not in group]
+    return groups
