@@ -109,8 +109,8 @@ PRESETS: dict[str, tuple[SynthConfig, str]] = {
     "orbit-clean": (SynthConfig(), "20-view orbit around boxes, default noise, no failure modes"),
     "orbit-noisefree": (SynthConfig().noise_free(), "20-view orbit, every noise source off"),
     "orbit-outliers": (SynthConfig().with_failures(3), "20-view orbit + 3 sky views + non-overlap matches"),
-    "orbit-small": (SynthConfig(n_views=10, keypoints_per_view=800), "10-view orbit for quick demos"),
-    "orbit-small-outliers": (SynthConfig(n_views=10, keypoints_per_view=800).with_failures(2),
+    "orbit-small": (SynthConfig(n_views=10), "10-view orbit arc for quick demos"),
+    "orbit-small-outliers": (SynthConfig(n_views=10).with_failures(2),
                              "10-view orbit + 2 sky views + non-overlap matches"),
     "courtyard-clean": (SynthConfig(layout="courtyard"), "20-view walk facing the walls of a courtyard"),
     "courtyard-outliers": (SynthConfig(layout="courtyard").with_failures(3),
@@ -203,8 +203,9 @@ def _make_world(cfg: SynthConfig, rng: np.random.Generator) -> tuple[_World, np.
             for face in _box_faces((r * np.cos(a), r * np.sin(a), 0.0), size, rng.uniform(0, np.pi)):
                 add(*face)
         add((-3.5, -3.5, 0.0), (7.0, 0, 0), (0, 7.0, 0), density=0.15)  # ground, little texture
-        # Full circle from 20 views on; fewer views walk an arc with 18° steps so they still overlap.
-        span = 2 * np.pi if n >= 20 else n * np.radians(18.0)
+        # Full circle from 20 views on; fewer views walk an arc with 15° steps: an arc has no loop
+        # to route round one weak link, so it needs more overlap than a ring.
+        span = 2 * np.pi if n >= 20 else n * np.radians(15.0)
         step = span / n
         start = rng.uniform(0, 2 * np.pi)
         for k in range(n):
@@ -228,10 +229,10 @@ def _make_world(cfg: SynthConfig, rng: np.random.Generator) -> tuple[_World, np.
                                    (0.0 if side < 2 else np.pi / 2)):
                 add(*face)
         add((x0, y0, 0), (W, 0, 0), (0, D, 0), density=0.15)  # paving
-        # loop 7 m inside the walls; walk as far as n views at <= 1.5 m spacing take you
+        # loop 7 m inside the walls; walk as far as n views at <= 1.2 m spacing take you
         lw, ld = W - 14, D - 14
         perimeter = 2 * (lw + ld)
-        spacing = min(1.5, perimeter / n)
+        spacing = min(1.2, perimeter / n)
         s0 = rng.uniform(0, perimeter)
         corners = np.cumsum([0, lw, ld, lw, ld])
         for k in range(n):
@@ -244,8 +245,8 @@ def _make_world(cfg: SynthConfig, rng: np.random.Generator) -> tuple[_World, np.
             out_yaw = np.arctan2(-direction[0], direction[1])  # outward normal of this side
             # turn gradually through corners, as a person walking round would
             length = corners[side + 1] - corners[side]
-            turn_in = np.clip((4.5 - along) / 4.5, 0, 1)  # 1 at the corner we came round
-            turn_out = np.clip((along - length + 4.5) / 4.5, 0, 1)  # 1 at the corner ahead
+            turn_in = np.clip((6.0 - along) / 6.0, 0, 1)  # 1 at the corner we came round
+            turn_out = np.clip((along - length + 6.0) / 6.0, 0, 1)  # 1 at the corner ahead
             blend = (turn_out - turn_in) * np.pi / 4  # diagonal into the corner at the corner itself
             yaw = out_yaw + blend + rng.normal(0, np.radians(5))
             centre = np.array([p[0], p[1], 1.6 + rng.normal(0, 0.1)])
