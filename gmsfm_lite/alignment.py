@@ -57,6 +57,7 @@ class AlignmentConfig:
     init: str = "spanning-tree"
     robust_g: float = 1.5
     betas: tuple[float, float] = (0.9, 0.9)
+    warmup: int = 20  # linear warm-up: Adam's first steps are ~lr long and would kick a good start away
 
     def __post_init__(self):
         if self.init not in INITS:
@@ -217,7 +218,7 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
     history = []
     for it in tqdm(range(config.iterations), desc="global alignment (Eq. 1)", disable=not progress, leave=False):
         for group in opt.param_groups:
-            group["lr"] = cosine_lr(config.learning_rate, it, config.iterations)
+            group["lr"] = cosine_lr(config.learning_rate, it, config.iterations, config.warmup)
         R, c, s = current()
         X = chunks.rigid(R, c, P, scale=s)
         diff = X.index_select(1, ia_t) - X.index_select(1, ib_t)

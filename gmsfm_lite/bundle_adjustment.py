@@ -374,10 +374,11 @@ def start_from_alignment(scene: Scene, alignment: AlignmentResult):
     z = scene.kp_pts3d[:, 2]
     depth = np.where(z > 0, z, np.nan) * alignment.scale[kv]
     for v in np.flatnonzero(alignment.aligned):
-        rows = scene.keypoint_rows(v)
-        d = depth[rows]
-        if np.isnan(d).any():
-            d[np.isnan(d)] = np.nanmedian(d) if (~np.isnan(d)).any() else alignment.scale[v]
+        rows = np.arange(scene.kp_offsets[v], scene.kp_offsets[v + 1])
+        missing = rows[np.isnan(depth[rows])]
+        if len(missing):
+            valid = depth[rows][~np.isnan(depth[rows])]
+            depth[missing] = np.median(valid) if len(valid) else alignment.scale[v]
     return alignment.cam_from_world, focal, depth
 
 

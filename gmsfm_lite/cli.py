@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from .errors import GmsfmError
 
@@ -40,6 +41,9 @@ def _cmd_run(args) -> int:
     from .pipeline import run
     from .scene import read_scene
 
+    from .export import check_output_dir
+
+    check_output_dir(args.out, args.overwrite)
     scene = read_scene(args.scene)
     config = _pipeline_config(args)
     result = run(scene, method=args.method, config=config, device=args.device, progress=not args.quiet)
@@ -76,6 +80,22 @@ def _print_metrics(metrics: dict) -> None:
               f"recall {p['recall']:.2f}")
 
 
+def _cmd_ablation(args) -> int:
+    import time
+
+    from .ablation import SUITE_FULL, SUITE_QUICK, run_ablation, summarise, write_ablation
+    from .export import check_output_dir
+
+    suite = SUITE_QUICK if args.quick else SUITE_FULL
+    check_output_dir(args.out, args.overwrite)  # refuse before minutes of work, not after
+    t0 = time.perf_counter()
+    runs = run_ablation(suite, device=args.device, progress=not args.quiet)
+    seconds = time.perf_counter() - t0
+    write_ablation(runs, args.out, seconds, overwrite=True)
+    print((Path(args.out) / "ablation.md").read_text())
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from .pipeline import run
     from .synthetic import load_saved_scene
@@ -98,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
         "G-MASt3R-SfM for teaching: synthetic MASt3R-like scenes, graph-based view pruning (GVP), "
         "multi-stage optimisation (MSO) and the paper's evaluation."))
     sub = parser.add_subparsers(dest="command", required=True)
+    from . import cli_real
+
+    cli_real.add_commands(sub)  # predict: images -> scene file
 
     p = sub.add_parser("synth", help="generate a synthetic MASt3R-like scene file")
     p.add_argument("--list", action="store_true", help="list the presets and exit")
@@ -113,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="reconstruct a scene file with one method")
     p.add_argument("scene", help="scene file (.npz, docs/scene-format.md)")
-    p.add_argument("--method", default="mast3r-sfm", choices=sorted(METHODS))
+    p.add_argument("--method", default="g-mast3r-sfm", choices=sorted(METHODS))
     p.add_argument("--out", required=True, help="output directory (colmap/, points.ply, report.json)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
@@ -121,6 +144,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ba-iterations", type=int, help="bundle adjustment iterations (default 500)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("ablation", help="the paper's ablation (Table 2, Table 1, Fig. 5) on a synthetic suite")
+    p.add_argument("--out", required=True, help="output directory (ablation.md, ablation.json, fig5_mso_vs_ba.png)")
+    p.add_argument("--quick", action="store_true", help="2 scenes instead of 10 (for CI)")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_ablation)
 
     p = sub.add_parser("demo", help="the quick-start demo: the methods on saved synthetic scenes")
     p.add_argument("--scenes", nargs="+", default=["orbit-clean", "orbit-outliers"], help="saved synthetic scenes")

@@ -20,6 +20,13 @@ from .colmap_io import write_colmap_text
 from .errors import OutputExistsError
 
 
+def check_output_dir(path, overwrite: bool = False) -> None:
+    """Raise OutputExistsError if ``path`` exists and is not an empty folder (unless ``overwrite``)."""
+    path = Path(path)
+    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not overwrite:
+        raise OutputExistsError(f"output directory {path} exists and is not empty; pass --overwrite to replace it")
+
+
 @contextmanager
 def atomic_output_dir(path, overwrite: bool = False):
     """Yield a temporary folder that becomes ``path`` when the block finishes without error.
@@ -27,8 +34,7 @@ def atomic_output_dir(path, overwrite: bool = False):
     Raises OutputExistsError if ``path`` exists and is not empty, unless ``overwrite``.
     """
     path = Path(path)
-    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not overwrite:
-        raise OutputExistsError(f"output directory {path} exists and is not empty; pass --overwrite to replace it")
+    check_output_dir(path, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
     if tmp.exists():

@@ -3,11 +3,24 @@
 ``run(scene, method)`` is the one library call behind ``gmsfm-lite run`` and the
 notebooks. Methods:
 
-=================  ====  =============  =========================================
-method             GVP   optimiser      what it is
-=================  ====  =============  =========================================
-mast3r-sfm         no    single-stage   the baseline: every pair, every match
-=================  ====  =============  =========================================
+=======================  ====  =============  =========================================
+method                   GVP   optimiser      what it is
+=======================  ====  =============  =========================================
+mast3r-sfm               no    single-stage   the baseline: every pair, every match
+mast3r-sfm+gvp           yes   single-stage   GVP's effect alone: kept views, verified edges
+g-mast3r-sfm             yes   MSO            the paper's method (communities)
+mast3r-sfm+mso           no    MSO            Table 2, "Ours" without GVP
+mast3r-sfm+mso-random    no    MSO            Table 2, "Random" without GVP
+g-mast3r-sfm-random      yes   MSO            Table 2, "Random" with GVP
+=======================  ====  =============  =========================================
+
+Without GVP, MSO's communities come from the same graph analysis on MASt3R's raw
+pair confidences (edge where the sum exceeds the threshold), nothing pruned.
+"Random" groups have the communities' sizes (``gvp.random_groups``).
+
+After GVP the optimisers see only the kept views, the pairs that are edges of
+the verified scene graph, and those pairs' verified matches: "rather than using
+MASt3R outputs directly, we filter for geometrically consistent correspondences".
 """
 
 from __future__ import annotations
@@ -18,9 +31,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .alignment import AlignmentConfig, AlignmentResult, global_alignment
-from .bundle_adjustment import BAConfig, bundle_adjust
+from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
 from .errors import ConfigError
+from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
+from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .metrics import evaluate
 from .reconstruction import Reconstruction, build_reconstruction
 from .scene import Scene
@@ -36,6 +51,11 @@ class MethodSpec:
 
 METHODS: dict[str, MethodSpec] = {
     "mast3r-sfm": MethodSpec(False, "single", None, "MASt3R-SfM: GA + BA on every pair and match"),
+    "mast3r-sfm+gvp": MethodSpec(True, "single", None, "GVP, then MASt3R-SfM's GA + BA on the verified graph"),
+    "g-mast3r-sfm": MethodSpec(True, "mso", "communities", "G-MASt3R-SfM: GVP, GA, MSO over the communities"),
+    "mast3r-sfm+mso": MethodSpec(False, "mso", "communities", "MSO over raw-confidence communities, no GVP"),
+    "mast3r-sfm+mso-random": MethodSpec(False, "mso", "random", "MSO over Random groups, no GVP"),
+    "g-mast3r-sfm-random": MethodSpec(True, "mso", "random", "GVP, GA, MSO over Random groups"),
 }
 
 
@@ -43,8 +63,10 @@ METHODS: dict[str, MethodSpec] = {
 class PipelineConfig:
     """Every setting of a run (defaults: the paper's)."""
 
+    gvp: GVPConfig = GVPConfig()
     alignment: AlignmentConfig = AlignmentConfig()
     ba: BAConfig = BAConfig()
+    mso: MSOConfig = MSOConfig()
 
 
 @dataclass
@@ -54,9 +76,11 @@ class RunResult:
     Attributes:
         method: the method's name.
         reconstruction: cameras, registered/pruned flags, points.
-        history: ``ga_loss`` (Eq. 1 per iteration), ``ba_error`` (e_rep px per iteration).
+        history: ``ga_loss`` (Eq. 1 per iteration), ``ba_error`` (e_rep px over all matches per
+            iteration), ``ba_final_error``; for MSO also ``mso`` (the staged trace) and ``groups``.
         timings: seconds per step and ``total``.
         alignment: the GA result (for inspection).
+        gvp: the GVP result (None for methods without GVP).
         metrics: :func:`~gmsfm_lite.metrics.evaluate` when the scene has ground truth, else {}.
     """
 
@@ -65,32 +89,93 @@ class RunResult:
     history: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     alignment: AlignmentResult | None = None
+    gvp: GVPResult | None = None
     metrics: dict = field(default_factory=dict)
 
 
-def run(scene: Scene, method: str = "mast3r-sfm", config: PipelineConfig = PipelineConfig(),
+def _view_groups(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, corr, alignment):
+    """MSO's view groups and the graph that defines their adjacency.
+
+    With GVP: the kept communities of the verified graph. Without: Louvain on the
+    graph of raw pair confidences (same threshold, resolution and seed), nothing
+    pruned. "Random": groups of the same sizes by :func:`~gmsfm_lite.gvp.random_groups`
+    on the pair confidences of the matches being optimised. Only aligned views count.
+    """
+    if gvp_result is not None:
+        graph, communities = gvp_result.graph, gvp_result.kept_communities()
+    else:
+        graph, communities, *_ = graph_analysis(scene.n_views, scene.pair_index, scene.confidence_per_pair(), config.gvp)
+    aligned = alignment.aligned
+    groups = [[v for v in c if aligned[v]] for c in communities]
+    groups = [g for g in groups if g]
+    if spec.selection == "random":
+        views = sorted(v for g in groups for v in g)
+        groups = random_groups([len(g) for g in groups], np.array(views), scene.pair_index,
+                               corr.pair_weights(scene.n_pairs), seed=config.mso.seed)
+    return groups, graph
+
+
+def prepare(scene: Scene, spec: MethodSpec, config: PipelineConfig, progress: bool = False):
+    """Step 1: GVP (if the method has it) and the correspondences the optimisers will use.
+
+    Returns ``(gvp_result or None, correspondences, pruned (N,) bool, seconds)``.
+    """
+    t0 = time.perf_counter()
+    if spec.gvp:
+        gvp_result = gvp(scene, config.gvp, progress=progress)
+        return gvp_result, gvp_result.correspondences(scene), gvp_result.pruned, time.perf_counter() - t0
+    return None, Correspondences.from_scene(scene), np.zeros(scene.n_views, bool), 0.0
+
+
+def refine(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, corr, alignment,
+           device=None, progress: bool = False):
+    """Step 3: bundle adjustment (Eq. 2), single-stage or MSO, from the GA result.
+
+    Returns ``(adjuster, history)``; ``history`` holds ``ba_error`` and, for MSO,
+    ``mso`` (the staged trace) and ``groups``.
+    """
+    history: dict = {}
+    if spec.optimizer == "single":
+        ba_result, adjuster = bundle_adjust(scene, corr, alignment, config.ba, device=device, progress=progress)
+        history["ba_error"] = ba_result.error_history
+    else:
+        groups, graph = _view_groups(scene, spec, config, gvp_result, corr, alignment)
+        plan = plan_stages(groups, graph, alignment.anchor, len(np.flatnonzero(alignment.aligned)), config.mso)
+        cam_from_world, focal, depth = start_from_alignment(scene, alignment)
+        adjuster = BundleAdjuster(scene, corr, cam_from_world, focal, depth, np.flatnonzero(alignment.aligned),
+                                  config.ba, device)
+        trace = multi_stage_optimize(adjuster, plan, config.mso, progress=progress)
+        history["ba_error"] = trace.global_error
+        history["mso"] = trace.as_dict()
+        history["groups"] = [[int(v) for v in g] for g in groups]
+    history["ba_final_error"] = adjuster.mean_error()
+    return adjuster, history
+
+
+def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = PipelineConfig(),
         device=None, progress: bool = False) -> RunResult:
     """Run ``method`` (see :data:`METHODS`) on ``scene``; evaluate if it has ground truth."""
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
+    spec = METHODS[method]
     t_start = time.perf_counter()
-    timings: dict[str, float] = {}
-    corr = Correspondences.from_scene(scene)
-    pruned = np.zeros(scene.n_views, bool)
-
+    gvp_result, corr, pruned, gvp_seconds = prepare(scene, spec, config, progress)
+    timings = {"gvp": gvp_seconds} if spec.gvp else {}
     t0 = time.perf_counter()
     alignment = global_alignment(scene, corr, config.alignment, device=device, progress=progress)
     timings["global_alignment"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
-    ba_result, adjuster = bundle_adjust(scene, corr, alignment, config.ba, device=device, progress=progress)
-    timings["bundle_adjustment"] = time.perf_counter() - t0
-    history = {"ga_loss": alignment.loss_history, "ba_error": ba_result.error_history,
-               "ba_final_error": ba_result.final_error}
-
-    registered = alignment.aligned & ~pruned
-    recon = build_reconstruction(scene, ba_result.cam_from_world, ba_result.K, registered, pruned,
-                                 adjuster.world_points(), adjuster.corr.kp_a, adjuster.corr.kp_b)
+    adjuster, history = refine(scene, spec, config, gvp_result, corr, alignment, device, progress)
+    timings["mso" if spec.optimizer == "mso" else "bundle_adjustment"] = time.perf_counter() - t0
+    history = {"ga_loss": alignment.loss_history, **history}
+    recon = finish(scene, alignment, adjuster, pruned)
     timings["total"] = time.perf_counter() - t_start
     return RunResult(method=method, reconstruction=recon, history=history, timings=timings,
-                     alignment=alignment, metrics=evaluate(recon, scene))
+                     alignment=alignment, gvp=gvp_result, metrics=evaluate(recon, scene))
+
+
+def finish(scene: Scene, alignment: AlignmentResult, adjuster: BundleAdjuster, pruned: np.ndarray) -> Reconstruction:
+    """Step 4: the reconstruction — registered = aligned and not pruned; points from tracks."""
+    registered = alignment.aligned & ~pruned
+    return build_reconstruction(scene, adjuster.cam_from_world(), adjuster.intrinsics(), registered, pruned,
+                                adjuster.world_points(), adjuster.corr.kp_a, adjuster.corr.kp_b)

@@ -23,4 +23,19 @@ def run_report(result, scene) -> dict:
         "history": result.history,
         "metrics": result.metrics,
     }
+    if result.gvp is not None:
+        report["gvp"] = gvp_report(result.gvp, names)
     return report
+
+
+def gvp_report(g, names) -> dict:
+    """Communities (by view name), their Eq. 3 scores, what was pruned, the graph's size."""
+    return {
+        "config": {k: v for k, v in vars(g.config).items()},
+        "n_edges": int(g.graph.number_of_edges()),
+        "scale": float(g.scale),
+        "communities": [[str(names[v]) for v in c] for c in g.communities],
+        "scores": [float(x) for x in g.scores],
+        "pruned_communities": [int(c) for c in g.pruned_communities],
+        "verification_s": round(float(g.verification.seconds), 4),
+    }

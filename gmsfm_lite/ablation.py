@@ -1,0 +1,184 @@
+"""The paper's experiments on a fixed synthetic suite: Table 2, a Table 1 and Fig. 5.
+
+``gmsfm-lite ablation --out DIR`` runs every method on every scene of the suite and
+writes ``DIR/ablation.md``, ``DIR/ablation.json`` and ``DIR/fig5_mso_vs_ba.png``.
+
+* **Table 2** — view selection {Random, Ours} x {without GVP, with GVP}: mean RRE,
+  mean RTE, AUC@5, SfM rate (paper protocol: pruned views are unregistered).
+* **Table 1** — MASt3R-SfM, MASt3R-SfM + GVP, G-MASt3R-SfM.
+* **MSO vs single-stage BA** — the final e_rep of G-MASt3R-SfM against
+  MASt3R-SfM + GVP: the same GVP, the same GA start, the same 500 iterations.
+* **Fig. 5** — e_rep against iteration on one scene, MSO's stages shaded.
+
+Metrics are means over scenes (each scene's mean over its pairs), as the paper
+averages over ETH3D scenes. Within a scene, GVP and GA are computed once and
+shared by the methods that use them (they are deterministic), which is why one
+scene costs far less than six full runs.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .alignment import global_alignment
+from .metrics import evaluate
+from .pipeline import METHODS, PipelineConfig, finish, prepare, refine
+from .synthetic import preset, synthesize
+
+#: (preset, seed) of the suites: scenes with planted sky views and non-overlap matches.
+SUITE_FULL: tuple[tuple[str, int], ...] = tuple((name, seed) for name in ("orbit-outliers", "courtyard-outliers")
+                                                for seed in range(5))
+SUITE_QUICK: tuple[tuple[str, int], ...] = (("orbit-outliers", 0), ("courtyard-outliers", 0))
+
+TABLE2 = (  # (view selection, GVP, method)
+    ("Random", False, "mast3r-sfm+mso-random"),
+    ("Random", True, "g-mast3r-sfm-random"),
+    ("Ours", False, "mast3r-sfm+mso"),
+    ("Ours", True, "g-mast3r-sfm"),
+)
+TABLE1 = ("mast3r-sfm", "mast3r-sfm+gvp", "g-mast3r-sfm")
+ALL_METHODS = tuple(dict.fromkeys(TABLE1 + tuple(m for *_, m in TABLE2)))
+FIG5_SCENE = 0  # index in the suite of the scene drawn in Fig. 5
+
+
+@dataclass
+class SceneRuns:
+    """Everything measured on one scene."""
+
+    name: str
+    seed: int
+    metrics: dict  # method -> evaluate() dict
+    final_error: dict  # method -> e_rep after optimisation (px)
+    seconds: dict  # method -> seconds of its own steps (shared GVP/GA counted once, in the first)
+    traces: dict  # method -> e_rep per iteration
+    mso_runs: list  # G-MASt3R-SfM's sub-problem runs (stage, group, first iteration, length)
+
+
+def run_scene(name: str, seed: int, config: PipelineConfig = PipelineConfig(), device=None,
+              methods=ALL_METHODS) -> SceneRuns:
+    """Every method on one synthetic scene, sharing GVP and GA between methods."""
+    scene, _ = synthesize(preset(name), seed)
+    shared: dict[bool, tuple] = {}
+    metrics, final, seconds, traces, mso_runs = {}, {}, {}, {}, []
+    for method in methods:
+        spec = METHODS[method]
+        t0 = time.perf_counter()
+        if spec.gvp not in shared:
+            gvp_result, corr, pruned, _ = prepare(scene, spec, config)
+            alignment = global_alignment(scene, corr, config.alignment, device=device)
+            shared[spec.gvp] = (gvp_result, corr, pruned, alignment)
+        gvp_result, corr, pruned, alignment = shared[spec.gvp]
+        adjuster, history = refine(scene, spec, config, gvp_result, corr, alignment, device)
+        recon = finish(scene, alignment, adjuster, pruned)
+        metrics[method] = evaluate(recon, scene)
+        final[method] = history["ba_final_error"]
+        traces[method] = history["ba_error"]
+        seconds[method] = time.perf_counter() - t0
+        if method == "g-mast3r-sfm":
+            mso_runs = history["mso"]["runs"]
+    return SceneRuns(name, seed, metrics, final, seconds, traces, mso_runs)
+
+
+def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), device=None,
+                 progress: bool = True) -> list[SceneRuns]:
+    """:func:`run_scene` for every scene of the suite."""
+    return [run_scene(name, seed, config, device) for name, seed in tqdm(suite, desc="ablation", disable=not progress)]
+
+
+def _mean(runs: list[SceneRuns], method: str, protocol: str, key: str) -> float:
+    values = [r.metrics[method][protocol][key] for r in runs]
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def summarise(runs: list[SceneRuns]) -> dict:
+    """The tables and checks as numbers (what ablation.json holds)."""
+    keys = ("rre_mean", "rte_mean", "auc5", "sfm_rate")
+    table = {m: {k: _mean(runs, m, "paper", k) for k in keys} for m in ALL_METHODS}
+    scene_views = {m: {k: _mean(runs, m, "scene_views", k) for k in keys} for m in ALL_METHODS}
+    mso_better = [r.final_error["g-mast3r-sfm"] <= r.final_error["mast3r-sfm+gvp"] for r in runs]
+    ours, ours_nogvp = table["g-mast3r-sfm"], table["mast3r-sfm+mso"]
+    return {
+        "scenes": [f"{r.name} seed {r.seed}" for r in runs],
+        "paper_protocol": table,
+        "scene_views": scene_views,
+        "final_error_px": {m: [r.final_error[m] for r in runs] for m in ALL_METHODS},
+        "mso_final_error_le_single_stage": {"count": int(sum(mso_better)), "of": len(runs),
+                                            "fraction": float(np.mean(mso_better)) if runs else float("nan")},
+        "gvp_factor": {"rre": ours_nogvp["rre_mean"] / ours["rre_mean"], "rte": ours_nogvp["rte_mean"] / ours["rte_mean"]},
+        "seconds_per_scene": float(np.mean([sum(r.seconds.values()) for r in runs])) if runs else float("nan"),
+    }
+
+
+def markdown(summary: dict, seconds_total: float) -> str:
+    """ablation.md: Table 2, the Table 1-style comparison, the MSO check."""
+    t = summary["paper_protocol"]
+    lines = [
+        "# Ablation on the synthetic suite",
+        "",
+        f"{len(summary['scenes'])} scenes ({', '.join(summary['scenes'])}), each with 3 planted sky views and "
+        "MASt3R-like matches between non-overlapping pairs. Means over scenes; paper protocol "
+        "(a pruned view is unregistered: it lowers the SfM rate and counts as a failure in AUC).",
+        "",
+        "## Table 2: view selection and pruning",
+        "",
+        "| View selection | GVP | RRE ° | RTE ° | AUC@5 | SfM rate % |",
+        "|---|---|---|---|---|---|",
+    ]
+    for selection, with_gvp, method in TABLE2:
+        m = t[method]
+        lines.append(f"| {selection} | {'✓' if with_gvp else ''} | {m['rre_mean']:.3f} | {m['rte_mean']:.3f} | "
+                     f"{m['auc5']:.1f} | {m['sfm_rate']:.0f} |")
+    lines += ["", "## Table 1-style comparison", "", "| Method | RRE ° | RTE ° | AUC@5 | SfM rate % |", "|---|---|---|---|---|"]
+    names = {"mast3r-sfm": "MASt3R-SfM", "mast3r-sfm+gvp": "MASt3R-SfM + GVP", "g-mast3r-sfm": "G-MASt3R-SfM"}
+    for method in TABLE1:
+        m = t[method]
+        lines.append(f"| {names[method]} | {m['rre_mean']:.3f} | {m['rte_mean']:.3f} | {m['auc5']:.1f} | {m['sfm_rate']:.0f} |")
+    sv = summary["scene_views"]
+    lines += ["", "Scene views only (planted views left out of the evaluation):", "",
+              "| Method | RRE ° | RTE ° | AUC@5 |", "|---|---|---|---|"]
+    for method in ALL_METHODS:
+        m = sv[method]
+        lines.append(f"| {method} | {m['rre_mean']:.3f} | {m['rte_mean']:.3f} | {m['auc5']:.1f} |")
+    b = summary["mso_final_error_le_single_stage"]
+    g = summary["gvp_factor"]
+    lines += [
+        "",
+        "## Checks",
+        "",
+        f"- With GVP vs without (view selection \"Ours\"): RRE {g['rre']:.1f}x lower, RTE {g['rte']:.1f}x lower.",
+        f"- MSO's final e_rep <= single-stage BA's (same GVP, same GA start, 500 iterations each): "
+        f"{b['count']}/{b['of']} scenes ({100 * b['fraction']:.0f} %).",
+        "",
+        "![Fig. 5](fig5_mso_vs_ba.png)",
+        "",
+        f"Run time: {seconds_total:.0f} s.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_ablation(runs: list[SceneRuns], out_dir, seconds_total: float, overwrite: bool = False) -> Path:
+    """ablation.md, ablation.json and the Fig. 5 PNG, written atomically into ``out_dir``."""
+    from .export import atomic_output_dir, to_jsonable
+    from .figures import mso_trace
+
+    summary = summarise(runs)
+    fig_run = runs[min(FIG5_SCENE, len(runs) - 1)]
+    out_dir = Path(out_dir)
+    with atomic_output_dir(out_dir, overwrite) as tmp:
+        (tmp / "ablation.md").write_text(markdown(summary, seconds_total))
+        payload = {"summary": summary, "seconds_total": seconds_total,
+                   "fig5": {"scene": f"{fig_run.name} seed {fig_run.seed}", "mso": fig_run.traces["g-mast3r-sfm"],
+                            "single_stage": fig_run.traces["mast3r-sfm+gvp"], "mso_runs": fig_run.mso_runs}}
+        (tmp / "ablation.json").write_text(json.dumps(to_jsonable(payload), indent=1, allow_nan=False) + "\n")
+        fig = mso_trace(fig_run.traces["g-mast3r-sfm"], fig_run.mso_runs, fig_run.traces["mast3r-sfm+gvp"],
+                             title=f"{fig_run.name} seed {fig_run.seed}")
+        fig.savefig(tmp / "fig5_mso_vs_ba.png", dpi=120)
+    return out_dir

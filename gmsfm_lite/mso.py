@@ -1,0 +1,213 @@
+"""Multi-Stage Optimization (MSO), the paper's §3.3.
+
+After GVP and global alignment, bundle adjustment (Eq. 2) runs in stages whose
+scope grows from local to global consistency, using the scene graph's communities:
+
+* **Local** — each community on its own: only pairs inside the community, one
+  of its views holding its pose. The communities share no parameter and no
+  term, so they are optimised together in one sub-problem (the same as one after
+  another, and one iteration counts once).
+* **Neighbor** — each community with the views of its adjacent communities
+  (``Adj(C_i)``: communities joined to it by a graph edge), one sub-problem per
+  community. If that is more than half the views, ``round(N/2)`` are used: the
+  community's own views, topped up with a uniform random sample of its
+  neighbours' views (seeded).
+* **Global** — all views, the GA anchor holding its pose.
+
+Each sub-problem runs until converged, then the next; after Global the cycle
+returns to Local, until ``i_max`` iterations (of every stage, all counted) are spent.
+
+**Convergence** (the paper's "ratio e^j < δ"): with the stage's e_rep history,
+``e^j = mean(last k) / mean(the l before them)`` tends to 1 at convergence, never
+below δ = 0.01, so the rule used is the relative decrease ``1 − e^j < δ`` (an
+increase also ends the stage). k = 5, l = 10, δ = 0.01, i_max = 500 (paper).
+
+Learning rate: every sub-problem starts a fresh Adam (so views outside it do not
+move) with a short warm-up; the cosine decay follows the total count ``i`` over
+``i_max``, so late stages take small steps, as single-stage BA does at its end.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+from tqdm.auto import tqdm
+
+from .bundle_adjustment import BundleAdjuster
+from .errors import ConfigError
+from .optim import cosine_lr
+
+STAGES = ("local", "neighbor", "global")
+
+
+@dataclass(frozen=True)
+class MSOConfig:
+    """MSO's parameters (all four are the paper's values)."""
+
+    k: int = 5
+    l: int = 10
+    delta: float = 0.01
+    i_max: int = 500
+    neighbor_fraction: float = 0.5  # round(N * 0.5) views at most in a Neighbor sub-problem
+    record_global_error: bool = True  # e_rep over all views after every iteration (Fig. 5); costs a forward pass
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.k < 1 or self.l < 1:
+            raise ConfigError(f"k and l must be >= 1, got k={self.k}, l={self.l}")
+        if self.delta <= 0:
+            raise ConfigError(f"delta must be > 0, got {self.delta}")
+        if self.i_max < 1:
+            raise ConfigError(f"i_max must be >= 1, got {self.i_max}")
+        if not 0 < self.neighbor_fraction <= 1:
+            raise ConfigError(f"neighbor_fraction must lie in (0, 1], got {self.neighbor_fraction}")
+
+
+def converged(errors, k: int = 5, l: int = 10, delta: float = 0.01) -> bool:
+    """True once ``1 − mean(errors[-k:]) / mean(errors[-k-l:-k]) < delta`` (needs k + l values)."""
+    if len(errors) < k + l:
+        return False
+    last = float(np.mean(errors[-k:]))
+    before = float(np.mean(errors[-(k + l):-k]))
+    if before <= 0:
+        return True
+    return 1.0 - last / before < delta
+
+
+@dataclass
+class SubProblem:
+    """One BA run of a stage.
+
+    Attributes:
+        stage: "local", "neighbor" or "global".
+        group: the community it serves (-1 for Local, which holds them all, and Global).
+        blocks: view sets whose *internal* pairs enter Eq. 2 (Local: each community; else one set).
+        fixed: views whose pose is held (one per block in Local).
+    """
+
+    stage: str
+    group: int
+    blocks: list[list[int]]
+    fixed: list[int]
+
+    @property
+    def views(self) -> list[int]:
+        return sorted(v for block in self.blocks for v in block)
+
+    def rows(self, adjuster: BundleAdjuster) -> np.ndarray:
+        """The adjuster's match rows inside the blocks."""
+        return np.concatenate([adjuster.rows_within(block) for block in self.blocks]).astype(np.int64)
+
+
+def _hub(views, graph: nx.Graph) -> int:
+    """The view with the largest summed edge weight inside ``views`` (ties: smallest index)."""
+    sub = graph.subgraph(views)
+    return max(sorted(views), key=lambda v: sub.degree(v, weight="weight"))
+
+
+def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: int,
+                config: MSOConfig = MSOConfig()) -> dict[str, list[SubProblem]]:
+    """The sub-problems of each stage for the view groups (communities or Random groups).
+
+    Args:
+        groups: disjoint lists of views (the views being reconstructed).
+        graph: scene graph whose edges define adjacency between groups.
+        anchor: the global gauge view (held in Global, and wherever it takes part).
+        n_views: N, for the Neighbor cap round(N/2).
+    """
+    rng = np.random.default_rng(config.seed)
+    member = {v: g for g, views in enumerate(groups) for v in views}
+    everyone = sorted(member)
+
+    def hold(views):
+        return [anchor] if anchor in views else [_hub(views, graph)]
+
+    local_fixed = [hold(views)[0] for views in groups]
+    plan = {"local": [SubProblem("local", -1, [sorted(g) for g in groups], local_fixed)], "neighbor": [], "global": []}
+    adjacent: dict[int, set[int]] = {g: set() for g in range(len(groups))}
+    for u, v in graph.edges:
+        if u in member and v in member and member[u] != member[v]:
+            adjacent[member[u]].add(member[v])
+            adjacent[member[v]].add(member[u])
+    cap = int(round(n_views * config.neighbor_fraction))
+    for g, own in enumerate(groups):
+        if not adjacent[g]:
+            continue  # an isolated group has no neighbours to become consistent with
+        others = sorted(v for h in sorted(adjacent[g]) for v in groups[h])
+        if len(own) + len(others) > cap:
+            if len(own) >= cap:
+                views = sorted(rng.choice(own, cap, replace=False).tolist())
+            else:
+                views = sorted(own + rng.choice(others, cap - len(own), replace=False).tolist())
+        else:
+            views = sorted(own + others)
+        plan["neighbor"].append(SubProblem("neighbor", g, [views], hold(views)))
+    plan["global"].append(SubProblem("global", -1, [everyone], [anchor]))
+    return plan
+
+
+@dataclass
+class MSOTrace:
+    """Per-iteration record of an MSO run (for the paper's Fig. 5).
+
+    Attributes:
+        stage: stage name of each iteration.
+        group: group index of each iteration (-1 for Local and Global).
+        stage_error: e_rep over the sub-problem's matches, before the step.
+        global_error: e_rep over all matches after the step (empty if not recorded).
+        runs: (stage, group, first iteration, number of iterations) of each sub-problem run.
+    """
+
+    stage: list[str] = field(default_factory=list)
+    group: list[int] = field(default_factory=list)
+    stage_error: list[float] = field(default_factory=list)
+    global_error: list[float] = field(default_factory=list)
+    runs: list[tuple[str, int, int, int]] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"stage": self.stage, "group": self.group, "stage_error": self.stage_error,
+                "global_error": self.global_error, "runs": [list(r) for r in self.runs]}
+
+
+def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProblem]], config: MSOConfig = MSOConfig(),
+                         progress: bool = False) -> MSOTrace:
+    """Run MSO on ``adjuster`` (its parameters are refined in place) and return the trace."""
+    trace = MSOTrace()
+    base_lr, warmup = adjuster.config.lr, adjuster.config.warmup
+    i = 0
+    bar = tqdm(total=config.i_max, desc="MSO (Eq. 2 by stages)", disable=not progress, leave=False)
+    while i < config.i_max:
+        spent_this_cycle = 0
+        for stage in STAGES:
+            for sub in plan[stage]:
+                if i >= config.i_max:
+                    break
+                rows = sub.rows(adjuster)
+                if len(rows) == 0:
+                    continue
+                start = i
+
+                def lr(step, start=start):
+                    return cosine_lr(base_lr, start + step, config.i_max) * min(1.0, (step + 1) / max(warmup, 1))
+
+                def on_step(_err):
+                    trace.stage.append(sub.stage)
+                    trace.group.append(sub.group)
+                    if config.record_global_error:
+                        trace.global_error.append(adjuster.mean_error())
+                    bar.update(1)
+
+                history = adjuster.optimize(config.i_max - i, rows=rows, free_views=sub.views, fixed_views=sub.fixed,
+                                            lr=lr, stop=lambda h: converged(h, config.k, config.l, config.delta),
+                                            on_step=on_step)
+                trace.stage_error.extend(history)
+                trace.runs.append((sub.stage, sub.group, start, len(history)))
+                i += len(history)
+                spent_this_cycle += len(history)
+        if spent_this_cycle == 0:
+            break  # nothing left to optimise
+    bar.close()
+    return trace

@@ -1,0 +1,111 @@
+"""MSO: the convergence rule, the stage plan, the staged loop and the full method."""
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from gmsfm_lite.errors import ConfigError
+from gmsfm_lite.mso import MSOConfig, converged, plan_stages
+from gmsfm_lite.pipeline import PipelineConfig, run
+from gmsfm_lite.synthetic import load_saved_scene
+
+
+def test_convergence_rule_is_the_relative_decrease():
+    assert not converged([10.0] * 14)  # needs k + l = 15 values
+    flat = [10.0] * 15
+    assert converged(flat)  # 1 - 1 = 0 < 0.01
+    falling = [10.0] * 10 + [9.0] * 5  # fell by 10 %
+    assert not converged(falling)
+    slow = [10.0] * 10 + [9.95] * 5  # fell by 0.5 %
+    assert converged(slow)
+    rising = [10.0] * 10 + [11.0] * 5  # an increase ends the stage too
+    assert converged(rising)
+    assert not converged(slow, delta=0.001)
+    assert converged([10.0] * 10 + [9.0] * 5, k=5, l=10, delta=0.2)
+
+
+def test_config_is_checked():
+    with pytest.raises(ConfigError):
+        MSOConfig(delta=0)
+    with pytest.raises(ConfigError):
+        MSOConfig(neighbor_fraction=0)
+
+
+def _graph(groups, links):
+    g = nx.Graph()
+    for views in groups:
+        for a in views:
+            for b in views:
+                if a < b:
+                    g.add_edge(a, b, weight=5000.0)
+    for a, b in links:
+        g.add_edge(a, b, weight=1500.0)
+    return g
+
+
+def test_plan_local_neighbor_global():
+    groups = [[0, 1, 2], [3, 4], [5, 6, 7]]
+    g = _graph(groups, [(2, 3), (4, 5)])
+    plan = plan_stages(groups, g, anchor=4, n_views=12)  # cap round(12/2) = 6: no sampling needed
+    (local,) = plan["local"]
+    assert local.blocks == groups
+    assert local.fixed[1] == 4 and local.fixed[0] in groups[0] and local.fixed[2] in groups[2]
+    neighbor = {sub.group: sub for sub in plan["neighbor"]}
+    assert neighbor[0].views == [0, 1, 2, 3, 4]  # community 0 + adjacent community 1
+    assert len(neighbor[1].views) == 6 and {3, 4} <= set(neighbor[1].views)  # 2 + 6 > 6: sampled
+    assert neighbor[2].views == [3, 4, 5, 6, 7]
+    (glob,) = plan["global"]
+    assert glob.views == list(range(8)) and glob.fixed == [4]
+
+
+def test_neighbor_groups_are_capped_at_half_the_views():
+    groups = [[0, 1, 2], [3, 4], [5, 6, 7]]
+    g = _graph(groups, [(2, 3), (4, 5)])
+    plan = plan_stages(groups, g, anchor=4, n_views=8)  # cap round(8/2) = 4
+    for sub in plan["neighbor"]:
+        assert len(sub.views) == 4
+        assert set(groups[sub.group]) <= set(sub.views)  # a community keeps its own views
+    again = plan_stages(groups, g, anchor=4, n_views=8)
+    assert [s.views for s in again["neighbor"]] == [s.views for s in plan["neighbor"]]
+
+
+def test_isolated_group_has_no_neighbor_stage():
+    groups = [[0, 1], [2, 3]]
+    plan = plan_stages(groups, _graph(groups, []), anchor=0, n_views=4)
+    assert plan["neighbor"] == []
+
+
+@pytest.fixture(scope="module")
+def g_run():
+    return load_saved_scene("orbit-small-outliers"), run(load_saved_scene("orbit-small-outliers"), "g-mast3r-sfm")
+
+
+def test_g_mast3r_sfm_spends_the_budget_in_stages(g_run):
+    scene, result = g_run
+    trace = result.history["mso"]
+    assert len(trace["stage"]) == 500 == len(result.history["ba_error"])
+    assert {"local", "neighbor", "global"} <= set(trace["stage"])
+    starts = [r[2] for r in trace["runs"]]
+    lengths = [r[3] for r in trace["runs"]]
+    assert starts == list(np.cumsum([0] + lengths[:-1]))
+    # every run but the one the budget cut short either converged or ran >= k + l iterations
+    assert all(n >= 15 for n in lengths[:-1])
+    assert result.metrics["pruning"]["recall"] == 1.0
+    assert result.metrics["scene_views"]["rre_mean"] < 1.0
+
+
+def test_same_seed_same_numbers(g_run):
+    scene, first = g_run
+    second = run(scene, "g-mast3r-sfm")
+    assert first.history["ba_error"] == second.history["ba_error"]
+    assert first.metrics == second.metrics
+
+
+def test_random_selection_uses_groups_of_the_community_sizes():
+    scene = load_saved_scene("orbit-small-outliers")
+    cfg = PipelineConfig(mso=MSOConfig(i_max=60))
+    ours = run(scene, "g-mast3r-sfm", cfg)
+    rnd = run(scene, "g-mast3r-sfm-random", cfg)
+    assert sorted(map(len, ours.history["groups"])) == sorted(map(len, rnd.history["groups"]))
+    assert sorted(v for g in rnd.history["groups"] for v in g) == sorted(v for g in ours.history["groups"] for v in g)
+    assert len(rnd.history["ba_error"]) == 60
