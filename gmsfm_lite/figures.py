@@ -1,0 +1,638 @@
+"""The teaching figures: one function per figure, each returning a matplotlib Figure.
+
+Conventions every function here follows (and new ones should too):
+
+* **No global state.** Figures are built with :func:`make_figure`, i.e.
+  ``matplotlib.figure.Figure`` objects that pyplot does not track: nothing has to be
+  closed, nothing is shown behind the caller's back, and a widget callback that
+  draws a new figure on every call does not leak memory. In a notebook a returned
+  Figure displays when it is a cell's last value (``%matplotlib inline``).
+* **Sizes are explicit**: every function takes ``figsize`` (inches at 100 dpi), so
+  stored notebook outputs and PNGs do not change with matplotlib's defaults.
+* **Composable**: a function that draws one panel takes ``ax=None``; given an axes
+  it draws there and returns that axes' figure, so several panels can share one
+  figure (``fig, axes = make_figure((12, 5), ncols=2)``).
+* **Deterministic**: where a figure subsamples (points, match lines, arrows) it
+  takes ``seed``.
+* **Plotting only**: computations (aligning to the ground truth, running an
+  optimiser) happen in the caller; the few helpers below only reshape data for a plot
+  (:func:`pair_kinds`, :func:`reprojection_residuals_in_view`).
+
+Artists carry a ``gid`` (e.g. ``"cameras"``, ``"outlier-cameras"``, ``"matches"``)
+so tests and students can find them: ``[c for c in ax.collections if c.get_gid() == "cameras"]``.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+from matplotlib.collections import LineCollection, PolyCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+
+from .geometry import camera_centers, project_points
+
+#: Colours used across the series (colour-blind friendly, Okabe–Ito).
+COLORS = {
+    "scene": "#0072B2",  # blue: scene views, estimates
+    "outlier": "#D55E00",  # vermillion: planted outlier views
+    "truth": "#000000",  # black: ground truth
+    "true": "#009E73",  # green: correct matches
+    "wrong": "#E69F00",  # orange: wrong matches of overlapping pairs
+    "hallucinated": "#CC79A7",  # purple: matches of non-overlapping pairs
+    "points": "#999999",  # grey: 3D points, keypoints
+    "threshold": "#D55E00",
+}
+
+#: Pair kinds of :func:`pair_kinds`, in the order figures list them.
+PAIR_KINDS = ("overlap", "no overlap", "outlier-scene", "outlier-outlier")
+PAIR_KIND_COLORS = {"overlap": COLORS["true"], "no overlap": COLORS["hallucinated"],
+                    "outlier-scene": "#56B4E9", "outlier-outlier": COLORS["outlier"]}
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def make_figure(figsize: tuple[float, float], nrows: int = 1, ncols: int = 1, dpi: float = 100, **subplot_kw):
+    """A Figure pyplot does not track, with a grid of axes: ``(fig, ax)`` or ``(fig, axes array)``."""
+    fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=True, subplot_kw=subplot_kw or None)
+    return fig, axes
+
+
+def _axes(ax, figsize):
+    if ax is None:
+        return make_figure(figsize)
+    return ax.figure, ax
+
+
+def _subsample(n: int, k: int | None, seed: int) -> np.ndarray:
+    """Sorted indices of at most ``k`` of ``n`` items (all when ``k`` is None or >= n)."""
+    if k is None or n <= k:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, k, replace=False))
+
+
+def pair_kinds(scene, match_is_true: np.ndarray | None = None) -> np.ndarray:
+    """(P,) label of every pair: ``"overlap"``, ``"no overlap"``, ``"outlier-scene"``, ``"outlier-outlier"``.
+
+    Outlier labels come from ``scene.gt_outlier``. Among pairs of scene views, a pair
+    is ``"overlap"`` when at least half its matches are true correspondences
+    (``match_is_true``, from :class:`~gmsfm_lite.synthetic.SynthTruth`), else
+    ``"no overlap"`` (its matches are mostly hallucinated). Without
+    ``match_is_true`` every scene pair is ``"overlap"``.
+    """
+    p = scene.n_pairs
+    out = np.zeros(scene.n_views, bool) if scene.gt_outlier is None else scene.gt_outlier
+    oi, oj = out[scene.pair_index[:, 0]], out[scene.pair_index[:, 1]]
+    kinds = np.full(p, "overlap", dtype=object)
+    if match_is_true is not None:
+        pair = scene.match_pair()
+        true = np.bincount(pair, weights=np.asarray(match_is_true, float), minlength=p)
+        kinds[true < 0.5 * np.maximum(scene.matches_per_pair(), 1)] = "no overlap"
+    kinds[oi != oj] = "outlier-scene"
+    kinds[oi & oj] = "outlier-outlier"
+    return kinds.astype(str)
+
+
+def reprojection_residuals_in_view(scene, corr, cam_from_world: np.ndarray, K: np.ndarray,
+                                   world_points: np.ndarray, view: int):
+    """The Eq. 2 residuals that land in ``view``: ``(observed (R, 2), projected (R, 2), rows (R,))``.
+
+    For every match ``p`` of ``corr`` with one keypoint in ``view`` (pixel ``x_n``) and
+    the other in view m, the projection ``π_n(X_m)`` of the other keypoint's world
+    point. ``world_points`` is (K, 3) per scene keypoint (NaN where unknown, e.g.
+    :meth:`BundleAdjuster.world_points`); ``rows`` are the indices into ``corr``.
+    """
+    rows_a = np.flatnonzero(corr.view_a == view)  # view is the first view of the pair
+    rows_b = np.flatnonzero(corr.view_b == view)
+    observed = np.concatenate([scene.kp_xy[corr.kp_a[rows_a]], scene.kp_xy[corr.kp_b[rows_b]]])
+    X = np.concatenate([world_points[corr.kp_b[rows_a]], world_points[corr.kp_a[rows_b]]])
+    rows = np.concatenate([rows_a, rows_b])
+    ok = np.isfinite(X).all(1)
+    projected, depth = project_points(K[view], cam_from_world[view], X[ok])
+    front = depth > 0
+    return observed[ok][front], projected[front], rows[ok][front]
+
+
+# ----------------------------------------------------------------------------- cameras
+
+
+def _frusta(cam_from_world: np.ndarray, axes: tuple[int, int], size: float, half_fov: float):
+    """Top-view triangles (centre, left and right edge of the field of view), one per camera."""
+    R = cam_from_world[:, :3, :3]
+    c = camera_centers(cam_from_world)
+    fwd, right = R[:, 2, :], R[:, 0, :]  # camera z and x axes in world coordinates
+    left_ray = fwd - np.tan(half_fov) * right
+    right_ray = fwd + np.tan(half_fov) * right
+    a, b = axes
+    tri = np.stack([c, c + size * left_ray, c + size * right_ray], 1)[:, :, [a, b]]
+    return tri
+
+
+def cameras_from_above(cam_from_world: np.ndarray, *, points: np.ndarray | None = None,
+                       outlier: np.ndarray | None = None, labels: bool | Sequence[str] = True,
+                       title: str | None = "cameras and points, seen from above", axes: tuple[int, int] = (0, 1),
+                       frustum_size: float | None = None, half_fov_deg: float = 31.4, max_points: int = 4000,
+                       seed: int = 0, ax=None, figsize: tuple[float, float] = (6.0, 6.0)) -> Figure:
+    """Camera centres, viewing directions and points projected on a world plane (default x-y: "from above").
+
+    Each camera is a dot with a small triangle showing its horizontal field of view
+    (a camera tilted up to the sky has a short triangle: its view points out of the
+    plane). Planted outliers (``outlier``) are drawn as crosses in the outlier colour.
+
+    Args:
+        cam_from_world: (N, 4, 4) poses; rows with NaN are skipped.
+        points: (Q, 3) world points (drawn grey, at most ``max_points``).
+        outlier: (N,) bool views to mark as outliers.
+        labels: True for view indices, a list of N strings, or False.
+        axes: which two world axes to plot.
+        frustum_size: triangle length in world units (default 6 % of the camera spread).
+        half_fov_deg: half the horizontal field of view (31.4° = 512 px at f = 420).
+    """
+    fig, ax = _axes(ax, figsize)
+    T = np.asarray(cam_from_world, float)
+    n = len(T)
+    ok = np.isfinite(T).reshape(n, -1).all(1)
+    outlier = np.zeros(n, bool) if outlier is None else np.asarray(outlier, bool)
+    a, b = axes
+    centres = np.full((n, 3), np.nan)
+    centres[ok] = camera_centers(T[ok])
+    if points is not None and len(points):
+        P = np.asarray(points, float)
+        P = P[np.isfinite(P).all(1)]
+        P = P[_subsample(len(P), max_points, seed)]
+        ax.scatter(P[:, a], P[:, b], s=1.5, c=COLORS["points"], alpha=0.5, linewidths=0, gid="points",
+                   label=f"points ({len(P)} shown)", rasterized=True)
+    spread = np.nanmax(centres[ok][:, [a, b]], 0) - np.nanmin(centres[ok][:, [a, b]], 0) if ok.any() else np.ones(2)
+    size = frustum_size if frustum_size is not None else 0.06 * max(float(np.max(spread)), 1e-6)
+    for mask, name, colour, marker, gid in ((ok & ~outlier, "scene views", COLORS["scene"], "o", "cameras"),
+                                            (ok & outlier, "outlier views", COLORS["outlier"], "X", "outlier-cameras")):
+        if not mask.any():
+            continue
+        tri = _frusta(T[mask], axes, size, np.radians(half_fov_deg))
+        ax.add_collection(PolyCollection(tri, facecolors=colour, edgecolors=colour, alpha=0.25, gid=gid + "-frusta"))
+        ax.scatter(centres[mask, a], centres[mask, b], s=40 if marker == "o" else 70, c=colour, marker=marker,
+                   edgecolors="white", linewidths=0.6, zorder=3, gid=gid, label=f"{name} ({int(mask.sum())})")
+    if labels is not False:
+        text = [str(v) for v in range(n)] if labels is True else list(labels)
+        for v in np.flatnonzero(ok):
+            ax.annotate(text[v], centres[v, [a, b]], xytext=(4, 4), textcoords="offset points", fontsize=7,
+                        color=COLORS["outlier"] if outlier[v] else COLORS["scene"])
+    names = "xyz"
+    ax.set_xlabel(f"world {names[a]}")
+    ax.set_ylabel(f"world {names[b]}")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="upper right", fontsize=8, markerscale=1.0)
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+def cameras_against_truth(est_cam_from_world: np.ndarray, gt_cam_from_world: np.ndarray,
+                          registered: np.ndarray | None = None, *, est_points: np.ndarray | None = None,
+                          title: str | None = "estimate (aligned) against ground truth", axes: tuple[int, int] = (0, 1),
+                          max_points: int = 3000, seed: int = 0, ax=None,
+                          figsize: tuple[float, float] = (6.0, 6.0)) -> Figure:
+    """Estimated cameras (already moved onto the ground truth's frame) next to the true ones, from above.
+
+    True centres are hollow black circles, estimates filled dots with their viewing
+    triangle, and a red segment joins each estimate to its truth (the position error).
+    Align first: ``s, R, t = metrics.align_to_ground_truth(...)`` then
+    ``metrics.transform_cameras(est, s, R, t)`` (and ``points @ (s * R).T + t``).
+    """
+    fig, ax = _axes(ax, figsize)
+    est = np.asarray(est_cam_from_world, float)
+    gt = np.asarray(gt_cam_from_world, float)
+    n = len(est)
+    reg = np.ones(n, bool) if registered is None else np.asarray(registered, bool)
+    ok = reg & np.isfinite(est).reshape(n, -1).all(1) & np.isfinite(gt).reshape(n, -1).all(1)
+    a, b = axes
+    ce, cg = camera_centers(est[ok]), camera_centers(gt[ok])
+    if est_points is not None and len(est_points):
+        P = np.asarray(est_points, float)
+        P = P[np.isfinite(P).all(1)]
+        P = P[_subsample(len(P), max_points, seed)]
+        ax.scatter(P[:, a], P[:, b], s=1.5, c=COLORS["points"], alpha=0.5, linewidths=0, gid="points",
+                   label="estimated points", rasterized=True)
+    spread = np.ptp(cg[:, [a, b]], 0) if len(cg) else np.ones(2)
+    size = 0.06 * max(float(np.max(spread)), 1e-6)
+    if ok.any():
+        ax.add_collection(PolyCollection(_frusta(est[ok], axes, size, np.radians(31.4)), facecolors=COLORS["scene"],
+                                         edgecolors=COLORS["scene"], alpha=0.25, gid="estimate-frusta"))
+    ax.add_collection(LineCollection(np.stack([ce[:, [a, b]], cg[:, [a, b]]], 1), colors="red", linewidths=1.5,
+                                     gid="position-errors", label="position error"))
+    ax.scatter(cg[:, a], cg[:, b], s=70, facecolors="none", edgecolors=COLORS["truth"], linewidths=1.2,
+               gid="true-cameras", label=f"ground truth ({len(cg)})", zorder=3)
+    ax.scatter(ce[:, a], ce[:, b], s=25, c=COLORS["scene"], gid="cameras", label=f"estimate ({len(ce)})", zorder=4)
+    names = "xyz"
+    ax.set_xlabel(f"world {names[a]}")
+    ax.set_ylabel(f"world {names[b]}")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="upper right", fontsize=8)
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+# ----------------------------------------------------------------------------- matches
+
+
+def match_lines(scene, pair, *, match_is_true: np.ndarray | None = None,
+                match_is_hallucinated: np.ndarray | None = None, max_lines: int = 200, seed: int = 0,
+                title: str | None = None, ax=None, figsize: tuple[float, float] = (11.0, 4.2)) -> Figure:
+    """The matches of one pair drawn between its two image planes, side by side.
+
+    The two images are empty frames (synthetic scenes have no pixels) with every
+    keypoint as a grey dot; each drawn match is a line from its keypoint in view i
+    (left) to its keypoint in view j (right). With the emulator's truth
+    (:class:`~gmsfm_lite.synthetic.SynthTruth`) lines are coloured: true (green),
+    wrong (orange), hallucinated (purple); the legend counts *all* matches of the pair,
+    the figure shows at most ``max_lines`` of them.
+
+    Args:
+        pair: pair index p, or a view tuple ``(i, j)`` with ``i < j``.
+        match_is_true, match_is_hallucinated: (M,) bool over all the scene's matches.
+    """
+    fig, ax = _axes(ax, figsize)
+    if isinstance(pair, (tuple, list)):
+        lookup = scene.pair_lookup()
+        key = (int(min(pair)), int(max(pair)))
+        if key not in lookup:
+            raise KeyError(f"views {key} have no matches in this scene")
+        pair = lookup[key]
+    pair = int(pair)
+    i, j = (int(v) for v in scene.pair_index[pair])
+    rows = np.arange(scene.n_matches)[scene.match_rows(pair)]
+    wi, hi = scene.image_sizes[i]
+    wj, hj = scene.image_sizes[j]
+    gap = 0.08 * wi
+    dx = wi + gap
+    for off, (w, h), v in ((0.0, (wi, hi), i), (dx, (wj, hj), j)):
+        ax.add_patch(Rectangle((off - 0.5, -0.5), w, h, fill=False, edgecolor="black", linewidth=1.0))
+        xy = scene.kp_xy[scene.keypoint_rows(v)]
+        ax.scatter(xy[:, 0] + off, xy[:, 1], s=2, c=COLORS["points"], linewidths=0, gid="keypoints", rasterized=True)
+        ax.text(off + w / 2, -12, f"view {v}", ha="center", va="bottom", fontsize=10)
+    if match_is_true is not None:
+        true = np.asarray(match_is_true, bool)[rows]
+        hall = np.zeros(len(rows), bool) if match_is_hallucinated is None else np.asarray(match_is_hallucinated, bool)[rows]
+        cat = np.where(true, "true", np.where(hall, "hallucinated", "wrong"))
+    else:
+        cat = np.full(len(rows), "match")
+    show = _subsample(len(rows), max_lines, seed)
+    a = scene.kp_xy[scene.match_kp[rows[show], 0]]
+    b = scene.kp_xy[scene.match_kp[rows[show], 1]] + [dx, 0.0]
+    colours = {"true": COLORS["true"], "wrong": COLORS["wrong"], "hallucinated": COLORS["hallucinated"],
+               "match": COLORS["scene"]}
+    ax.add_collection(LineCollection(np.stack([a, b], 1), colors=[colours[c] for c in cat[show]],
+                                     linewidths=0.7, alpha=0.7, gid="matches"))
+    ax.scatter(np.r_[a[:, 0], b[:, 0]], np.r_[a[:, 1], b[:, 1]], s=6,
+               c=[colours[c] for c in np.r_[cat[show], cat[show]]], linewidths=0, gid="matched-keypoints")
+    for name in ("true", "wrong", "hallucinated", "match"):
+        count = int((cat == name).sum())
+        if count:
+            ax.plot([], [], color=colours[name], label=f"{name}: {count}")
+    ax.set_xlim(-0.5 - 0.02 * wi, dx + wj + 0.02 * wj)
+    ax.set_ylim(max(hi, hj) + 0.04 * hi, -0.12 * hi)  # image y points down
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    conf = float(scene.match_conf[rows].sum())
+    ax.set_title(title or f"pair {pair}: views {i}-{j}, {len(rows)} matches "
+                 f"(confidence sum {conf:.0f}; {len(show)} lines drawn)", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4, fontsize=8, frameon=False)
+    return fig
+
+
+def pair_confidence_matrix(scene, *, threshold: float = 1000.0, order: Sequence[int] | None = None,
+                           title: str | None = None, ax=None, figsize: tuple[float, float] = (5.5, 5.0)) -> Figure:
+    """Heat map of the per-pair sum of match confidences (N x N, log colour scale).
+
+    Cells above ``threshold`` get a white dot; planted outlier views get red tick
+    labels. ``order`` lists the views in the order of the rows (e.g. sorted along the
+    orbit, so that neighbours sit next to the diagonal); tick labels stay view indices.
+    """
+    from matplotlib.colors import LogNorm
+
+    fig, ax = _axes(ax, figsize)
+    n = scene.n_views
+    order = np.arange(n) if order is None else np.asarray(order, dtype=np.int64)
+    if sorted(order.tolist()) != list(range(n)):
+        raise ValueError(f"order must be a permutation of the {n} views")
+    rank = np.empty(n, np.int64)
+    rank[order] = np.arange(n)
+    sums = scene.confidence_per_pair()
+    M = np.full((n, n), np.nan)
+    i, j = rank[scene.pair_index[:, 0]], rank[scene.pair_index[:, 1]]
+    M[i, j] = M[j, i] = sums
+    positive = sums[sums > 0]
+    norm = LogNorm(vmin=max(positive.min(), 1.0), vmax=positive.max()) if len(positive) else None
+    im = ax.imshow(M, cmap="viridis", norm=norm, interpolation="nearest", gid="confidence-matrix")
+    above = sums > threshold
+    ax.scatter(np.r_[i[above], j[above]], np.r_[j[above], i[above]], s=8, c="white", edgecolors="black",
+               linewidths=0.4, gid="above-threshold", label=f"sum > {threshold:g}")
+    fig.colorbar(im, ax=ax, shrink=0.8, label="sum of match confidences")
+    ax.set_xticks(range(n), [str(v) for v in order])
+    ax.set_yticks(range(n), [str(v) for v in order])
+    ax.tick_params(labelsize=6)
+    if scene.gt_outlier is not None:
+        for labels in (ax.get_xticklabels(), ax.get_yticklabels()):
+            for r, lab in enumerate(labels):
+                if scene.gt_outlier[order[r]]:
+                    lab.set_color(COLORS["outlier"])
+                    lab.set_fontweight("bold")
+    ax.set_xlabel("view")
+    ax.set_ylabel("view")
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    ax.set_title(title or "pair confidence sums (outlier views in red)", fontsize=10)
+    return fig
+
+
+def pair_confidence_histogram(scene, *, kinds: np.ndarray | None = None, threshold: float = 1000.0,
+                              threshold_label: str | None = None, bins: int = 30, title: str | None = None, ax=None,
+                              figsize: tuple[float, float] = (6.0, 4.0)) -> Figure:
+    """Histogram of per-pair confidence sums (log x), stacked by pair kind, with the threshold drawn.
+
+    Args:
+        kinds: (P,) labels from :func:`pair_kinds` (default: all one kind).
+        threshold: the vertical line (the paper's 1,000 by default).
+    """
+    fig, ax = _axes(ax, figsize)
+    sums = np.maximum(scene.confidence_per_pair(), 1e-3)
+    kinds = np.full(len(sums), "pairs") if kinds is None else np.asarray(kinds, str)
+    lo, hi = np.log10(max(sums.min(), 1.0)), np.log10(max(sums.max(), threshold * 1.5))
+    edges = np.logspace(lo, hi, bins + 1)
+    order = [k for k in PAIR_KINDS if k in set(kinds)] + sorted(set(kinds) - set(PAIR_KINDS))
+    data = [sums[kinds == k] for k in order]
+    labels = [f"{k} ({int((kinds == k).sum())}, {int((sums[kinds == k] > threshold).sum())} above)" for k in order]
+    colours = [PAIR_KIND_COLORS.get(k, COLORS["scene"]) for k in order]
+    ax.hist(data, bins=edges, stacked=True, color=colours, label=labels, gid="histogram")
+    ax.axvline(threshold, color=COLORS["threshold"], linestyle="--", linewidth=1.5, gid="threshold",
+               label=threshold_label or f"threshold {threshold:g}")
+    ax.set_xscale("log")
+    ax.set_xlabel("sum of match confidences of a pair")
+    ax.set_ylabel("number of pairs")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(title or f"{len(sums)} pairs: {int((sums > threshold).sum())} above the threshold", fontsize=10)
+    return fig
+
+
+# ----------------------------------------------------------------------------- optimisation
+
+
+def robust_kernel_curves(gs: Sequence[float] = (1.5, 0.5), *, r_max: float = 3.0,
+                         figsize: tuple[float, float] = (10.0, 3.8)) -> Figure:
+    """MASt3R-SfM's robust kernel ``ρ_g(r) = (r + o)^g − o^g`` (left) and its pull ``ρ'(r)`` (right).
+
+    Drawn with :func:`gmsfm_lite.optim.robust_kernel` (the function the optimisers use)
+    for each ``g``, beside L1 (``r``) and L2 (``r²/2``). Every ``ρ_g`` has slope 1 at
+    ``r = 0``, like L1. The pull ``ρ'(r)`` is how hard a residual of length r drags
+    its parameters: constant for L1, growing like r for L2, like ``sqrt(r)`` for
+    g = 1.5 and falling like ``1/sqrt(r)`` for g = 0.5 (far outliers pull less and less).
+    """
+    import torch
+
+    from .optim import robust_kernel
+
+    fig, (ax, ax2) = make_figure(figsize, ncols=2)
+    r = np.linspace(0.0, r_max, 301)
+    rt = torch.tensor(r, dtype=torch.float64, requires_grad=True)
+    ax.plot(r, r, color="0.5", linestyle=":", label="L1: r", gid="L1")
+    ax.plot(r, 0.5 * r**2, color="0.5", linestyle="--", label="L2: r²/2", gid="L2")
+    ax2.plot(r, np.ones_like(r), color="0.5", linestyle=":", label="L1", gid="L1")
+    ax2.plot(r, r, color="0.5", linestyle="--", label="L2", gid="L2")
+    palette = [COLORS["scene"], COLORS["outlier"], COLORS["true"], COLORS["hallucinated"]]
+    for k, g in enumerate(gs):
+        y = robust_kernel(rt, g)
+        (grad,) = torch.autograd.grad(y.sum(), rt)
+        colour = palette[k % len(palette)]
+        ax.plot(r, y.detach().numpy(), color=colour, linewidth=2, label=f"ρ, g = {g:g}", gid=f"rho-{g:g}")
+        ax2.plot(r, grad.numpy(), color=colour, linewidth=2, label=f"ρ', g = {g:g}", gid=f"rho-{g:g}")
+    ax.set_xlabel("residual r")
+    ax.set_ylabel("ρ(r)")
+    ax.set_title("robust kernel: cost of a residual")
+    ax.set_ylim(0, 0.5 * r_max**2 * 0.8)
+    ax.legend(fontsize=8)
+    ax2.set_xlabel("residual r")
+    ax2.set_ylabel("ρ'(r)")
+    ax2.set_title("pull of a residual on its parameters")
+    ax2.set_ylim(0, max(r_max, 2.0))
+    ax2.legend(fontsize=8)
+    return fig
+
+
+def convergence(histories: Mapping[str, Sequence[float]], *, ylabel: str = "loss", logy: bool | None = None,
+                mark_iterations: int | None = None, mark_label: str | None = None, title: str | None = "convergence",
+                ax=None, figsize: tuple[float, float] = (6.0, 4.0)) -> Figure:
+    """One line per named history (loss or error per iteration).
+
+    Args:
+        histories: ``{label: values}``, e.g. ``{"spanning tree": ga.loss_history}``.
+        logy: log y axis; default: when the values span more than a factor 10.
+        mark_iterations: draw a vertical line there (e.g. the end of a warm-up), labelled ``mark_label``.
+    """
+    fig, ax = _axes(ax, figsize)
+    palette = [COLORS["scene"], COLORS["outlier"], COLORS["true"], COLORS["hallucinated"], COLORS["wrong"], "black"]
+    for k, (label, values) in enumerate(histories.items()):
+        v = np.asarray(values, float)
+        last = f"{v[-1]:.4g}" if len(v) else "-"
+        ax.plot(np.arange(len(v)), v, color=palette[k % len(palette)], linewidth=1.6, label=f"{label} (last {last})",
+                gid=f"history-{label}")
+    if mark_iterations is not None:
+        ax.axvline(mark_iterations, color="0.4", linestyle=":", linewidth=1, gid="mark",
+                   label=mark_label or f"iteration {mark_iterations}")
+    values = np.concatenate([np.asarray(v, float) for v in histories.values()] + [np.zeros(0)])
+    values = values[np.isfinite(values)]
+    if logy is None:
+        logy = bool(len(values)) and values.min() > 0 and values.max() > 10 * values.min()
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+def reprojection_arrows(panels: Mapping[str, tuple[np.ndarray, np.ndarray]], image_size, *, gain: float = 10.0,
+                        max_arrows: int = 300, clip_px: float = 15.0, seed: int = 0,
+                        figsize: tuple[float, float] | None = None) -> Figure:
+    """Reprojection residuals on an image plane, one panel per entry, same arrow scale in all.
+
+    Each arrow starts at an observed keypoint ``x_n`` and points to the projection
+    ``π_n(X_m)`` of its match's world point, ``gain`` times longer than the residual so
+    pixel-sized errors show. Residuals longer than ``clip_px`` (wrong matches) are
+    drawn as short red ticks of length ``clip_px`` so they do not cover the image.
+    Panels with the same number of residuals (the same matches before and after an
+    optimisation) show the same subsample of keypoints.
+
+    Args:
+        panels: ``{title: (observed (R, 2), projected (R, 2))}``.
+        image_size: (W, H) of the view.
+    """
+    k = len(panels)
+    fig, axes = make_figure(figsize or (5.6 * k, 4.8), ncols=k)
+    axes = np.atleast_1d(axes)
+    w, h = image_size
+    for ax, (name, (obs, proj)) in zip(axes, panels.items()):
+        obs, proj = np.asarray(obs, float), np.asarray(proj, float)
+        res = proj - obs
+        norm = np.linalg.norm(res, axis=1)
+        show = _subsample(len(obs), max_arrows, seed)
+        o, r, nr = obs[show], res[show], norm[show]
+        big = nr > clip_px
+        r = np.where(big[:, None], r / np.maximum(nr, 1e-9)[:, None] * clip_px, r)
+        ax.add_patch(Rectangle((-0.5, -0.5), w, h, fill=False, edgecolor="black"))
+        ax.scatter(o[:, 0], o[:, 1], s=3, c="black", linewidths=0, gid="observed")
+        q = ax.quiver(o[~big, 0], o[~big, 1], r[~big, 0] * gain, r[~big, 1] * gain, np.minimum(nr[~big], clip_px),
+                      cmap="viridis", norm=None, angles="xy", scale_units="xy", scale=1.0, width=0.004,
+                      gid="residuals")
+        q.set_clim(0, 5)
+        ax.quiver(o[big, 0], o[big, 1], r[big, 0] * gain / 3, r[big, 1] * gain / 3, color="red", angles="xy",
+                  scale_units="xy", scale=1.0, width=0.0025, gid="large-residuals")
+        med = float(np.median(norm)) if len(norm) else float("nan")
+        ax.set_title(f"{name}\nmedian {med:.2f} px, mean {float(np.mean(norm)) if len(norm) else float('nan'):.2f} px, "
+                     f"{int((norm > clip_px).sum())} > {clip_px:g} px (red)", fontsize=9)
+        ax.set_xlim(-0.5 - 0.03 * w, w + 0.03 * w)
+        ax.set_ylim(h + 0.03 * h, -0.5 - 0.03 * h)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.colorbar(q, ax=list(axes), shrink=0.7, label="residual length (px)")
+    fig.suptitle(f"arrows: observed keypoint → projection of its match, drawn {gain:g}x longer", fontsize=10)
+    return fig
+
+
+def focal_comparison(true_focal: np.ndarray, estimates: Mapping[str, np.ndarray], *, title: str | None = None,
+                     ax=None, figsize: tuple[float, float] = (7.0, 3.8)) -> Figure:
+    """Relative error (percent) of each focal estimate per view: one marker series per estimate."""
+    fig, ax = _axes(ax, figsize)
+    f_true = np.asarray(true_focal, float)
+    views = np.arange(len(f_true))
+    markers = ["o", "s", "^", "D"]
+    palette = [COLORS["wrong"], COLORS["scene"], COLORS["true"], COLORS["hallucinated"]]
+    for k, (name, f) in enumerate(estimates.items()):
+        err = 100.0 * (np.asarray(f, float) / f_true - 1.0)
+        ax.plot(views, err, marker=markers[k % 4], linestyle="-", linewidth=0.8, color=palette[k % 4],
+                label=f"{name}: median |error| {np.nanmedian(np.abs(err)):.2f} %", gid=f"focal-{name}")
+    ax.axhline(0.0, color=COLORS["truth"], linewidth=1, gid="truth")
+    ax.set_xlabel("view")
+    ax.set_ylabel("focal error (%)")
+    ax.set_xticks(views)
+    ax.tick_params(axis="x", labelsize=7)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, frameon=False)
+    ax.set_title(title or "focal length against the truth (0 = exact)", fontsize=10)
+    return fig
+
+
+def depth_error_histograms(errors: Mapping[str, np.ndarray], *, bins: int = 60, limit: float = 6.0,
+                           title: str | None = None, ax=None, figsize: tuple[float, float] = (6.5, 3.8)) -> Figure:
+    """Histograms of relative depth errors in percent (one outline per named set), clipped to ±``limit``."""
+    fig, ax = _axes(ax, figsize)
+    edges = np.linspace(-limit, limit, bins + 1)
+    palette = [COLORS["wrong"], COLORS["scene"], COLORS["true"], COLORS["hallucinated"]]
+    for k, (name, e) in enumerate(errors.items()):
+        e = 100.0 * np.asarray(e, float)
+        e = e[np.isfinite(e)]
+        ax.hist(np.clip(e, -limit, limit), bins=edges, histtype="step", linewidth=1.8, color=palette[k % 4],
+                label=f"{name}: median |error| {np.median(np.abs(e)):.2f} %", gid=f"depth-{name}")
+    ax.axvline(0.0, color=COLORS["truth"], linewidth=0.8)
+    ax.set_xlabel(f"relative depth error (%), clipped to ±{limit:g} %")
+    ax.set_ylabel("keypoints")
+    ax.legend(fontsize=8)
+    ax.set_title(title or "keypoint depths against the truth", fontsize=10)
+    return fig
+
+
+# ----------------------------------------------------------------------------- GVP and MSO
+
+STAGE_COLORS = {"local": "#56B4E9", "neighbor": "#F0E442", "global": "#009E73"}
+
+
+def scene_graph(gvp_result, *, labels: Sequence[str] | None = None, planted: np.ndarray | None = None,
+                title: str | None = "scene graph (GVP)", ax=None, figsize: tuple[float, float] = (7.0, 6.0)) -> Figure:
+    """The paper's Fig. 4: the verified scene graph in its spring layout.
+
+    Nodes sit at the layout positions GVP used, coloured by Louvain community;
+    pruned communities are drawn hollow with a cross; edge width grows with the
+    edge weight (summed inlier confidence); each community is labelled with its
+    Eq. 3 score. ``planted`` (N,) bool rings the views planted as outliers.
+    """
+    fig, ax = _axes(ax, figsize)
+    pos = np.asarray(gvp_result.positions)
+    graph = gvp_result.graph
+    edges = list(graph.edges(data="weight"))
+    if edges:
+        w = np.array([e[2] for e in edges], float)
+        widths = 0.5 + 3.5 * (w - w.min()) / max(w.max() - w.min(), 1e-9)
+        segs = np.array([[pos[u], pos[v]] for u, v, _ in edges])
+        ax.add_collection(LineCollection(segs, linewidths=widths, colors="0.6", alpha=0.7, zorder=1, gid="edges"))
+    palette = ["#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#F0E442", "#D55E00", "#000000"]
+    pruned = set(gvp_result.pruned_communities)
+    for c, views in enumerate(gvp_result.communities):
+        colour = palette[c % len(palette)]
+        p = pos[views]
+        if c in pruned:
+            ax.scatter(p[:, 0], p[:, 1], s=120, facecolors="white", edgecolors=colour, linewidths=2, zorder=3,
+                       gid="pruned-views")
+            ax.scatter(p[:, 0], p[:, 1], s=60, marker="x", color=colour, zorder=4)
+        else:
+            ax.scatter(p[:, 0], p[:, 1], s=120, color=colour, edgecolors="white", zorder=3, gid="kept-views")
+        centre = p.mean(0)
+        ax.annotate(f"C{c}: s={gvp_result.scores[c]:.2f}" + (" pruned" if c in pruned else ""), centre,
+                    xytext=(8, 8), textcoords="offset points", fontsize=8, color=colour, zorder=5)
+    if planted is not None and np.any(planted):
+        p = pos[np.asarray(planted, bool)]
+        ax.scatter(p[:, 0], p[:, 1], s=320, facecolors="none", edgecolors=COLORS["outlier"], linestyle="--",
+                   linewidths=1.2, zorder=2, gid="planted", label="planted outlier")
+        ax.legend(fontsize=8, loc="lower right")
+    if labels is not None:
+        for v, name in enumerate(labels):
+            ax.annotate(str(name), pos[v], fontsize=6, ha="center", va="center", zorder=6, color="0.15")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if title:
+        ax.set_title(f"{title}: threshold {gvp_result.config.separation_threshold:g}, "
+                     f"Scale = {gvp_result.config.score_scale}")
+    return fig
+
+
+def mso_trace(mso_errors: Sequence[float], runs: Sequence[Sequence], single_stage: Sequence[float] | None = None, *,
+              title: str | None = "e_rep: MSO vs single-stage BA", logy: bool = True, ax=None,
+              figsize: tuple[float, float] = (8.0, 4.0)) -> Figure:
+    """The paper's Fig. 5: e_rep (all views) per iteration, MSO's stages shaded.
+
+    Args:
+        mso_errors: MSO's e_rep over all matches after each iteration.
+        runs: (stage, group, first iteration, length) of each sub-problem run.
+        single_stage: single-stage BA's e_rep per iteration from the same start.
+    """
+    fig, ax = _axes(ax, figsize)
+    seen = set()
+    for stage, _group, start, length in runs:
+        label = stage if stage not in seen else None
+        seen.add(stage)
+        ax.axvspan(start, start + length, color=STAGE_COLORS.get(stage, "0.9"), alpha=0.25, lw=0, label=label,
+                   gid=f"stage-{stage}")
+    m = np.asarray(mso_errors, float)
+    ax.plot(np.arange(len(m)), m, color=COLORS["scene"], lw=1.6, label=f"MSO (final {m[-1]:.3f} px)" if len(m) else "MSO",
+            gid="mso")
+    if single_stage is not None:
+        b = np.asarray(single_stage, float)
+        ax.plot(np.arange(len(b)), b, color="black", lw=1.2, ls="--",
+                label=f"single-stage BA (final {b[-1]:.3f} px)" if len(b) else "single-stage BA", gid="single-stage")
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel("iteration i (all stages counted)")
+    ax.set_ylabel("e_rep, mean px, all views")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, ncols=2)
+    if title:
+        ax.set_title(title)
+    return fig

@@ -1,0 +1,254 @@
+"""Widget callbacks for the notebooks: plain functions that compute, draw and return a result.
+
+A notebook builds a panel with ``ipywidgets.interactive(callback, knob=range, ...)``;
+``interactive`` calls the callback once when it is built (so ``panel.result`` is
+filled even with no browser, as in CI) and again whenever a knob moves. Each
+callback here
+
+* takes only plain values (numbers, strings, booleans) plus, through
+  ``ipywidgets.fixed(...)``, the scene or alignment it works on;
+* prints nothing and leaves no pyplot figure open (its Figure comes from
+  :func:`gmsfm_lite.figures.make_figure`, which pyplot does not track);
+* returns a :class:`PanelResult`: the numbers that matter (``result["rre_mean"]``),
+  a text table and the Figure. In a notebook the result displays as the table
+  above the figure.
+
+Because an exception inside a widget callback is easy to miss, every callback is
+unit-tested directly (``tests/test_widgets.py``) and each notebook asserts on
+``panel.result`` in the cell after the panel. To add a panel: write a function
+that returns ``PanelResult(numbers=..., figure=..., table=...)``, test it, use it.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from . import figures
+from .alignment import AlignmentConfig, AlignmentResult, global_alignment
+from .bundle_adjustment import BAConfig, bundle_adjust, start_from_alignment
+from .correspondences import Correspondences
+from .metrics import PoseMetrics, align_to_ground_truth, pose_metrics, transform_cameras
+from .synthetic import preset, synthesize
+
+#: Columns :func:`metrics_table` shows by default (names of :class:`~gmsfm_lite.metrics.PoseMetrics`).
+METRIC_COLUMNS = ("rre_mean", "rre_median", "rte_mean", "rte_median", "auc5", "sfm_rate")
+
+#: The density the paper's threshold of 1,000 is calibrated for (``docs/synthetic.md``).
+CALIBRATED_KEYPOINTS_PER_VIEW = 1500
+
+
+@dataclass(repr=False)
+class PanelResult:
+    """What a widget callback returns.
+
+    Attributes:
+        numbers: the values a notebook asserts on (plain floats and ints).
+        figure: the panel's figure.
+        table: the numbers as a small text table (what the panel shows above the figure).
+    """
+
+    numbers: dict = field(default_factory=dict)
+    figure: Figure | None = None
+    table: str = ""
+
+    def __getitem__(self, key: str):
+        return self.numbers[key]
+
+    def __repr__(self) -> str:
+        return self.table or repr(self.numbers)
+
+    def _repr_html_(self) -> str:
+        parts = [f"<pre style='font-size: 12px'>{html.escape(self.table)}</pre>"] if self.table else []
+        if self.figure is not None:
+            buf = io.BytesIO()
+            self.figure.savefig(buf, format="png")
+            data = base64.b64encode(buf.getvalue()).decode("ascii")
+            parts.append(f"<img src='data:image/png;base64,{data}' style='max-width: 100%'/>")
+        return "\n".join(parts)
+
+
+def metrics_table(rows: Mapping[str, PoseMetrics | Mapping], columns=METRIC_COLUMNS, digits: int = 2) -> str:
+    """A fixed-width text table: one row per named :class:`PoseMetrics` (or dict), chosen columns.
+
+    RRE/RTE are in degrees, AUC and SfM rate in percent.
+    """
+    names = list(rows)
+    values = [r.as_dict() if hasattr(r, "as_dict") else dict(r) for r in rows.values()]
+    first = max([len("")] + [len(n) for n in names])
+    widths = [max(len(c), digits + 6) for c in columns]
+    lines = [" " * first + "  " + "  ".join(c.rjust(w) for c, w in zip(columns, widths))]
+    for name, v in zip(names, values):
+        cells = []
+        for c, w in zip(columns, widths):
+            x = v.get(c, float("nan"))
+            cells.append((f"{x:.{digits}f}" if isinstance(x, float) else str(x)).rjust(w))
+        lines.append(name.ljust(first) + "  " + "  ".join(cells))
+    return "\n".join(lines)
+
+
+def _numbers_table(numbers: Mapping[str, object], digits: int = 3) -> str:
+    width = max(len(k) for k in numbers)
+    out = []
+    for k, v in numbers.items():
+        text = f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+        out.append(f"{k.ljust(width)}  {text}")
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------- notebook 01
+
+
+def failure_modes_panel(pixel_noise: float = 0.7, depth_noise: float = 0.01, hallucination: bool = True,
+                        n_outlier_views: int = 2, n_views: int = 8, seed: int = 0,
+                        keypoints_per_view: int = 300) -> PanelResult:
+    """Notebook 01: regenerate a small orbit with the chosen noise and failure modes and look at it.
+
+    Builds ``preset("orbit-small", ...)`` with the knobs below (``hallucination`` is the
+    emulator's ``nonoverlap_matches``), then draws the cameras from above and the
+    histogram of per-pair confidence sums by pair kind. The threshold line is the
+    paper's 1,000 scaled to this density, ``1000 x keypoints_per_view / 1500``
+    (1,000 is calibrated for 1,500 keypoints per view, ``docs/synthetic.md``).
+
+    ``rre_start`` is the mean RRE (degrees, every view) of the spanning-tree
+    Procrustes start of global alignment, with no iteration: a cheap first look at
+    how much the matches mislead an alignment (notebook 02 explains it).
+
+    Numbers: ``n_views``, ``n_pairs``, ``n_matches``, ``hallucinated_fraction``,
+    ``wrong_fraction``, ``threshold``, ``pairs_above``, ``no_overlap_above``,
+    ``outlier_pairs_above`` (pairs with an outlier view above the threshold),
+    ``rre_start``, ``rre_start_scene_views``.
+    """
+    cfg = preset("orbit-small", n_views=int(n_views), keypoints_per_view=int(keypoints_per_view),
+                 pixel_noise=float(pixel_noise), depth_noise=float(depth_noise),
+                 nonoverlap_matches=bool(hallucination), n_outlier_views=int(n_outlier_views))
+    scene, truth = synthesize(cfg, int(seed))
+    kinds = figures.pair_kinds(scene, truth.match_is_true)
+    sums = scene.confidence_per_pair()
+    threshold = 1000.0 * keypoints_per_view / CALIBRATED_KEYPOINTS_PER_VIEW
+    above = sums > threshold
+
+    corr = Correspondences.from_scene(scene)
+    start = global_alignment(scene, corr, AlignmentConfig(iterations=0))
+    gt = scene.gt_cam_from_world
+    m_all = pose_metrics(start.cam_from_world, gt, start.aligned)
+    m_scene = pose_metrics(start.cam_from_world, gt, start.aligned, np.flatnonzero(~scene.gt_outlier))
+    wrong = ~truth.match_is_true & ~truth.match_is_hallucinated
+    numbers = {
+        "n_views": scene.n_views,
+        "n_pairs": scene.n_pairs,
+        "n_matches": scene.n_matches,
+        "hallucinated_fraction": float(truth.match_is_hallucinated.mean()) if scene.n_matches else 0.0,
+        "wrong_fraction": float(wrong.mean()) if scene.n_matches else 0.0,
+        "threshold": float(threshold),
+        "pairs_above": int(above.sum()),
+        "no_overlap_above": int((above & (kinds == "no overlap")).sum()),
+        "outlier_pairs_above": int((above & np.char.startswith(kinds, "outlier")).sum()),
+        "rre_start": float(m_all.rre_mean),
+        "rre_start_scene_views": float(m_scene.rre_mean),
+    }
+    fig, (ax0, ax1) = figures.make_figure((12.0, 5.0), ncols=2)
+    figures.cameras_from_above(gt, points=scene.gt_points3d, outlier=scene.gt_outlier, ax=ax0, max_points=2000,
+                               title=f"{scene.n_views} views (seed {seed}), true poses from above")
+    figures.pair_confidence_histogram(scene, kinds=kinds, threshold=threshold, ax=ax1, bins=25,
+                                      threshold_label=f"1000 x {keypoints_per_view}/1500 = {threshold:.0f}")
+    return PanelResult(numbers=numbers, figure=fig, table=_numbers_table(numbers))
+
+
+# ----------------------------------------------------------------------------- notebook 02
+
+
+def global_alignment_panel(scene, iterations: int = 100, init: str = "spanning-tree", lr: float = 0.01,
+                           corr: Correspondences | None = None) -> PanelResult:
+    """Notebook 02: run global alignment (Eq. 1) with these settings; convergence and cameras vs truth.
+
+    Args:
+        scene: a scene with true poses (at least 3).
+        iterations: Adam steps (the paper: 500).
+        init: ``"spanning-tree"`` or ``"identity"``.
+        lr: Adam's learning rate (the library's defaults: 0.01 from the tree, 0.07 from identity).
+        corr: the matches to use (default all of the scene's).
+
+    Numbers: ``final_loss`` (Eq. 1, normalised; NaN at 0 iterations), ``start_loss``,
+    ``rre_mean``, ``rre_median``, ``rte_mean``, ``auc5``, ``seconds``.
+    """
+    corr = Correspondences.from_scene(scene) if corr is None else corr
+    ga = global_alignment(scene, corr, AlignmentConfig(iterations=int(iterations), init=init, lr=float(lr)))
+    gt = scene.gt_cam_from_world
+    m = pose_metrics(ga.cam_from_world, gt, ga.aligned)
+    history = ga.loss_history
+    numbers = {
+        "start_loss": float(history[0]) if history else float("nan"),
+        "final_loss": float(history[-1]) if history else float("nan"),
+        "rre_mean": m.rre_mean, "rre_median": m.rre_median, "rte_mean": m.rte_mean, "auc5": m.auc5,
+        "seconds": round(ga.seconds, 2),
+    }
+    fig, (ax0, ax1) = figures.make_figure((12.0, 5.0), ncols=2)
+    figures.convergence({f"{init}, lr {lr:g}": history}, ylabel="Eq. 1 loss (normalised)", ax=ax0,
+                        title=f"global alignment, {iterations} iterations")
+    s, R, t = align_to_ground_truth(ga.cam_from_world, gt, ga.aligned)
+    est = np.full_like(ga.cam_from_world, np.nan)
+    est[ga.aligned] = transform_cameras(ga.cam_from_world[ga.aligned], s, R, t)
+    pts = ga.world_points(scene, np.arange(0, scene.n_keypoints, 5)) @ (s * R).T + t
+    figures.cameras_against_truth(est, gt, ga.aligned, est_points=pts, ax=ax1, max_points=2500,
+                                  title=f"aligned to the truth: RRE {m.rre_mean:.2f}°, AUC@5 {m.auc5:.1f}")
+    table = metrics_table({f"GA {init}": m}) + f"\n\nEq. 1 loss: start {numbers['start_loss']:.4g}, " \
+                                             f"final {numbers['final_loss']:.4g}  ({ga.seconds:.1f} s)"
+    return PanelResult(numbers=numbers, figure=fig, table=table)
+
+
+# ----------------------------------------------------------------------------- notebook 03
+
+
+def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int = 100, lr: float = 0.005,
+                            shared_focal: bool = False, corr: Correspondences | None = None) -> PanelResult:
+    """Notebook 03: bundle adjustment (Eq. 2) from a global alignment; e_rep per iteration and focals.
+
+    Args:
+        scene: a scene with true poses and intrinsics.
+        alignment: the GA result BA starts from (fixed while the knobs move).
+        iterations: Adam steps (the paper: 500).
+        lr: learning rate (this library's default 0.005; MASt3R-SfM's code uses 0.01).
+        shared_focal: one focal for all views.
+        corr: the matches (default all of the scene's).
+
+    Numbers: ``e_rep_start``, ``e_rep_final`` (mean px, both directions, wrong matches
+    included), ``rre_ga``, ``rre_ba`` (mean RRE, degrees), ``auc5_ba``,
+    ``focal_error_start``, ``focal_error_ba`` (median |relative error| in percent),
+    ``focal_spread`` (largest minus smallest BA focal in px: 0 with ``shared_focal``), ``seconds``.
+    """
+    corr = Correspondences.from_scene(scene) if corr is None else corr
+    cfg = BAConfig(iterations=int(iterations), lr=float(lr), shared_focal=bool(shared_focal))
+    _, f_start, _ = start_from_alignment(scene, alignment)
+    result, _ = bundle_adjust(scene, corr, alignment, cfg)
+    gt = scene.gt_cam_from_world
+    views = alignment.aligned
+    m_ga = pose_metrics(alignment.cam_from_world, gt, views)
+    m_ba = pose_metrics(result.cam_from_world, gt, views)
+    f_true = scene.gt_K[:, 0, 0]
+    f_ba = result.K[:, 0, 0]
+    history = result.error_history
+    numbers = {
+        "e_rep_start": float(history[0]) if history else float(result.final_error),
+        "e_rep_final": float(result.final_error),
+        "rre_ga": m_ga.rre_mean, "rre_ba": m_ba.rre_mean, "auc5_ba": m_ba.auc5,
+        "focal_error_start": float(100 * np.nanmedian(np.abs(f_start[views] / f_true[views] - 1))),
+        "focal_error_ba": float(100 * np.nanmedian(np.abs(f_ba[views] / f_true[views] - 1))),
+        "focal_spread": float(np.ptp(f_ba[views])),
+        "seconds": round(result.seconds, 2),
+    }
+    fig, (ax0, ax1) = figures.make_figure((12.0, 4.5), ncols=2)
+    label = f"lr {lr:g}" + (", shared focal" if shared_focal else "")
+    figures.convergence({label: history}, ylabel="e_rep (mean px)", ax=ax0,
+                        title=f"bundle adjustment, {iterations} iterations")
+    figures.focal_comparison(f_true, {"pointmap (start)": f_start, "after BA": f_ba}, ax=ax1)
+    table = metrics_table({"GA (start)": m_ga, "GA + BA": m_ba}) + (
+        f"\n\ne_rep {numbers['e_rep_start']:.3f} -> {numbers['e_rep_final']:.3f} px; median focal error "
+        f"{numbers['focal_error_start']:.2f} % -> {numbers['focal_error_ba']:.2f} %  ({result.seconds:.1f} s)")
+    return PanelResult(numbers=numbers, figure=fig, table=table)

@@ -1,0 +1,150 @@
+"""The notebook policy (notebooks/README.md), checked on every notebook in notebooks/.
+
+nbval runs the notebooks themselves (pytest's testpaths include notebooks/); these tests
+check how they are stored and written: no stored outputs, learning goals first, at least
+one widget panel built from a ``gmsfm_lite.widgets`` callback, at least one self-check,
+no ``sys.path`` tricks, and every ``gmsfm_lite.widgets`` name they use exists.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import nbformat
+import pytest
+
+import gmsfm_lite.widgets
+
+NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
+PATHS = sorted(NOTEBOOKS.glob("*.ipynb"))
+
+
+def test_there_are_notebooks():
+    assert len(PATHS) >= 3
+
+
+def read(path: Path):
+    return nbformat.read(path, as_version=4)
+
+
+def code_cells(nb):
+    return [c for c in nb.cells if c.cell_type == "code"]
+
+
+def python_source(cell_source: str) -> str:
+    """A cell's source as plain Python (IPython magics turned into calls, as the kernel does)."""
+    try:
+        from IPython.core.inputtransformer2 import TransformerManager
+    except ImportError:  # pragma: no cover - IPython comes with ipykernel
+        return "\n".join("" if line.lstrip().startswith(("%", "!")) else line for line in cell_source.splitlines())
+    return TransformerManager().transform_cell(cell_source)
+
+
+def trees(nb):
+    return [ast.parse(python_source(c.source)) for c in code_cells(nb)]
+
+
+def widgets_names_used(nb) -> tuple[set[str], list[ast.Call], set[str], dict[str, str]]:
+    """Names looked up on gmsfm_lite.widgets (by alias or by from-import), and the interactive(...) calls."""
+    aliases: set[str] = set()  # local names bound to the module
+    imported: dict[str, str] = {}  # local name -> attribute of the module
+    used: set[str] = set()
+    calls: list[ast.Call] = []
+    parsed = trees(nb)
+    for tree in parsed:
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name == "gmsfm_lite.widgets" and a.asname:
+                        aliases.add(a.asname)
+            elif isinstance(node, ast.ImportFrom) and node.module == "gmsfm_lite":
+                for a in node.names:
+                    if a.name == "widgets":
+                        aliases.add(a.asname or "widgets")
+            elif isinstance(node, ast.ImportFrom) and node.module == "gmsfm_lite.widgets":
+                for a in node.names:
+                    imported[a.asname or a.name] = a.name
+                    used.add(a.name)
+    for tree in parsed:
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+                used.add(node.attr)
+            if isinstance(node, ast.Call):
+                f = node.func
+                name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+                if name == "interactive":
+                    calls.append(node)
+    return used, calls, aliases, imported
+
+
+@pytest.mark.parametrize("path", PATHS, ids=[p.name for p in PATHS])
+def test_notebook_is_valid_and_stored_without_outputs(path):
+    nb = read(path)
+    nbformat.validate(nb)
+    stale = [i for i, c in enumerate(nb.cells) if c.cell_type == "code" and (c.outputs or c.execution_count is not None)]
+    assert not stale, (f"{path.name}: cells {stale} hold outputs or execution counts; strip them before committing "
+                       f"(notebooks/README.md: jupyter nbconvert --clear-output --inplace {path.name})")
+    assert "widgets" not in nb.metadata, (f"{path.name} stores widget state in its metadata: delete "
+                                          f"metadata.widgets (notebooks/README.md)")
+
+
+@pytest.mark.parametrize("path", PATHS, ids=[p.name for p in PATHS])
+def test_notebook_starts_with_learning_goals(path):
+    first = read(path).cells[0]
+    assert first.cell_type == "markdown" and first.source.lstrip().startswith("#"), "first cell: a markdown title"
+    assert re.search(r"learning goals", first.source, re.IGNORECASE), "first cell must state the learning goals"
+
+
+@pytest.mark.parametrize("path", PATHS, ids=[p.name for p in PATHS])
+def test_notebook_runs_headless_safely(path):
+    nb = read(path)
+    sources = [c.source for c in code_cells(nb)]
+    everything = "\n".join(sources)
+    assert "sys.path" not in everything, "no sys.path manipulation: the package is installed (pip install -e .)"
+    assert "interact_manual" not in everything, "interact_manual never runs headless (CI)"
+    assert "%matplotlib widget" not in everything and "%matplotlib ipympl" not in everything
+    assert "%matplotlib inline" in everything
+    assert any(re.search(r"\bassert\b", s) for s in sources), "at least one self-check (assert) cell"
+
+
+@pytest.mark.parametrize("path", PATHS, ids=[p.name for p in PATHS])
+def test_notebook_panels_use_existing_widgets_callbacks(path):
+    nb = read(path)
+    used, calls, aliases, imported = widgets_names_used(nb)
+    assert calls, "at least one ipywidgets.interactive(...) panel"
+    missing = sorted(n for n in used if not hasattr(gmsfm_lite.widgets, n))
+    assert not missing, f"{path.name} uses gmsfm_lite.widgets names that do not exist: {missing}"
+    for call in calls:
+        assert call.args, "interactive(callback, ...) needs the callback as first argument"
+        f = call.args[0]
+        if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and f.value.id in aliases:
+            name = f.attr
+        elif isinstance(f, ast.Name) and f.id in imported:
+            name = imported[f.id]
+        else:
+            raise AssertionError(f"{path.name}: a panel's callback must be a gmsfm_lite.widgets function, got "
+                                 f"{ast.unparse(f)}")
+        assert callable(getattr(gmsfm_lite.widgets, name))
+
+
+@pytest.mark.parametrize("path", PATHS, ids=[p.name for p in PATHS])
+def test_notebook_is_listed_in_the_series_readme(path):
+    readme = (NOTEBOOKS / "README.md").read_text()
+    assert path.name in readme, f"notebooks/README.md does not list {path.name}"
+
+
+def test_the_policy_checks_catch_what_they_should(tmp_path):
+    """The checks above on a notebook that breaks every rule."""
+    nb = nbformat.v4.new_notebook(cells=[
+        nbformat.v4.new_code_cell("import sys; sys.path.insert(0, '..')"),
+        nbformat.v4.new_code_cell("from gmsfm_lite import widgets as gw\nfrom ipywidgets import interactive\n"
+                                  "interactive(gw.no_such_panel, x=(0, 1))\ninteractive(print, x=(0, 1))"),
+    ])
+    nb.cells[1].outputs = [nbformat.v4.new_output("stream", text="stale")]
+    used, calls, aliases, _ = widgets_names_used(nb)
+    assert "no_such_panel" in used and not hasattr(gmsfm_lite.widgets, "no_such_panel")
+    assert len(calls) == 2 and aliases == {"gw"}
+    assert nb.cells[1].outputs
+    assert nb.cells[0].cell_type != "markdown"
