@@ -104,6 +104,8 @@ def read_colmap_text(folder) -> ColmapModel:
         cameras[cid] = ColmapCamera(cid, model, w, h, params)
     images = {}
     rows = list(_lines_keep_empty(folder / "images.txt"))
+    while rows and not rows[-1][1]:
+        rows.pop()  # trailing blank lines are no image (a last image without POINTS2D line reads as empty)
     k = 0
     while k < len(rows):
         number, line = rows[k]
@@ -117,7 +119,11 @@ def read_colmap_text(folder) -> ColmapModel:
         except (ValueError, IndexError) as exc:
             raise DatasetError(f"{folder / 'images.txt'} line {number}: cannot parse '{line}'") from exc
         obs = rows[k + 1][1].split() if k + 1 < len(rows) else []
-        arr = np.array([float(x) for x in obs]).reshape(-1, 3) if obs else np.zeros((0, 3))
+        try:
+            arr = np.array([float(x) for x in obs]).reshape(-1, 3) if obs else np.zeros((0, 3))
+        except ValueError as exc:
+            raise DatasetError(f"{folder / 'images.txt'} line {rows[k + 1][0]}: POINTS2D of image {iid} must be "
+                               f"triples X Y POINT3D_ID") from exc
         images[iid] = ColmapImage(iid, cid, name, rigid_matrix(quat_wxyz_to_rotmat(q), t),
                                   arr[:, :2] - 0.5, arr[:, 2].astype(np.int64))
         k += 2
@@ -126,8 +132,13 @@ def read_colmap_text(folder) -> ColmapModel:
     if p3d.is_file():
         for number, line in _lines(p3d):
             tok = line.split()
-            ids.append(int(tok[0]))
-            pts.append([float(x) for x in tok[1:4]])
+            try:
+                ids.append(int(tok[0]))
+                pts.append([float(x) for x in tok[1:4]])
+            except (ValueError, IndexError) as exc:
+                raise DatasetError(f"{p3d} line {number}: cannot parse '{line[:80]}'") from exc
+            if len(pts[-1]) != 3:
+                raise DatasetError(f"{p3d} line {number}: a point needs an id and X Y Z")
     return ColmapModel(cameras, images, np.array(pts).reshape(-1, 3), np.array(ids, dtype=np.int64))
 
 

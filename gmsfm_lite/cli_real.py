@@ -1,0 +1,117 @@
+"""The ``predict`` command: real images (or a real MASt3R run) in, a scene file out.
+
+``gmsfm_lite.cli.build_parser`` adds it with ``cli_real.add_commands(sub)``::
+
+    gmsfm-lite predict IMAGES_OR_DATASET --frontend classical --out scene.npz [--max-side 640]
+                       [--intrinsics guess|gt|FOCAL] [--mix-in OTHER_DATASET --mix-count 3]
+    gmsfm-lite predict MAST3R_RUN --frontend mast3r --out scene.npz [--gt-dataset DATASET]
+
+The dataset kind is detected (:func:`gmsfm_lite.datasets.detect_dataset`): a
+Middlebury ``*_par.txt`` or its folder, an ETH3D scene folder, a COLMAP dataset
+folder (``images/`` + ``colmap_ground_truth/`` or ``sparse/``) or a plain folder of
+images. ``docs/real-images.md`` explains the front ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .errors import ConfigError, OutputExistsError
+
+
+def _intrinsics_arg(text: str):
+    if text in ("guess", "gt"):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'guess', 'gt' or a focal length in pixels, got {text!r}")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"a focal length must be > 0, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def _cmd_predict(args) -> int:
+    import dataclasses
+
+    from .datasets import load_dataset
+    from .scene import write_scene
+
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise ConfigError(f"--out must name a .npz scene file, got {out}")
+    if out.exists() and not args.overwrite:
+        raise OutputExistsError(f"{out} exists; pass --overwrite to replace it")
+    if args.frontend == "mast3r":
+        from .frontends.mast3r_adapter import load_mast3r_folder
+
+        if args.mix_in:
+            raise ConfigError("--mix-in needs the classical front end (a MASt3R run fixes its views)")
+        gt = load_dataset(args.gt_dataset, max_images=None) if args.gt_dataset else None
+        scene = load_mast3r_folder(args.input, imageset=gt, scene_path=out)
+        write_scene(scene, out)
+        print(f"wrote {out} (MASt3R run {args.input})")
+        print(scene.summary())
+        return 0
+
+    from .frontends.classical import ClassicalConfig, run_classical
+
+    if args.gt_dataset:
+        raise ConfigError("--gt-dataset is for --frontend mast3r; the classical front end reads the dataset itself")
+    images = load_dataset(args.input, max_side=args.max_side, max_images=args.max_images)
+    if args.mix_in:
+        other = load_dataset(args.mix_in, max_side=args.max_side, max_images=args.max_images)
+        images = images.with_foreign_views(other, args.mix_count)
+    cfg = ClassicalConfig()
+    cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints)
+    print(f"{images.source}: {images.n_views} views")
+    result = run_classical(images, cfg, intrinsics=args.intrinsics, scene_path=out, progress=not args.quiet)
+    write_scene(result.scene, out)
+    t = result.timings
+    print(f"wrote {out}: features {t['features']:.1f} s, matching {t['matching']:.1f} s, "
+          f"geometry {t['geometry']:.1f} s, total {t['total']:.1f} s")
+    print(result.scene.summary())
+    return 0
+
+
+def add_commands(subparsers) -> None:
+    """Add ``predict`` to the ``gmsfm-lite`` sub-command parsers (``argparse`` subparsers)."""
+    p = subparsers.add_parser(
+        "predict", help="real images or a MASt3R run -> scene file",
+        description="Build a scene file from real images with the classical SIFT front end, or from the "
+                    "saved outputs of a real MASt3R run (docs/real-images.md).")
+    p.add_argument("input", metavar="IMAGES_OR_DATASET",
+                   help="Middlebury *_par.txt or folder, ETH3D scene folder, COLMAP dataset folder "
+                        "(images/ + colmap_ground_truth/ or sparse/), a folder of images, "
+                        "or (with --frontend mast3r) a MASt3R run folder")
+    p.add_argument("--frontend", choices=["classical", "mast3r"], default="classical",
+                   help="classical: SIFT + exhaustive matching + triangulated pointmaps (default); "
+                        "mast3r: convert a saved MASt3R run")
+    p.add_argument("--out", required=True, help="output scene file (.npz)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--max-side", type=_positive_int, default=640,
+                   help="working resolution: longest image side in pixels (default 640)")
+    p.add_argument("--max-keypoints", type=_positive_int, default=2048, help="SIFT keypoints per view (default 2048)")
+    p.add_argument("--intrinsics", type=_intrinsics_arg, default="guess",
+                   help="what the pointmaps assume: 'guess' (focal 1.2 x longest side, default), "
+                        "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
+    p.add_argument("--max-images", type=_positive_int, default=50,
+                   help="ETH3D protocol: a scene with more images keeps every second one (default 50)")
+    p.add_argument("--mix-in", metavar="OTHER_DATASET",
+                   help="append views of another dataset, flagged as planted outliers (gt_outlier)")
+    p.add_argument("--mix-count", type=_positive_int, default=3, help="how many views to mix in (default 3)")
+    p.add_argument("--gt-dataset", metavar="DATASET",
+                   help="with --frontend mast3r: dataset of the same images whose ground truth to attach")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_predict)

@@ -1,0 +1,589 @@
+"""A classical MASt3R stand-in: SIFT, exhaustive matching, pointmaps by triangulation.
+
+What MASt3R hands to MASt3R-SfM — keypoints, a pointmap value in the view's own
+camera frame at each keypoint with a confidence, and matches for *every* pair with
+a confidence each — is produced here from real images with OpenCV, so the whole
+pipeline can run on real data on a CPU. How it differs from MASt3R, and how its
+confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
+
+1. **Features**: OpenCV SIFT (at most ``max_keypoints`` per view, strongest first)
+   on the image at the working resolution (longest side ``max_side``), RootSIFT
+   descriptors quantised to integers.
+2. **Matching**: every pair ``i < j`` (exhaustive, like MASt3R's complete graph),
+   nearest neighbour with Lowe's ratio test and a mutual check. Nothing else filters
+   the matches: pairs that share nothing keep their (wrong) matches, as MASt3R's do
+   — removing them is GVP's job downstream.
+3. **Pointmaps**: for each pair with enough matches an essential matrix (OpenCV
+   USAC) and relative pose, then triangulation of its inliers, which gives each keypoint
+   a depth in *that pair's* scale. Per view, the per-pair depths are brought to one
+   scale (iterated median ratios over shared keypoints) and fused by their median;
+   the 3D point is that depth along the keypoint's ray. Keypoints no pair could
+   triangulate take the median depth of their neighbours in the image, or the
+   view's median depth, with low confidence (MASt3R regresses a depth everywhere).
+4. **Confidences**: ``kp_conf = 1 + (number of agreeing pairs, at most 9)``
+   (1.5 interpolated, 1 fallback); ``match_conf`` grows from 1 to 5 as the ratio-test
+   distance ratio falls from the threshold to 0, times a density weight that turns
+   SIFT's texture-dependent match counts into MASt3R's grid-seeded ones.
+
+The camera intrinsics the pointmaps assume are a guess (focal ``1.2 max(W, H)``,
+principal point at the image centre) unless calibration is given. Everything is
+deterministic: descriptor distances are exact integers (the same matches whatever
+order a BLAS sums in) and RANSAC runs with fixed seeds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..datasets import ImageSet, scale_intrinsics
+from ..errors import ConfigError, DatasetError
+from ..geometry import intrinsics_matrix
+from ..scene import Scene
+
+
+@dataclass(frozen=True)
+class ClassicalConfig:
+    """Settings of the classical front end (defaults are general, not tuned to a scene).
+
+    Attributes:
+        max_side: working resolution, longest image side in pixels (None: the image
+            set's own size). 640 keeps SIFT on a CPU fast and is close to MASt3R's 512.
+        max_keypoints: SIFT keypoints kept per view (strongest responses).
+        ratio: Lowe's ratio-test threshold on descriptor distances.
+        intrinsics: ``"guess"`` (focal ``focal_guess * max(W, H)``, centred principal
+            point) or ``"gt"`` (the image set's true intrinsics). :func:`predict_scene`
+            also takes an explicit focal or K.
+        focal_guess: the guess as a multiple of the longest image side (1.2 ≈ a 45°
+            field of view across the longest side, a common default of SfM tools).
+        min_geometry_matches: pairs with fewer matches are not used for depth.
+        min_geometry_inliers: triangulated inliers a pair needs to give depths.
+        ransac_px: RANSAC threshold (pixels, at the working resolution).
+        min_triangulation_deg: points seen under a smaller angle give no depth
+            (their depth is too uncertain).
+        reference_keypoints: the keypoint count that makes the density weight 1
+            (the emulator's 1,536, half of MASt3R's 3,072 grid cells); None: weight 1.
+        density_weight_range: bounds of the density weight.
+        seed: base seed of the RANSAC runs.
+        match_budget: similarity-matrix entries computed at once (memory bound).
+    """
+
+    max_side: int | None = 640
+    max_keypoints: int = 2048
+    ratio: float = 0.8
+    intrinsics: str = "guess"
+    focal_guess: float = 1.2
+    min_geometry_matches: int = 30
+    min_geometry_inliers: int = 20
+    ransac_px: float = 1.0
+    min_triangulation_deg: float = 1.0
+    reference_keypoints: int | None = 1536
+    density_weight_range: tuple[float, float] = (1.0 / 3.0, 3.0)
+    seed: int = 0
+    match_budget: int = 8_000_000
+
+    def __post_init__(self):
+        if self.max_side is not None and self.max_side < 32:
+            raise ConfigError(f"max_side must be >= 32 px, got {self.max_side}")
+        if self.max_keypoints < 8:
+            raise ConfigError(f"max_keypoints must be >= 8, got {self.max_keypoints}")
+        if not 0.0 < self.ratio < 1.0:
+            raise ConfigError(f"ratio must lie in (0, 1), got {self.ratio}")
+        if self.intrinsics not in ("guess", "gt"):
+            raise ConfigError(f"intrinsics must be 'guess' or 'gt', got {self.intrinsics!r}")
+        if self.focal_guess <= 0:
+            raise ConfigError(f"focal_guess must be > 0, got {self.focal_guess}")
+        if self.min_geometry_inliers < 8 or self.min_geometry_matches < self.min_geometry_inliers:
+            raise ConfigError("need 8 <= min_geometry_inliers <= min_geometry_matches")
+        if self.ransac_px <= 0 or self.min_triangulation_deg < 0:
+            raise ConfigError("ransac_px must be > 0 and min_triangulation_deg >= 0")
+        lo, hi = self.density_weight_range
+        if not 0 < lo <= 1 <= hi:
+            raise ConfigError(f"density_weight_range must satisfy 0 < low <= 1 <= high, got {self.density_weight_range}")
+
+
+@dataclass
+class ClassicalResult:
+    """What :func:`run_classical` returns.
+
+    Attributes:
+        scene: the scene (validated).
+        K: (N, 3, 3) intrinsics the pointmaps assume (working resolution).
+        n_features: (N,) SIFT keypoints detected per view.
+        pair_geometry_inliers: (P,) triangulated inliers of each scene pair (0: no
+            depth from that pair), aligned with ``scene.pair_index``.
+        pair_inlier_confidence: (P,) sum of ``match_conf`` over those inliers — a
+            proxy of what GVP's verification will sum (used to check calibration).
+        timings: seconds per step (``features``, ``matching``, ``geometry``,
+            ``fusion``, ``total``).
+    """
+
+    scene: Scene
+    K: np.ndarray
+    n_features: np.ndarray
+    pair_geometry_inliers: np.ndarray
+    pair_inlier_confidence: np.ndarray
+    timings: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- intrinsics
+
+
+def guess_intrinsics(image_sizes: np.ndarray, focal_guess: float = 1.2) -> np.ndarray:
+    """(N, 3, 3) guessed intrinsics: focal ``focal_guess * max(W, H)``, centred principal point."""
+    sizes = np.asarray(image_sizes, dtype=np.float64).reshape(-1, 2)
+    f = focal_guess * sizes.max(1)
+    return intrinsics_matrix(f, f, (sizes[:, 0] - 1) / 2, (sizes[:, 1] - 1) / 2)
+
+
+def _working_intrinsics(imageset: ImageSet, spec, config: ClassicalConfig) -> tuple[np.ndarray, str]:
+    """(N, 3, 3) intrinsics at the working size and a label saying where they came from.
+
+    ``spec``: None (use ``config.intrinsics``), ``"guess"``, ``"gt"``, a focal length
+    (pixels of the image *files*), or K as (3, 3) or (N, 3, 3) in file pixels.
+    """
+    n = imageset.n_views
+    if spec is None:
+        spec = config.intrinsics
+    if isinstance(spec, str):
+        if spec == "guess":
+            return guess_intrinsics(imageset.image_sizes, config.focal_guess), f"guess ({config.focal_guess} x max side)"
+        if spec == "gt":
+            if imageset.gt_K is None:
+                raise ConfigError(f"intrinsics='gt' but {imageset.source or 'the image set'} has no true intrinsics")
+            return imageset.gt_K.copy(), "ground truth"
+        raise ConfigError(f"intrinsics must be 'guess', 'gt', a focal or K matrices, got {spec!r}")
+    a = np.asarray(spec, dtype=np.float64)
+    sx, sy = imageset.scales.T
+    if a.ndim == 0:
+        if not a > 0:
+            raise ConfigError(f"focal length must be > 0, got {float(a)}")
+        w, h = imageset.original_sizes.T.astype(np.float64)
+        K_file = intrinsics_matrix(a, a, (w - 1) / 2, (h - 1) / 2)
+        label = f"focal {float(a):g} px (files)"
+    elif a.shape == (3, 3):
+        K_file = np.broadcast_to(a, (n, 3, 3))
+        label = "given K"
+    elif a.shape == (n, 3, 3):
+        K_file = a
+        label = "given K per view"
+    else:
+        raise ConfigError(f"intrinsics array must be a focal, (3, 3) or ({n}, 3, 3), got shape {a.shape}")
+    if not np.isfinite(K_file).all() or (K_file[:, 0, 0] <= 0).any() or (K_file[:, 1, 1] <= 0).any():
+        raise ConfigError("given intrinsics must be finite with positive focal lengths")
+    return np.stack([scale_intrinsics(K, x, y) for K, x, y in zip(K_file, sx, sy)]), label
+
+
+# ----------------------------------------------------------------------------- features
+
+
+def extract_features(imageset: ImageSet, max_keypoints: int = 2048, progress: bool = True):
+    """SIFT per view at the working size.
+
+    Returns a list of N ``(xy (K_n, 2) float64, desc (K_n, 128) float32)``: pixel
+    positions (OpenCV's keypoint coordinates put (0, 0) at the centre of the first
+    pixel, as this package does) and RootSIFT descriptors (L1-normalise, square
+    root: Euclidean distance then compares like the Hellinger kernel, which matches
+    SIFT better than plain L2), scaled to unit norm x 255 and rounded to integers.
+    Keypoints are ordered by decreasing response (ties by y, x), so the order is
+    reproducible.
+    """
+    import cv2
+    from tqdm.auto import tqdm
+
+    out = []
+    for v in tqdm(range(imageset.n_views), desc="SIFT", unit="view", disable=not progress):
+        gray = imageset.read_image(v, gray=True)
+        sift = cv2.SIFT_create(nfeatures=int(max_keypoints))
+        kps, desc = sift.detectAndCompute(gray, None)
+        if not kps:
+            out.append((np.zeros((0, 2)), np.zeros((0, 128), np.float32)))
+            continue
+        xy = np.array([k.pt for k in kps], dtype=np.float64)
+        response = np.array([k.response for k in kps])
+        order = np.lexsort((xy[:, 0], xy[:, 1], -response))[:max_keypoints]
+        d = desc[order].astype(np.float64)
+        d = np.sqrt(d / np.maximum(d.sum(1, keepdims=True), 1e-12))
+        # quantised to integers 0..255: every dot product and squared distance of two
+        # descriptors is then an integer below 2^24, exact in float32 whatever order a
+        # BLAS sums in, so matching gives the same matches on every run and machine
+        out.append((xy[order], np.rint(255.0 * d).astype(np.float32)))
+    return out
+
+
+def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progress: bool = True):
+    """Exhaustive matching: ratio test + mutual nearest neighbours for every pair i < j.
+
+    Squared distances come out of one matrix product of augmented descriptors,
+    ``[a, |a|^2, 1] . [-2 b, 1, |b|^2] = |a - b|^2``, all exact integers (see
+    :func:`extract_features`). Each view is compared with a block of later views at
+    once (padded rows get a norm larger than any distance, so they never win). The
+    mutual check computes the reverse distances only for the keypoints of j that
+    some keypoint of i chose. Returns ``{(i, j): (a (m,), b (m,), r (m,))}``: local
+    keypoint indices in i and j and the distance ratio ``d1 / d2`` of each match.
+    """
+    import torch
+    from tqdm.auto import tqdm
+
+    n = len(features)
+    counts = [len(f[0]) for f in features]
+    kmax = max(counts + [0])
+    result = {}
+    if kmax < 2:
+        return result
+    far = float(2 ** 23)  # > 128 * 255^2, the largest squared norm; sums stay below 2^24
+    query = torch.zeros((n, kmax, 130), dtype=torch.float32)  # rows:    [a, |a|^2, 1]
+    data = torch.zeros((n, kmax, 130), dtype=torch.float32)  # columns: [-2 b, 1, |b|^2]
+    data[:, :, 128] = 1.0
+    data[:, :, 129] = far
+    for v, (_, desc) in enumerate(features):
+        d = torch.from_numpy(desc)
+        norm = (d * d).sum(1)
+        query[v, : len(d), :128] = d
+        query[v, : len(d), 128] = norm
+        query[v, : len(d), 129] = 1.0
+        data[v, : len(d), :128] = -2.0 * d
+        data[v, : len(d), 129] = norm
+    bar = tqdm(total=n * (n - 1) // 2, desc="matching", unit="pair", disable=not progress)
+    with torch.no_grad():
+        for i in range(n):
+            ki = counts[i]
+            if ki == 0:
+                bar.update(n - 1 - i)
+                continue
+            block = max(1, budget // (ki * kmax))
+            for j0 in range(i + 1, n, block):
+                js = list(range(j0, min(n, j0 + block)))
+                D2 = torch.matmul(query[i, :ki], data[js].transpose(1, 2))  # (B, ki, kmax)
+                top, idx = torch.topk(D2, 2, dim=2, largest=False)
+                r = torch.sqrt(top[..., 0]) / torch.clamp(torch.sqrt(top[..., 1]), min=1e-12)
+                for b, j in enumerate(js):
+                    cand = torch.nonzero(r[b] < ratio).reshape(-1)
+                    if counts[j] == 0 or len(cand) == 0:
+                        continue
+                    nn = idx[b, cand, 0]
+                    chosen, inverse = torch.unique(nn, return_inverse=True)
+                    back = torch.matmul(query[j, chosen], data[i, :ki].T).argmin(dim=1)
+                    a = cand[back[inverse] == cand]
+                    if len(a):
+                        result[(i, j)] = (a.numpy().astype(np.int64), idx[b, a, 0].numpy().astype(np.int64),
+                                          r[b, a].numpy().astype(np.float64))
+                bar.update(len(js))
+    bar.close()
+    return result
+    D = torch.zeros((n, kmax, 128), dtype=torch.float32)
+    pad = torch.ones((n, kmax), dtype=torch.bool)
+    for v, (_, desc) in enumerate(features):
+        D[v, : len(desc)] = torch.from_numpy(desc)
+        pad[v, : len(desc)] = False
+    norms = (D * D).sum(2)  # (n, kmax) exact integers
+    bar = tqdm(total=n * (n - 1) // 2, desc="matching", unit="pair", disable=not progress)
+    with torch.no_grad():
+        for i in range(n):
+            ki = counts[i]
+            if ki == 0:
+                bar.update(n - 1 - i)
+                continue
+            Di = D[i, :ki]
+            block = max(1, budget // (ki * kmax))
+            for j0 in range(i + 1, n, block):
+                js = list(range(j0, min(n, j0 + block)))
+                # squared distances |a|^2 + |b|^2 - 2 a.b, exact integers (see extract_features)
+                D2 = torch.matmul(Di, D[js].transpose(1, 2))  # (B, ki, kmax)
+                D2.mul_(-2.0).add_(norms[i, :ki][None, :, None]).add_(norms[js][:, None, :])
+                D2.masked_fill_(pad[js][:, None, :], float("inf"))  # padding never wins
+                top, idx = torch.topk(D2, 2, dim=2, largest=False)
+                r = torch.sqrt(top[..., 0]) / torch.clamp(torch.sqrt(top[..., 1]), min=1e-12)
+                best_of_col = D2.argmin(dim=1)  # (B, kmax) nearest row of i for each keypoint of j
+                rows = torch.arange(ki)
+                for b, j in enumerate(js):
+                    nn = idx[b, :, 0]
+                    keep = (r[b] < ratio) & (best_of_col[b, nn] == rows)
+                    a = torch.nonzero(keep).reshape(-1)
+                    if len(a):
+                        result[(i, j)] = (a.numpy().astype(np.int64), nn[a].numpy().astype(np.int64),
+                                          r[b, a].numpy().astype(np.float64))
+                bar.update(len(js))
+    bar.close()
+    return result
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def two_view_depths(xy_a: np.ndarray, xy_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray,
+                    ransac_px: float = 1.0, min_inliers: int = 20, min_angle_deg: float = 1.0,
+                    seed: int = 0):
+    """Depths of matched points from the two-view geometry of one pair.
+
+    Essential matrix by RANSAC (OpenCV's USAC, plain RANSAC as a fallback) on
+    normalised coordinates, relative pose with the
+    cheirality check, linear triangulation of the inliers; kept are points in front
+    of both cameras, reprojecting within ``2 ransac_px`` in both views and seen under
+    at least ``min_angle_deg``. Depths are in the pair's own scale (unit baseline).
+
+    Args:
+        xy_a, xy_b: (m, 2) matched pixels in views a and b.
+        K_a, K_b: (3, 3) intrinsics.
+
+    Returns:
+        None when fewer than ``min_inliers`` points survive, else
+        ``(rows (n,), z_a (n,), z_b (n,))``: the rows of the matches kept and their depths.
+    """
+    import cv2
+
+    m = len(xy_a)
+    if m < max(min_inliers, 8):
+        return None
+
+    def normalise(xy, K):
+        h = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K).T
+        return np.ascontiguousarray(h[:, :2] / h[:, 2:3])
+
+    pa, pb = normalise(xy_a, K_a), normalise(xy_b, K_b)
+    fa, fb = 0.5 * (K_a[0, 0] + K_a[1, 1]), 0.5 * (K_b[0, 0] + K_b[1, 1])
+    thr = ransac_px / math.sqrt(fa * fb)
+    best = None
+    # USAC's LO-RANSAC first (fast, accurate); on a near-planar scene it can return an E
+    # whose decompositions put the points behind the cameras, so plain RANSAC gets a try
+    for method in (cv2.USAC_DEFAULT, cv2.RANSAC):
+        cv2.setRNGSeed(int(seed))  # reproducible whichever random generator a method draws from
+        E, mask = cv2.findEssentialMat(pa, pb, np.eye(3), method=method, prob=0.9999, threshold=thr)
+        if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < min_inliers:
+            continue
+        _, R, t, mask = cv2.recoverPose(E[:3], pa, pb, np.eye(3), mask=mask)
+        rows = np.flatnonzero(mask.reshape(-1) > 0)
+        if best is None or len(rows) > len(best[0]):
+            best = (rows, R, t)
+        if len(rows) >= min_inliers:
+            break
+    if best is None or len(best[0]) < min_inliers:
+        return None
+    rows, R, t = best
+    P_a = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P_b = np.hstack([R, t.reshape(3, 1)])
+    Xh = cv2.triangulatePoints(P_a, P_b, pa[rows].T, pb[rows].T)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = (Xh[:3] / Xh[3]).T  # (n, 3) in camera a
+        Xb = X @ R.T + t.reshape(1, 3)
+        err_a = np.linalg.norm(X[:, :2] / X[:, 2:3] - pa[rows], axis=1) * fa
+        err_b = np.linalg.norm(Xb[:, :2] / Xb[:, 2:3] - pb[rows], axis=1) * fb
+        centre_b = -R.T @ t.reshape(3)
+        ray_b = X - centre_b
+        cos = (X * ray_b).sum(1) / (np.linalg.norm(X, axis=1) * np.linalg.norm(ray_b, axis=1))
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    good = (np.isfinite(X).all(1) & (X[:, 2] > 0) & (Xb[:, 2] > 0) & (err_a < 2 * ransac_px)
+            & (err_b < 2 * ransac_px) & (angle >= min_angle_deg))
+    if good.sum() < min_inliers:
+        return None
+    return rows[good], X[good, 2], Xb[good, 2]
+
+
+def _group_median(keys: np.ndarray, values: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Median of ``values`` per key in ``[0, n)`` (NaN where a key has none) and the counts. (n,), (n,)"""
+    order = np.lexsort((values, keys))
+    k, v = keys[order], values[order]
+    counts = np.bincount(k, minlength=n)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    med = np.full(n, np.nan)
+    has = counts > 0
+    lo = starts[has] + (counts[has] - 1) // 2
+    hi = starts[has] + counts[has] // 2
+    med[has] = 0.5 * (v[lo] + v[hi])
+    return med, counts
+
+
+def fuse_view_depths(n_keypoints: int, records: list[tuple[np.ndarray, np.ndarray]], iterations: int = 5,
+                     reject_log: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """One depth per keypoint of a view from per-pair depths in different scales.
+
+    Works in log depth, where each pair's unknown scale is an offset. Offsets start
+    at minus the pair's median log depth; then, ``iterations`` times, each keypoint's
+    fused value is the median over its pairs, and each pair's offset moves by the
+    median difference to the fused values on its keypoints that other pairs also
+    see. Finally values further than ``reject_log`` from the fused median (for
+    keypoints with at least 3 pairs) are dropped and the median recomputed.
+
+    Args:
+        n_keypoints: K, keypoints of the view.
+        records: per pair ``(kp (n_r,) local indices, z (n_r,) depths > 0)``.
+
+    Returns:
+        ``(depth (K,), support (K,))``: fused depth (NaN without any record, median
+        of the rest normalised to 1) and the number of agreeing pairs.
+    """
+    if not records:
+        return np.full(n_keypoints, np.nan), np.zeros(n_keypoints, np.int64)
+    keys = np.concatenate([r[0] for r in records])
+    logz = np.concatenate([np.log(r[1]) for r in records])
+    rec = np.repeat(np.arange(len(records)), [len(r[0]) for r in records])
+    offset = np.array([-np.median(np.log(r[1])) for r in records])
+    for _ in range(iterations):
+        fused, counts = _group_median(keys, logz + offset[rec], n_keypoints)
+        shared = counts[keys] >= 2
+        diff = fused[keys] - (logz + offset[rec])
+        for r in range(len(records)):
+            sel = (rec == r) & shared
+            if sel.any():
+                offset[r] += np.median(diff[sel])
+    values = logz + offset[rec]
+    fused, counts = _group_median(keys, values, n_keypoints)
+    keep = ~((counts[keys] >= 3) & (np.abs(values - fused[keys]) > reject_log))
+    fused, counts = _group_median(keys[keep], values[keep], n_keypoints)
+    if np.isfinite(fused).any():
+        fused -= np.nanmedian(fused)
+    return np.exp(fused), counts
+
+
+def _fill_depths(xy: np.ndarray, depth: np.ndarray, support: np.ndarray, image_size) -> tuple[np.ndarray, np.ndarray]:
+    """Depths for keypoints no pair triangulated, and every keypoint's confidence.
+
+    A keypoint without a depth takes the median depth of up to 8 triangulated
+    keypoints within 5 % of the image diagonal (a dense regressor such as MASt3R
+    would give it a depth like its neighbours'), confidence 1.5; with no such
+    neighbour, the view's median depth, confidence 1. Triangulated keypoints get
+    ``1 + min(support, 9)``. Returns ``(depth (K,), conf (K,))``, depth > 0.
+    """
+    from scipy.spatial import cKDTree
+
+    conf = np.where(support > 0, 1.0 + np.minimum(support, 9), 1.0)
+    known = np.isfinite(depth)
+    out = depth.copy()
+    median = float(np.median(depth[known])) if known.any() else 1.0
+    missing = np.flatnonzero(~known)
+    if len(missing) and known.sum() >= 3:
+        radius = 0.05 * float(np.hypot(*image_size))
+        tree = cKDTree(xy[known])
+        dist, idx = tree.query(xy[missing], k=min(8, int(known.sum())), distance_upper_bound=radius)
+        dist, idx = dist.reshape(len(missing), -1), idx.reshape(len(missing), -1)
+        zk = np.append(depth[known], np.nan)  # idx == n_known marks "no neighbour"
+        near = zk[np.minimum(idx, len(zk) - 1)]
+        has = np.isfinite(near).any(1)
+        if has.any():
+            out[missing[has]] = np.nanmedian(near[has], axis=1)
+            conf[missing[has]] = 1.5
+    out[~np.isfinite(out)] = median
+    return out, conf
+
+
+# ----------------------------------------------------------------------------- the front end
+
+
+def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
+                  scene_path=None, progress: bool = True) -> ClassicalResult:
+    """The classical front end on ``imageset``, with diagnostics (see :func:`predict_scene`)."""
+    from tqdm.auto import tqdm
+
+    t_start = time.perf_counter()
+    if imageset.n_views < 2:
+        raise DatasetError(f"the classical front end needs at least 2 images, got {imageset.n_views}")
+    images = imageset.downscaled(config.max_side)
+    K, _ = _working_intrinsics(images, intrinsics, config)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    feats = extract_features(images, config.max_keypoints, progress)
+    timings["features"] = time.perf_counter() - t0
+    n_feat = np.array([len(f[0]) for f in feats], dtype=np.int64)
+
+    t0 = time.perf_counter()
+    matches = match_all_pairs(feats, config.ratio, config.match_budget, progress)
+    timings["matching"] = time.perf_counter() - t0
+
+    # density weight per pair: SIFT finds more keypoints in richer texture, MASt3R seeds
+    # a fixed grid; dividing by the keypoint count puts match counts on the grid's scale
+    lo, hi = config.density_weight_range
+    pairs = sorted(matches)
+    if config.reference_keypoints is None:
+        weight = {p: 1.0 for p in pairs}
+    else:
+        weight = {(i, j): float(np.clip(config.reference_keypoints / math.sqrt(max(n_feat[i] * n_feat[j], 1)), lo, hi))
+                  for i, j in pairs}
+    conf = {p: weight[p] * (1.0 + 4.0 * np.clip(1.0 - matches[p][2] / config.ratio, 0.0, 1.0)) for p in pairs}
+
+    t0 = time.perf_counter()
+    records: list[list] = [[] for _ in range(images.n_views)]
+    inliers = np.zeros(len(pairs), np.int64)
+    inlier_conf = np.zeros(len(pairs))
+    for p, (i, j) in enumerate(tqdm(pairs, desc="two-view geometry", unit="pair", disable=not progress)):
+        a, b, _ = matches[(i, j)]
+        if len(a) < config.min_geometry_matches:
+            continue
+        out = two_view_depths(feats[i][0][a], feats[j][0][b], K[i], K[j], config.ransac_px,
+                              config.min_geometry_inliers, config.min_triangulation_deg, seed=config.seed + p)
+        if out is None:
+            continue
+        rows, z_i, z_j = out
+        records[i].append((a[rows], z_i))
+        records[j].append((b[rows], z_j))
+        inliers[p] = len(rows)
+        inlier_conf[p] = conf[(i, j)][rows].sum()
+    timings["geometry"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    # keep the keypoints that take part in a match: the others carry nothing for the pipeline
+    used = [np.zeros(len(f[0]), bool) for f in feats]
+    for (i, j) in pairs:
+        used[i][matches[(i, j)][0]] = True
+        used[j][matches[(i, j)][1]] = True
+    new_index, offsets, kp_xy, kp_pts, kp_conf = [], [0], [], [], []
+    for v, (xy, _) in enumerate(feats):
+        depth, support = fuse_view_depths(len(xy), records[v])
+        depth, c = _fill_depths(xy, depth, support, images.image_sizes[v])
+        rays = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K[v]).T  # z = 1 on each ray
+        sel = np.flatnonzero(used[v])
+        remap = np.full(len(xy), -1, np.int64)
+        remap[sel] = offsets[-1] + np.arange(len(sel))
+        new_index.append(remap)
+        offsets.append(offsets[-1] + len(sel))
+        kp_xy.append(xy[sel])
+        kp_pts.append(rays[sel] * depth[sel, None])
+        kp_conf.append(c[sel])
+    match_kp, match_conf, match_offsets = [], [], [0]
+    for (i, j) in pairs:
+        a, b, _ = matches[(i, j)]
+        match_kp.append(np.column_stack([new_index[i][a], new_index[j][b]]))
+        match_conf.append(conf[(i, j)])
+        match_offsets.append(match_offsets[-1] + len(a))
+    timings["fusion"] = time.perf_counter() - t0
+
+    image_paths = images.relative_paths(scene_path) if scene_path is not None else images.paths
+    scene = Scene(
+        view_names=images.names, image_sizes=images.image_sizes,
+        kp_offsets=np.array(offsets, np.int64), kp_xy=np.concatenate(kp_xy).reshape(-1, 2),
+        kp_pts3d=np.concatenate(kp_pts).reshape(-1, 3), kp_conf=np.concatenate(kp_conf),
+        pair_index=np.array(pairs, np.int64).reshape(-1, 2), match_offsets=np.array(match_offsets, np.int64),
+        match_kp=np.concatenate(match_kp).reshape(-1, 2) if match_kp else np.zeros((0, 2), np.int64),
+        match_conf=np.concatenate(match_conf) if match_conf else np.zeros(0),
+        gt_K=images.gt_K, gt_cam_from_world=images.gt_cam_from_world, gt_points3d=images.gt_points3d,
+        gt_outlier=images.gt_outlier, image_paths=image_paths,
+    )
+    timings["total"] = time.perf_counter() - t_start
+    return ClassicalResult(scene=scene, K=K, n_features=n_feat, pair_geometry_inliers=inliers,
+                           pair_inlier_confidence=inlier_conf, timings=timings)
+
+
+def predict_scene(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
+                  scene_path=None, progress: bool = True) -> Scene:
+    """Real images in, a MASt3R-like :class:`Scene` out (classical SIFT front end).
+
+    Args:
+        imageset: the images (:mod:`gmsfm_lite.datasets`); read at ``config.max_side``.
+        config: :class:`ClassicalConfig`.
+        intrinsics: what the pointmaps assume — None (``config.intrinsics``), ``"guess"``,
+            ``"gt"``, a focal length in pixels of the image files, or K as (3, 3) or
+            (N, 3, 3) in pixels of the files (rescaled to the working size).
+        scene_path: the file the scene will be written to; ``image_paths`` are made
+            relative to its folder (the scene format's rule). Without it they are
+            absolute paths (which the format's "relative to the scene file" also
+            resolves, as joining an absolute path keeps it).
+        progress: tqdm bars for extraction, matching and geometry.
+
+    Returns:
+        The scene at the working resolution (``image_sizes``, ``kp_xy``, ``gt_K``),
+        with the image set's ground truth (poses, intrinsics, points, outlier flags).
+    """
+    return run_classical(imageset, config, intrinsics=intrinsics, scene_path=scene_path, progress=progress).scene

@@ -1,0 +1,401 @@
+"""Front ends: the classical SIFT front end and the MASt3R-run adapter, and ``predict``.
+
+The classical front end runs on images rendered here (two textured planes, exact
+depths known) and, with ``shared_data``, on lund_door and a few templeRing views.
+Images are small (320 px) and keypoints capped so the file stays well under a minute.
+"""
+
+import argparse
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from gmsfm_lite.datasets import ImageSet, load_dataset, scale_intrinsics
+from gmsfm_lite.errors import ConfigError, DatasetError, GmsfmError
+from gmsfm_lite.frontends import (ClassicalConfig, load_mast3r_folder, predict_scene, run_classical,
+                                  save_mast3r_folder, scene_from_mast3r_arrays)
+from gmsfm_lite.frontends.classical import fuse_view_depths, guess_intrinsics
+from gmsfm_lite.frontends.mast3r_adapter import intrinsics_for_run
+from gmsfm_lite.geometry import intrinsics_matrix, look_at_cam_from_world
+from gmsfm_lite.pointmaps import focals_from_scene
+from gmsfm_lite.scene import read_scene, write_scene
+
+FAST = ClassicalConfig(max_side=320, max_keypoints=1024)
+
+# ----------------------------------------------------------------------------- rendered scene
+
+W, H, F = 320, 240, 300.0
+# two fronto-parallel textured planes: (centre z, half width, half height); the near one occludes
+PLANES = ((8.0, 7.0, 5.5), (5.0, 1.6, 1.2))
+
+
+def _texture(rng, w, h):
+    small = rng.uniform(0, 255, (h // 5, w // 5)).astype(np.float32)
+    return np.clip(cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC), 0, 255).astype(np.uint8)
+
+
+def render_planes(folder, n_views=5, seed=0):
+    """Images of the two planes from cameras on a short arc; returns the ImageSet with exact ground truth."""
+    rng = np.random.default_rng(seed)
+    K = intrinsics_matrix(F, F, (W - 1) / 2, (H - 1) / 2)
+    textures = [_texture(rng, 700, 550), _texture(rng, 320, 240)]
+    folder.mkdir(parents=True, exist_ok=True)
+    poses, paths = [], []
+    for k in range(n_views):
+        centre = np.array([-0.8 + 1.6 * k / (n_views - 1), 0.1 * k, 0.0])
+        T = look_at_cam_from_world(centre, np.array([0.0, 0.0, 6.5]), up=(0.0, -1.0, 0.0))
+        img = np.zeros((H, W), np.float32)
+        for tex, (z, hw, hh) in zip(textures, PLANES):
+            th, tw = tex.shape
+            # texture pixel (u, v) -> world (x, y, z): a homography onto the image
+            A = np.array([[2 * hw / tw, 0, -hw + hw / tw], [0, 2 * hh / th, -hh + hh / th], [0, 0, 1.0]])
+            M = K @ np.column_stack([T[:3, 0], T[:3, 1], T[:3, :3] @ [0, 0, z] + T[:3, 3]]) @ A
+            warped = cv2.warpPerspective(tex.astype(np.float32), M, (W, H), flags=cv2.INTER_LINEAR)
+            mask = cv2.warpPerspective(np.ones_like(tex, np.float32), M, (W, H), flags=cv2.INTER_LINEAR)
+            img = np.where(mask > 0.5, warped, img)
+        path = folder / f"view{k}.png"
+        cv2.imwrite(str(path), np.clip(img, 0, 255).astype(np.uint8))
+        poses.append(T)
+        paths.append(str(path))
+    sizes = np.tile([W, H], (n_views, 1))
+    return ImageSet(paths=np.array(paths), names=np.array([f"view{k}.png" for k in range(n_views)]),
+                    image_sizes=sizes, original_sizes=sizes, gt_K=np.broadcast_to(K, (n_views, 3, 3)).copy(),
+                    gt_cam_from_world=np.stack(poses), source="rendered planes")
+
+
+def true_depth(T, K, xy):
+    """(K,) depth along each pixel's ray to the first plane it hits (camera frame z)."""
+    rays_cam = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K).T  # z = 1
+    R, t = T[:3, :3], T[:3, 3]
+    centre = -R.T @ t
+    rays_world = rays_cam @ R  # R^T d for each row
+    best = np.full(len(xy), np.inf)
+    for z, hw, hh in PLANES:
+        s = (z - centre[2]) / rays_world[:, 2]  # world ray hits the plane at parameter s (= camera depth)
+        hit = centre + s[:, None] * rays_world
+        inside = (s > 0) & (np.abs(hit[:, 0]) <= hw) & (np.abs(hit[:, 1]) <= hh)
+        best = np.where(inside & (s < best), s, best)
+    return best
+
+
+@pytest.fixture(scope="module")
+def planes(tmp_path_factory):
+    images = render_planes(tmp_path_factory.mktemp("planes"))
+    return images, run_classical(images, ClassicalConfig(max_side=None, max_keypoints=1024), intrinsics="gt",
+                                 progress=False)
+
+
+def test_classical_pointmaps_follow_the_true_depths(planes):
+    images, result = planes
+    scene = result.scene
+    assert scene.n_pairs == 10 and (scene.matches_per_pair() > 50).all()
+    for v in range(scene.n_views):
+        rows = scene.keypoint_rows(v)
+        z = scene.kp_pts3d[rows, 2]
+        truth = true_depth(images.gt_cam_from_world[v], images.gt_K[v], scene.kp_xy[rows])
+        triangulated = scene.kp_conf[rows] >= 2  # depth from at least one pair
+        assert triangulated.mean() > 0.6
+        log_ratio = np.log(z[triangulated] / truth[triangulated])
+        log_ratio -= np.median(log_ratio)  # pointmaps are known up to one scale per view
+        assert np.mean(np.abs(log_ratio) < 0.03) > 0.9, v  # both planes: depths 5 and 8 told apart
+    # points lie on the rays of the intrinsics they assume: the focal read back is the true one
+    np.testing.assert_allclose(focals_from_scene(scene), F, rtol=1e-6)
+    assert scene.kp_conf.min() >= 1.0 and scene.match_conf.min() > 0
+
+
+def test_classical_scene_feeds_the_pipeline(planes):
+    """Rendered images -> classical front end -> MASt3R-SfM: the true cameras come back.
+
+    Short optimisations (150 + 150 iterations) keep the test quick; with exact
+    calibration and no wrong matches between the planes' views that is plenty.
+    """
+    from gmsfm_lite.alignment import AlignmentConfig
+    from gmsfm_lite.bundle_adjustment import BAConfig
+    from gmsfm_lite.pipeline import PipelineConfig, run
+
+    images, _ = planes
+    scene = predict_scene(images.subset([0, 2, 4]), ClassicalConfig(max_side=None, max_keypoints=400),
+                          intrinsics="gt", progress=False)
+    cfg = PipelineConfig(alignment=AlignmentConfig(iterations=150), ba=BAConfig(iterations=150))
+    result = run(scene, "mast3r-sfm", config=cfg)
+    paper = result.metrics["paper"]
+    assert paper["n_registered"] == 3 and paper["rre_mean"] < 0.5 and paper["rte_mean"] < 1.0
+
+
+def test_classical_scene_keeps_ground_truth_and_paths(planes, tmp_path):
+    images, _ = planes
+    out = tmp_path / "out" / "scene.npz"
+    scene = predict_scene(images.subset([0, 1, 2]), ClassicalConfig(max_side=None, max_keypoints=300),
+                          scene_path=out, progress=False)
+    write_scene(scene, out)
+    back = read_scene(out)
+    assert back.n_views == 3 and back.gt_points3d is None and back.gt_outlier is None
+    np.testing.assert_allclose(back.gt_cam_from_world, images.gt_cam_from_world[:3])
+    assert (out.parent / back.image_paths[0]).resolve() == Path(images.paths[0]).resolve()
+    # without intrinsics the pointmaps assume the guess
+    np.testing.assert_allclose(focals_from_scene(back), 1.2 * W, rtol=1e-6)
+
+
+def test_classical_front_end_is_deterministic(planes):
+    images, _ = planes
+    cfg = ClassicalConfig(max_side=None, max_keypoints=300)
+    a = predict_scene(images.subset([0, 2, 4]), cfg, progress=False)
+    b = predict_scene(images.subset([0, 2, 4]), cfg, progress=False)
+    for key in ("kp_xy", "kp_pts3d", "kp_conf", "pair_index", "match_kp", "match_conf"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+
+
+def test_given_intrinsics_are_rescaled_to_the_working_size(planes):
+    images, _ = planes
+    from gmsfm_lite.frontends.classical import _working_intrinsics
+
+    cfg = ClassicalConfig(max_side=160)
+    small = images.downscaled(160)
+    K, _ = _working_intrinsics(small, 300.0, cfg)
+    np.testing.assert_allclose(K[0], scale_intrinsics(intrinsics_matrix(300, 300, 159.5, 119.5), 0.5, 0.5))
+    K, _ = _working_intrinsics(small, "gt", cfg)
+    np.testing.assert_allclose(K, small.gt_K)
+    np.testing.assert_allclose(_working_intrinsics(small, None, cfg)[0], guess_intrinsics(small.image_sizes))
+    with pytest.raises(ConfigError, match="no true intrinsics"):
+        bare = ImageSet(paths=small.paths, names=small.names, image_sizes=small.image_sizes,
+                        original_sizes=small.original_sizes)
+        _working_intrinsics(bare, "gt", cfg)
+    with pytest.raises(ConfigError, match="intrinsics array"):
+        _working_intrinsics(small, np.eye(4), cfg)
+
+
+def test_fusion_brings_pairs_to_one_scale():
+    """Three pairs see overlapping keypoints at scales 1, 3 and 0.5: one depth per keypoint comes out."""
+    rng = np.random.default_rng(0)
+    z = rng.uniform(2, 6, 30)
+    records = [(np.arange(0, 20), 1.0 * z[:20]), (np.arange(10, 30), 3.0 * z[10:30]), (np.arange(5, 25), 0.5 * z[5:25])]
+    records.append((np.array([12, 13, 15]), np.array([100.0, 0.01, 9.0])))  # a wrong pair on 3 keypoints
+    depth, support = fuse_view_depths(32, records)
+    assert np.isnan(depth[30:]).all() and (support[30:] == 0).all()
+    np.testing.assert_allclose(depth[:30] / depth[0], z / z[0], rtol=1e-9)
+    assert support[3] == 1 and support[7] == 2 and support[17] == 3
+    assert support[12] == 3 and support[13] == 3  # the wrong values were rejected
+
+
+# ----------------------------------------------------------------------------- real data
+
+
+@pytest.fixture(scope="module")
+def lund(shared_data):
+    images = load_dataset(shared_data / "colmap" / "lund_door")
+    return images, run_classical(images, FAST, progress=False)
+
+
+def test_lund_door_gives_a_valid_scene_with_matches_for_every_pair(lund):
+    images, result = lund
+    scene = result.scene
+    assert scene.n_views == 12 and scene.image_sizes[0].tolist() == [214, 320]
+    assert scene.n_pairs == 66 and (scene.matches_per_pair() >= 100).all()  # a sweep: every pair overlaps
+    assert (result.pair_geometry_inliers > 0).all()
+    np.testing.assert_allclose(scene.gt_K[0], images.downscaled(320).gt_K[0])
+    assert scene.gt_points3d is not None and len(scene.gt_points3d) == 11384
+
+
+def test_lund_door_pointmap_focal_is_plausible(lund):
+    """The guess 1.2 x 320 = 384 px is within 10 % of the true 402 px focal.
+
+    The classical front end does not estimate the focal (docs/real-images.md): its
+    pointmaps lie on the rays of the guessed camera, so focals_from_scene reads the
+    guess back. 1.2 x the long side is right within ~5 % for lund_door's lens; 10 %
+    leaves room, while a pointmap built on wrong rays (e.g. the pixel offsets lost)
+    would be off by far more.
+    """
+    _, result = lund
+    f = focals_from_scene(result.scene)
+    true_f = result.scene.gt_K[:, 0, 0]
+    assert np.all(np.abs(f / true_f - 1) < 0.10)
+
+
+def test_lund_door_pointmaps_agree_with_the_true_geometry(lund):
+    """Depths of view 0 against depths triangulated with the true cameras (up to scale)."""
+    images, result = lund
+    scene = result.scene
+    K, T = scene.gt_K, scene.gt_cam_from_world
+    rows = scene.match_rows(0)  # pair (0, 1)
+    assert tuple(scene.pair_index[0]) == (0, 1)
+    a, b = scene.match_kp[rows, 0], scene.match_kp[rows, 1]
+    X = cv2.triangulatePoints(K[0] @ T[0, :3], K[1] @ T[1, :3], scene.kp_xy[a].T, scene.kp_xy[b].T)
+    X = (X[:3] / X[3]).T
+    z_true = (X @ T[0, :3, :3].T + T[0, :3, 3])[:, 2]
+    z = scene.kp_pts3d[a, 2]
+    good = (scene.kp_conf[a] >= 2) & (z_true > 0)
+    r = np.log(z[good] / z_true[good])
+    r -= np.median(r)
+    assert good.sum() > 200 and np.mean(np.abs(r) < 0.05) > 0.8
+
+
+def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
+    """The density weight puts the 1000 of GVP between good pairs and pairs that share nothing.
+
+    Five lund_door views with two templeRing views mixed in: pairs inside lund_door
+    (3-17 degrees apart) sum far above 1000 over their geometric inliers, every pair
+    of a lund_door and a templeRing view far below; on five neighbouring templeRing views, pairs 7.6
+    degrees apart pass and pairs 30 degrees apart do not.
+    """
+    lund = load_dataset(shared_data / "colmap" / "lund_door").subset(range(5))
+    temple = load_dataset(shared_data / "middlebury" / "templeRing")
+    mixed = lund.with_foreign_views(temple, 2)
+    r = run_classical(mixed, FAST, progress=False)
+    s = r.scene
+    assert s.gt_outlier.tolist() == [False] * 5 + [True] * 2 and np.isnan(s.gt_cam_from_world[5:]).all()
+    flags = s.gt_outlier[s.pair_index]
+    inside, foreign = ~flags.any(1), flags[:, 0] != flags[:, 1]  # lund-lund pairs; lund-temple pairs
+    assert np.min(r.pair_inlier_confidence[inside]) > 1000
+    assert np.max(r.pair_inlier_confidence[foreign]) < 200
+    assert s.matches_per_pair()[foreign].min() >= 1  # wrong matches are kept, as MASt3R keeps them
+
+    ring = run_classical(temple.subset(range(5)), ClassicalConfig(max_keypoints=1024), progress=False)
+    lookup = ring.scene.pair_lookup()
+    conf = ring.pair_inlier_confidence
+    assert min(conf[lookup[(k, k + 1)]] for k in range(4)) > 1000  # 7.6 degrees apart
+    assert conf[lookup[(0, 4)]] < 1000  # 30 degrees apart
+
+
+# ----------------------------------------------------------------------------- MASt3R adapter
+
+
+def _mast3r_arrays(rng):
+    sizes = np.array([[8, 6], [8, 6], [10, 4]])
+    pms = [np.concatenate([rng.normal(0, 1, (h, w, 2)), rng.uniform(1, 3, (h, w, 1))], axis=2) for w, h in sizes]
+    confs = [rng.uniform(1, 10, (h, w)) for w, h in sizes]
+    matches = {
+        (0, 1): (np.array([[2, 3], [5.4, 1.2], [2.2, 2.8]]), np.array([[1, 1], [7, 5], [1, 1]]), np.array([2., 3., 5.])),
+        (2, 0): (np.array([[9, 3], [0, 0]]), np.array([[2, 3], [7, 5]]), np.array([1.5, 2.5])),  # flipped key
+        (1, 2): (np.array([[1, 1]]), np.array([[4, 2]]), np.array([4.0])),
+    }
+    return sizes, pms, confs, matches
+
+
+def test_adapter_merges_pixels_across_pairs(rng):
+    sizes, pms, confs, matches = _mast3r_arrays(rng)
+    scene = scene_from_mast3r_arrays(["a", "b", "c"], sizes, pms, confs, matches)
+    assert scene.pair_index.tolist() == [[0, 1], [0, 2], [1, 2]]
+    # view 0: pixel (2, 3) is in pairs (0, 1) twice (2.2, 2.8 rounds to it) and in (2, 0): one keypoint
+    kp0 = scene.kp_xy[scene.keypoint_rows(0)].tolist()
+    assert kp0 == [[5.0, 1.0], [2.0, 3.0], [7.0, 5.0]]  # raster order (row, then column)
+    rows = scene.match_rows(0)
+    assert len(range(*rows.indices(scene.n_matches))) == 2  # the duplicate (2,3)-(1,1) kept once
+    np.testing.assert_allclose(sorted(scene.match_conf[rows]), [3.0, 5.0])  # ... with its larger confidence
+    # pair (0, 2) came as (2, 0): columns swapped so column 0 is a keypoint of view 0
+    m = scene.match_kp[scene.match_rows(1)]
+    np.testing.assert_array_equal(scene.kp_xy[m[:, 0]], [[2, 3], [7, 5]])
+    np.testing.assert_array_equal(scene.kp_xy[m[:, 1]], [[9, 3], [0, 0]])
+    # the pointmap and confidence at the keypoint's pixel
+    k = scene.kp_offsets[2] + scene.kp_xy[scene.keypoint_rows(2)].tolist().index([9.0, 3.0])
+    np.testing.assert_allclose(scene.kp_pts3d[k], pms[2][3, 9])
+    np.testing.assert_allclose(scene.kp_conf[k], confs[2][3, 9])
+    # view 1 pixel (1, 1) is shared by pairs (0, 1) and (1, 2)
+    assert scene.kp_xy[scene.keypoint_rows(1)].tolist().count([1.0, 1.0]) == 1
+
+
+def test_adapter_refuses_what_it_cannot_use(rng):
+    sizes, pms, confs, matches = _mast3r_arrays(rng)
+    bad = dict(matches)
+    bad[(0, 1)] = (np.array([[8, 0]]), np.array([[0, 0]]), np.array([1.0]))
+    with pytest.raises(DatasetError, match=r"pair \(0, 1\) xy_i .* outside the 8x6 image"):
+        scene_from_mast3r_arrays(["a", "b", "c"], sizes, pms, confs, bad)
+    with pytest.raises(DatasetError, match="view 2 .* pointmap must be"):
+        scene_from_mast3r_arrays(["a", "b", "c"], sizes, pms[:2] + [pms[0]], confs, matches)
+    with pytest.raises(DatasetError, match="distinct"):
+        scene_from_mast3r_arrays(["a", "b", "c"], sizes, pms, confs, {(1, 1): matches[(1, 2)]})
+    nan = [p.copy() for p in pms]
+    nan[1][1, 1] = np.nan  # an invalid pixel: its matches are dropped, the rest kept
+    scene = scene_from_mast3r_arrays(["a", "b", "c"], sizes, nan, confs, matches)
+    assert scene.n_matches == 3 and scene.n_pairs == 2 and np.isfinite(scene.kp_pts3d).all()
+
+
+def test_adapter_folder_round_trip_with_ground_truth(tmp_path, rng):
+    sizes, pms, confs, matches = _mast3r_arrays(rng)
+    T = np.stack([np.eye(4)] * 3)
+    save_mast3r_folder(tmp_path / "run", ["a", "b", "c"], sizes, pms, confs, matches, gt_cam_from_world=T,
+                       image_paths=np.array(["../imgs/a.png", "../imgs/b.png", "../imgs/c.png"]))
+    scene = load_mast3r_folder(tmp_path / "run", scene_path=tmp_path / "scenes" / "s.npz")
+    direct = scene_from_mast3r_arrays(["a", "b", "c"], sizes, pms, confs, matches)
+    np.testing.assert_array_equal(scene.match_kp, direct.match_kp)
+    np.testing.assert_allclose(scene.kp_pts3d, direct.kp_pts3d)
+    np.testing.assert_allclose(scene.gt_cam_from_world, T)
+    assert scene.image_paths.tolist() == ["../imgs/a.png", "../imgs/b.png", "../imgs/c.png"]
+    (tmp_path / "run" / "matches_0007_0001.npz").write_bytes(b"not a zip")
+    with pytest.raises(DatasetError, match="matches_0007_0001.npz"):
+        load_mast3r_folder(tmp_path / "run")
+
+
+def test_adapter_takes_ground_truth_from_a_dataset(tmp_path, rng):
+    """Views matched by name; intrinsics moved from the files' 16 x 12 pixels to the run's 8 x 6."""
+    sizes, pms, confs, matches = _mast3r_arrays(rng)
+    sizes[2] = [8, 6]
+    pms[2], confs[2] = pms[0].copy(), confs[0].copy()
+    matches = {k: v for k, v in matches.items() if k != (2, 0)}
+    save_mast3r_folder(tmp_path / "run", ["b.png", "a.png", "c.png"], sizes, pms, confs, matches)
+    K = intrinsics_matrix(20.0, 20.0, 7.5, 5.5)
+    T = np.stack([np.eye(4)] * 3)
+    T[:, 0, 3] = [1.0, 2.0, 3.0]
+    images = ImageSet(paths=[str(tmp_path / "imgs" / s) for s in ("a.png", "b.png", "c.png")],
+                      names=["a.png", "b.png", "c.png"], image_sizes=[[16, 12]] * 3, original_sizes=[[16, 12]] * 3,
+                      gt_K=np.stack([K] * 3), gt_cam_from_world=T)
+    scene = load_mast3r_folder(tmp_path / "run", imageset=images, scene_path=tmp_path / "s.npz")
+    np.testing.assert_allclose(scene.gt_cam_from_world[:, 0, 3], [2.0, 1.0, 3.0])  # run order b, a, c
+    np.testing.assert_allclose(scene.gt_K[0], scale_intrinsics(K, 0.5, 0.5))
+    assert scene.image_paths.tolist() == ["imgs/b.png", "imgs/a.png", "imgs/c.png"]
+    other = ImageSet(paths=["/x/q.png"], names=["q.png"], image_sizes=[[16, 12]], original_sizes=[[16, 12]])
+    with pytest.raises(DatasetError, match="not in"):
+        load_mast3r_folder(tmp_path / "run", imageset=other)
+
+
+def test_run_intrinsics_follow_mast3r_resize_and_crop(tmp_path):
+    K = intrinsics_matrix(2435.0, 2435.0, 647.5, 967.5)
+    images = ImageSet(paths=["/x/a.jpg", "/x/b.jpg"], names=["a", "b"], image_sizes=[[1296, 1936], [640, 480]],
+                      original_sizes=[[1296, 1936], [640, 480]], gt_K=np.stack([K, K]))
+    run = intrinsics_for_run(images, [[336, 512], [512, 384]])
+    s = 512 / 1936
+    expected = scale_intrinsics(K, 343 / 1296, 512 / 1936)  # resized to 343 x 512, then 3 px cropped left
+    expected[0, 2] -= 3
+    np.testing.assert_allclose(run[0], expected)
+    np.testing.assert_allclose(run[1], scale_intrinsics(K, 0.8, 0.8))  # 640 x 480 -> 512 x 384: no crop
+    assert abs(run[0][0, 0] - 2435 * s) < 2
+
+
+# ----------------------------------------------------------------------------- predict command
+
+
+def _parser():
+    from gmsfm_lite import cli_real
+
+    parser = argparse.ArgumentParser(prog="gmsfm-lite")
+    cli_real.add_commands(parser.add_subparsers(dest="command", required=True))
+    return parser
+
+
+def test_predict_command_writes_a_scene(planes, tmp_path, capsys):
+    images, _ = planes
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for p in images.paths[:3]:
+        (folder / p.split("/")[-1]).write_bytes(open(p, "rb").read())
+    out = tmp_path / "scene.npz"
+    args = _parser().parse_args(["predict", str(folder), "--out", str(out), "--max-keypoints", "300", "--quiet"])
+    assert args.func(args) == 0
+    scene = read_scene(out)
+    assert scene.n_views == 3 and scene.gt_K is None and scene.image_paths.tolist()[0] == "imgs/view0.png"
+    assert "wrote" in capsys.readouterr().out
+    with pytest.raises(GmsfmError, match="exists"):
+        args.func(args)
+
+
+def test_predict_command_converts_a_mast3r_run(tmp_path, rng):
+    sizes, pms, confs, matches = _mast3r_arrays(rng)
+    save_mast3r_folder(tmp_path / "run", ["a", "b", "c"], sizes, pms, confs, matches)
+    out = tmp_path / "m.npz"
+    args = _parser().parse_args(["predict", str(tmp_path / "run"), "--frontend", "mast3r", "--out", str(out)])
+    assert args.func(args) == 0 and read_scene(out).n_matches == 5
+    args = _parser().parse_args(["predict", str(tmp_path / "run"), "--frontend", "mast3r", "--out", str(out),
+                                 "--overwrite", "--mix-in", str(tmp_path)])
+    with pytest.raises(ConfigError, match="mix-in"):
+        args.func(args)
