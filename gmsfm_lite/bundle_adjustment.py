@@ -32,7 +32,7 @@ from .alignment import AlignmentResult
 from .correspondences import Correspondences
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation, rigid_matrix
-from .optim import ViewChunks, cosine_lr, resolve_device
+from .optim import LazyAdam, ViewChunks, cosine_lr, resolve_device
 from .pointmaps import focals_from_scene, principal_point_centre
 from .scene import Scene
 
@@ -126,29 +126,22 @@ class BundleAdjuster:
         if config.shared_focal:
             f0 = np.full(n, np.exp(np.mean(np.log(f0[self.views]))))
         self._logf = torch.tensor(np.log(f0), dtype=f32, device=dev, requires_grad=True)
-        pp = np.array([principal_point_centre(s) for s in scene.image_sizes]).T.copy()  # (2, N)
+        pp = np.array([principal_point_centre(s) for s in scene.image_sizes])  # (N, 2)
         self._pp = torch.tensor(pp, dtype=f32, device=dev, requires_grad=True)
         self._logd = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=f32, device=dev, requires_grad=True)
+        # rows of _rotvec, _t, _logf, _pp are views; rows of _logd are keypoints
+        self._adam = LazyAdam([self._rotvec, self._t, self._logf, self._logd, self._pp], config.betas,
+                              warmup=config.warmup)
         self.iterations_done = 0
 
     # -- model -------------------------------------------------------------------------
-    def _focal(self, free_view: torch.Tensor):
+    def _params(self):
+        """Current R (N,3,3), t (N,3), f (N,), pp (2,N), log-depth (Ku,)."""
+        R = axis_angle_to_rotmat(self._rotvec) @ self._R_base
         logf = self._logf
         if self.config.shared_focal:
             logf = logf[self.views].mean().expand(self.scene.n_views)
-        if not self.config.optimize_focal:
-            return torch.exp(logf.detach())
-        return torch.exp(torch.where(free_view, logf, logf.detach()))
-
-    def _params(self, free_view: torch.Tensor, free_pose: torch.Tensor):
-        """Current R (N,3,3), t (N,3), f (N,), pp (2,N), log-depth (Ku,) with fixed parts detached."""
-        R = axis_angle_to_rotmat(self._rotvec * free_pose[:, None]) @ self._R_base
-        t = torch.where(free_pose[:, None], self._t, self._t.detach())
-        f = self._focal(free_view)
-        pp = self._pp if self.config.optimize_principal_point else self._pp.detach()
-        pp = torch.where(free_view[None, :], pp, pp.detach())
-        logd = torch.where(free_view[self._kv], self._logd, self._logd.detach())
-        return R, t, f, pp, logd
+        return R, self._t, torch.exp(logf), self._pp.T, self._logd
 
     def _world_points(self, params) -> torch.Tensor:
         """World point of every used keypoint, ``R^T (d K^-1 [x, 1] - t)``, as columns. (3, Ku)"""
@@ -211,23 +204,25 @@ class BundleAdjuster:
         rows = np.arange(len(self.corr)) if rows is None else np.asarray(rows, dtype=np.int64)
         if len(rows) == 0:
             return float("nan")
-        everything = torch.ones(self.scene.n_views, dtype=torch.bool, device=self.dev)
-        return float(self._loss_and_residuals(rows, self._params(everything, everything))[1].mean())
+        return float(self._loss_and_residuals(rows, self._params())[1].mean())
 
     def optimize(self, iterations: int, rows=None, free_views=None, fixed_views=(), lr: Callable[[int], float] | None = None,
                  stop: Callable[[list[float]], bool] | None = None, on_step: Callable[[float], None] | None = None,
                  progress: bool = False, desc: str = "bundle adjustment (Eq. 2)") -> list[float]:
         """Run Adam on Eq. 2 restricted to match ``rows``, moving only ``free_views``.
 
-        A fresh Adam each call: parameters outside the sub-problem get exactly zero
-        gradient and so do not move; the poses of ``fixed_views`` stay put (gauge).
+        The optimiser is a :class:`~gmsfm_lite.optim.LazyAdam` kept for the adjuster's
+        life: only the rows of this sub-problem step (the poses of ``free_views`` minus
+        ``fixed_views``, their focals and their keypoints' depths), everything else stays
+        bit-for-bit put, and each row keeps its moments from earlier calls.
 
         Args:
             iterations: at most this many steps.
             rows: match indices (see :meth:`rows_within`); default all.
             free_views: views whose pose, focal and depths move; default all views.
             fixed_views: views of ``free_views`` whose *pose* is held (the gauge).
-            lr: learning rate per step index of this call; default cosine decay from ``config.lr``.
+            lr: learning rate per step index of this call; default cosine decay from ``config.lr``
+                (each row also warms up over its own first ``config.warmup`` steps).
             stop: called with the error history after each step; True ends the call.
             on_step: called with e_rep after each step (e.g. to record a global trace).
 
@@ -240,22 +235,20 @@ class BundleAdjuster:
             free_views = self.views
         rows = np.asarray(rows, dtype=np.int64)
         free, pose = self._masks(free_views, fixed_views)
-        groups = [{"params": [self._rotvec, self._t, self._logd], "scale": 1.0},
-                  {"params": [self._logf], "scale": self.config.focal_lr_scale}]
-        if self.config.optimize_principal_point:
-            groups.append({"params": [self._pp], "scale": 1.0})
-        opt = torch.optim.Adam(groups, lr=self.config.lr, betas=self.config.betas)
-        schedule = lr or (lambda i: cosine_lr(self.config.lr, i, iterations, self.config.warmup))
+        focal_rows = free if self.config.optimize_focal else torch.zeros_like(free)
+        pp_rows = free if self.config.optimize_principal_point else torch.zeros_like(free)
+        step_rows = [pose, pose, focal_rows, free[self._kv], pp_rows]
+        schedule = lr or (lambda i: cosine_lr(self.config.lr, i, iterations))
         history: list[float] = []
         if len(rows) == 0:
             return history
         for it in tqdm(range(iterations), desc=desc, disable=not progress, leave=False):
-            for group in opt.param_groups:
-                group["lr"] = schedule(it) * group["scale"]
-            loss, r = self._loss_and_residuals(rows, self._params(free, pose))
-            opt.zero_grad(set_to_none=True)
+            base = schedule(it)
+            loss, r = self._loss_and_residuals(rows, self._params())
+            for p in self._adam.params:
+                p.grad = None
             loss.backward()
-            opt.step()
+            self._adam.step([base, base, base * self.config.focal_lr_scale, base, base], step_rows)
             history.append(float(r.detach().mean()))
             self.iterations_done += 1
             if on_step is not None:
@@ -280,8 +273,7 @@ class BundleAdjuster:
     @torch.no_grad()
     def cam_from_world(self) -> np.ndarray:
         """(N, 4, 4); NaN for views not in this adjuster."""
-        everything = torch.ones(self.scene.n_views, dtype=torch.bool, device=self.dev)
-        R, t, *_ = self._params(everything, everything)
+        R, t, *_ = self._params()
         out = np.full((self.scene.n_views, 4, 4), np.nan)
         out[self.views] = rigid_matrix(nearest_rotation(R.double().cpu().numpy()), t.double().cpu().numpy())[self.views]
         return out
@@ -289,11 +281,10 @@ class BundleAdjuster:
     @torch.no_grad()
     def intrinsics(self) -> np.ndarray:
         """(N, 3, 3); NaN for views not in this adjuster."""
-        everything = torch.ones(self.scene.n_views, dtype=torch.bool, device=self.dev)
-        f = self._focal(everything).double().cpu().numpy()
+        f = self._params()[2].double().cpu().numpy()
         pp = self._pp.double().cpu().numpy()
         K = np.full((self.scene.n_views, 3, 3), np.nan)
-        K[self.views] = intrinsics_matrix(f, f, pp[0], pp[1])[self.views]
+        K[self.views] = intrinsics_matrix(f, f, pp[:, 0], pp[:, 1])[self.views]
         return K
 
     @torch.no_grad()
@@ -306,9 +297,8 @@ class BundleAdjuster:
     @torch.no_grad()
     def world_points(self) -> np.ndarray:
         """(K, 3) world point of every keypoint in a match (NaN elsewhere)."""
-        everything = torch.ones(self.scene.n_views, dtype=torch.bool, device=self.dev)
         out = np.full((self.scene.n_keypoints, 3), np.nan)
-        out[self.used_kp] = self._world_points(self._params(everything, everything)).T.double().cpu().numpy()
+        out[self.used_kp] = self._world_points(self._params()).T.double().cpu().numpy()
         return out
 
 

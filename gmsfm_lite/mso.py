@@ -16,15 +16,22 @@ scope grows from local to global consistency, using the scene graph's communitie
 
 Each sub-problem runs until converged, then the next; after Global the cycle
 returns to Local, until ``i_max`` iterations (of every stage, all counted) are spent.
+The paper does not say in which stage the budget may run out; here the run always
+ends with Global (a reconstruction should end globally consistent): once the
+budget left would not cover a Global stage as long as the last one (at least
+k + l), Local and Neighbor are skipped, and a Global stage that could not be
+followed by a whole cycle takes the rest of the budget.
 
 **Convergence** (the paper's "ratio e^j < δ"): with the stage's e_rep history,
 ``e^j = mean(last k) / mean(the l before them)`` tends to 1 at convergence, never
 below δ = 0.01, so the rule used is the relative decrease ``1 − e^j < δ`` (an
 increase also ends the stage). k = 5, l = 10, δ = 0.01, i_max = 500 (paper).
 
-Learning rate: every sub-problem starts a fresh Adam (so views outside it do not
-move) with a short warm-up; the cosine decay follows the total count ``i`` over
-``i_max``, so late stages take small steps, as single-stage BA does at its end.
+Learning rate: one Adam state for the whole run (``optim.LazyAdam``): only the
+rows of the active sub-problem step, and each keeps its moments between stages,
+so a stage change neither kicks parameters nor needs a new warm-up. The cosine
+decay follows the total count ``i`` over ``i_max``, so late stages take small
+steps, as single-stage BA does at its end.
 """
 
 from __future__ import annotations
@@ -176,22 +183,31 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                          progress: bool = False) -> MSOTrace:
     """Run MSO on ``adjuster`` (its parameters are refined in place) and return the trace."""
     trace = MSOTrace()
-    base_lr, warmup = adjuster.config.lr, adjuster.config.warmup
+    base_lr = adjuster.config.lr
     i = 0
+    last_global = config.k + config.l  # the shortest a Global stage can be
     bar = tqdm(total=config.i_max, desc="MSO (Eq. 2 by stages)", disable=not progress, leave=False)
     while i < config.i_max:
         spent_this_cycle = 0
         for stage in STAGES:
+            final = False
+            if stage != "global" and config.i_max - i <= last_global:
+                continue  # what is left goes to the closing Global stage
             for sub in plan[stage]:
                 if i >= config.i_max:
+                    break
+                if stage != "global" and config.i_max - i <= last_global:
                     break
                 rows = sub.rows(adjuster)
                 if len(rows) == 0:
                     continue
                 start = i
+                # the run ends globally consistent: a Global stage that could not be followed by a
+                # whole cycle plus another Global stage takes the rest of the budget
+                final = stage == "global" and config.i_max - i <= 2 * last_global
 
                 def lr(step, start=start):
-                    return cosine_lr(base_lr, start + step, config.i_max) * min(1.0, (step + 1) / max(warmup, 1))
+                    return cosine_lr(base_lr, start + step, config.i_max)
 
                 def on_step(_err):
                     trace.stage.append(sub.stage)
@@ -200,13 +216,15 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                         trace.global_error.append(adjuster.mean_error())
                     bar.update(1)
 
+                stop = None if final else (lambda h: converged(h, config.k, config.l, config.delta))
                 history = adjuster.optimize(config.i_max - i, rows=rows, free_views=sub.views, fixed_views=sub.fixed,
-                                            lr=lr, stop=lambda h: converged(h, config.k, config.l, config.delta),
-                                            on_step=on_step)
+                                            lr=lr, stop=stop, on_step=on_step)
                 trace.stage_error.extend(history)
                 trace.runs.append((sub.stage, sub.group, start, len(history)))
                 i += len(history)
                 spent_this_cycle += len(history)
+                if stage == "global" and not final:
+                    last_global = max(len(history), config.k + config.l)
         if spent_this_cycle == 0:
             break  # nothing left to optimise
     bar.close()

@@ -90,3 +90,48 @@ class ViewChunks:
         for v, chunk in zip(self.views, torch.split(values, self.counts, dim=-1)):
             out[..., v] = chunk.sum(-1)
         return out
+
+
+class LazyAdam:
+    """Adam whose moments persist across calls and that steps only selected rows.
+
+    MSO optimises one sub-problem after another. A fresh Adam for each would forget
+    the per-parameter step sizes it has learnt and, with its bias correction, kick
+    every parameter by about ``lr`` at each restart; a warm-up against that kick
+    would then eat most of a short stage. Here every row (a view's pose, a
+    keypoint's depth) keeps its own moments and step count, steps only while its
+    sub-problem is active, and is warmed up once, over its own first ``warmup`` steps.
+
+    Args:
+        params: tensors (rows first) to optimise; their ``.grad`` is read.
+        betas, eps: Adam's constants.
+        warmup: steps over which a row's learning rate ramps up linearly.
+    """
+
+    def __init__(self, params: list[torch.Tensor], betas=(0.9, 0.9), eps: float = 1e-8, warmup: int = 0):
+        self.params = list(params)
+        self.betas, self.eps, self.warmup = betas, eps, warmup
+        self.m = [torch.zeros_like(p) for p in self.params]
+        self.v = [torch.zeros_like(p) for p in self.params]
+        self.t = [torch.zeros(p.shape[0], dtype=p.dtype, device=p.device) for p in self.params]
+
+    @torch.no_grad()
+    def step(self, lrs: list[float], rows: list[torch.Tensor]) -> None:
+        """One step of each parameter with learning rate ``lrs[k]`` on its boolean ``rows[k]``."""
+        b1, b2 = self.betas
+        for p, m, v, t, lr, mask in zip(self.params, self.m, self.v, self.t, lrs, rows):
+            if p.grad is None or not bool(mask.any()):
+                continue
+            idx = torch.nonzero(mask).squeeze(1)
+            g = p.grad.index_select(0, idx)
+            t_rows = t.index_select(0, idx) + 1
+            m_rows = b1 * m.index_select(0, idx) + (1 - b1) * g
+            v_rows = b2 * v.index_select(0, idx) + (1 - b2) * g * g
+            shape = (-1,) + (1,) * (p.dim() - 1)
+            m_hat = m_rows / (1 - b1 ** t_rows).view(shape)
+            v_hat = v_rows / (1 - b2 ** t_rows).view(shape)
+            ramp = torch.clamp(t_rows / self.warmup, max=1.0).view(shape) if self.warmup > 0 else 1.0
+            p.index_copy_(0, idx, p.index_select(0, idx) - lr * ramp * m_hat / (v_hat.sqrt() + self.eps))
+            m.index_copy_(0, idx, m_rows)
+            v.index_copy_(0, idx, v_rows)
+            t.index_copy_(0, idx, t_rows)
