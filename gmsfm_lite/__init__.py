@@ -14,7 +14,7 @@ from .correspondences import Correspondences
 from .errors import ConfigError, DatasetError, GmsfmError, OutputExistsError, ReconstructionError, SceneFormatError
 from .metrics import auc, evaluate, pair_errors, point_cloud_metrics, pose_metrics, pruning_precision_recall
 from .pipeline import METHODS, PipelineConfig, RunResult, run
-from .pointmaps import focal_from_pointmap, focals_from_scene
+from .pointmaps import focal_from_pointmap, focals_from_scene, intrinsics_from_pointmap, intrinsics_from_scene
 from .reconstruction import Reconstruction
 from .scene import Scene, read_scene, scene_from_arrays, write_scene
 from .synthetic import PRESETS, SynthConfig, load_saved_scene, make_scene, preset, synthesize
@@ -22,7 +22,7 @@ from .synthetic import PRESETS, SynthConfig, load_saved_scene, make_scene, prese
 __all__ = [
     "__version__", "Scene", "read_scene", "write_scene", "scene_from_arrays",
     "SynthConfig", "PRESETS", "preset", "synthesize", "make_scene", "load_saved_scene",
-    "Correspondences", "focal_from_pointmap", "focals_from_scene",
+    "Correspondences", "focal_from_pointmap", "focals_from_scene", "intrinsics_from_pointmap", "intrinsics_from_scene",
     "AlignmentConfig", "AlignmentResult", "global_alignment",
     "BAConfig", "BAResult", "BundleAdjuster", "bundle_adjust", "start_from_alignment",
     "METHODS", "PipelineConfig", "RunResult", "run", "Reconstruction",

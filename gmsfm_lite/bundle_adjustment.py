@@ -33,7 +33,7 @@ from .correspondences import Correspondences
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation, rigid_matrix
 from .optim import LazyAdam, ViewChunks, cosine_lr, resolve_device
-from .pointmaps import focals_from_scene, principal_point_centre
+from .pointmaps import intrinsics_from_scene, principal_point_centre
 from .scene import Scene
 
 
@@ -92,14 +92,14 @@ class BundleAdjuster:
         scene: keypoints and image sizes.
         corr: the matches of Eq. 2 (only those between ``views`` are used).
         cam_from_world: (N, 4, 4) start poses (rows outside ``views`` ignored).
-        focal: (N,) start focal lengths in pixels.
+        K: (N, 3, 3) start intrinsics (focal ``K[0, 0]``, principal point ``K[:2, 2]``).
         depth: (K,) start depths of the keypoints (world units, > 0 where used).
         views: the views that take part.
         config: learning rate, kernel, focal options.
         device: torch device.
     """
 
-    def __init__(self, scene: Scene, corr: Correspondences, cam_from_world: np.ndarray, focal: np.ndarray,
+    def __init__(self, scene: Scene, corr: Correspondences, cam_from_world: np.ndarray, K: np.ndarray,
                  depth: np.ndarray, views, config: BAConfig = BAConfig(), device=None):
         self.scene, self.config = scene, config
         self.dev = dev = resolve_device(device)
@@ -122,12 +122,18 @@ class BundleAdjuster:
         self._R_base = torch.tensor(safe[:, :3, :3], dtype=f32, device=dev)
         self._rotvec = torch.zeros((n, 3), dtype=f32, device=dev, requires_grad=True)
         self._t = torch.tensor(safe[:, :3, 3], dtype=f32, device=dev, requires_grad=True)
+        K = np.asarray(K, dtype=np.float64)
+        focal = K[:, 0, 0]
         f0 = np.where(np.isfinite(focal), focal, 1.0)
         if config.shared_focal:
             f0 = np.full(n, np.exp(np.mean(np.log(f0[self.views]))))
         self._logf = torch.tensor(np.log(f0), dtype=f32, device=dev, requires_grad=True)
-        pp = np.array([principal_point_centre(s) for s in scene.image_sizes])  # (N, 2)
-        self._pp = torch.tensor(pp, dtype=f32, device=dev, requires_grad=True)
+        centre = np.array([principal_point_centre(size) for size in scene.image_sizes])
+        pp = np.where(np.isfinite(K[:, :2, 2]), K[:, :2, 2], centre)  # (N, 2)
+        # the principal point is optimised in units of the image's longer side, as MASt3R-SfM
+        # normalises it: in pixels, a step of lr would move it by thousandths of a pixel
+        self._pp_unit = torch.tensor(scene.image_sizes.max(1)[:, None], dtype=f32, device=dev)
+        self._pp = torch.tensor(pp / scene.image_sizes.max(1)[:, None], dtype=f32, device=dev, requires_grad=True)
         self._logd = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=f32, device=dev, requires_grad=True)
         # rows of _rotvec, _t, _logf, _pp are views; rows of _logd are keypoints
         self._adam = LazyAdam([self._rotvec, self._t, self._logf, self._logd, self._pp], config.betas,
@@ -141,7 +147,7 @@ class BundleAdjuster:
         logf = self._logf
         if self.config.shared_focal:
             logf = logf[self.views].mean().expand(self.scene.n_views)
-        return R, self._t, torch.exp(logf), self._pp.T, self._logd
+        return R, self._t, torch.exp(logf), (self._pp * self._pp_unit).T, self._logd
 
     def _world_points(self, params) -> torch.Tensor:
         """World point of every used keypoint, ``R^T (d K^-1 [x, 1] - t)``, as columns. (3, Ku)"""
@@ -282,7 +288,7 @@ class BundleAdjuster:
     def intrinsics(self) -> np.ndarray:
         """(N, 3, 3); NaN for views not in this adjuster."""
         f = self._params()[2].double().cpu().numpy()
-        pp = self._pp.double().cpu().numpy()
+        pp = (self._pp * self._pp_unit).double().cpu().numpy()
         K = np.full((self.scene.n_views, 3, 3), np.nan)
         K[self.views] = intrinsics_matrix(f, f, pp[:, 0], pp[:, 1])[self.views]
         return K
@@ -353,13 +359,14 @@ class ReprojectionLoss(torch.autograd.Function):
 
 
 def start_from_alignment(scene: Scene, alignment: AlignmentResult):
-    """BA start values from GA: poses, pointmap focals, depths ``scale · z`` of the pointmaps.
+    """BA start values from GA: poses, pointmap intrinsics, depths ``scale · z`` of the pointmaps.
 
-    Returns ``(cam_from_world (N,4,4), focal (N,), depth (K,))``. A keypoint whose
+    Returns ``(cam_from_world (N,4,4), K (N,3,3), depth (K,))``: intrinsics from the
+    pointmaps (:func:`~gmsfm_lite.pointmaps.intrinsics_from_scene`). A keypoint whose
     pointmap is invalid (z <= 0) starts at its view's median depth; keypoints of
     views GA did not align get NaN.
     """
-    focal = focals_from_scene(scene)
+    K = intrinsics_from_scene(scene)
     kv = scene.keypoint_view()
     z = scene.kp_pts3d[:, 2]
     depth = np.where(z > 0, z, np.nan) * alignment.scale[kv]
@@ -369,7 +376,7 @@ def start_from_alignment(scene: Scene, alignment: AlignmentResult):
         if len(missing):
             valid = depth[rows][~np.isnan(depth[rows])]
             depth[missing] = np.median(valid) if len(valid) else alignment.scale[v]
-    return alignment.cam_from_world, focal, depth
+    return alignment.cam_from_world, K, depth
 
 
 def bundle_adjust(scene: Scene, corr: Correspondences, alignment: AlignmentResult, config: BAConfig = BAConfig(),

@@ -1,6 +1,6 @@
 """Graph-based View Pruning (GVP), the paper's §3.2 and Eq. 3.
 
-1. **Geometric verification** of every pair: focal lengths from the pointmaps,
+1. **Geometric verification** of every pair: focal lengths (and principal points) from the pointmaps,
    fundamental matrix by RANSAC on the matched pixels, relative pose from it,
    then a reprojection check. What survives are the pair's *inliers*.
 2. **Scene graph**: one node per view, an edge where the summed confidence of a
@@ -59,8 +59,7 @@ from tqdm.auto import tqdm
 
 from .correspondences import Correspondences
 from .errors import ConfigError, ReconstructionError
-from .geometry import intrinsics_matrix
-from .pointmaps import focals_from_scene, principal_point_centre
+from .pointmaps import intrinsics_from_scene
 from .scene import Scene
 
 SCORE_SCALES = ("edge", "diagonal")
@@ -128,7 +127,7 @@ def _project(K: np.ndarray, Y: np.ndarray, size) -> tuple[np.ndarray, np.ndarray
     return uv, ok
 
 
-def verify_pair(scene: Scene, pair: int, focals: np.ndarray, config: GVPConfig = GVPConfig()) -> PairCheck:
+def verify_pair(scene: Scene, pair: int, intrinsics: np.ndarray, config: GVPConfig = GVPConfig()) -> PairCheck:
     """Geometric verification of pair ``pair`` (see the module docstring for the steps).
 
     Two relative-pose hypotheses are tried — ``K_j^T F K_i`` decomposed, and the
@@ -140,14 +139,15 @@ def verify_pair(scene: Scene, pair: int, focals: np.ndarray, config: GVPConfig =
     Args:
         scene: the scene.
         pair: index into ``scene.pair_index``.
-        focals: (N,) focal length of every view from its pointmap.
+        intrinsics: (N, 3, 3) intrinsics of every view from its pointmap
+            (:func:`~gmsfm_lite.pointmaps.intrinsics_from_scene`).
         config: thresholds.
     """
     i, j = (int(v) for v in scene.pair_index[pair])
     rows = scene.match_rows(pair)
     ka, kb = scene.match_kp[rows, 0], scene.match_kp[rows, 1]
     n = len(ka)
-    if n < config.min_matches or not (np.isfinite(focals[[i, j]]).all()):
+    if n < config.min_matches or not np.isfinite(intrinsics[[i, j]]).all():
         return _failed(n)
     xa, xb = scene.kp_xy[ka], scene.kp_xy[kb]
     cv2.setRNGSeed(config.seed)
@@ -161,13 +161,12 @@ def verify_pair(scene: Scene, pair: int, focals: np.ndarray, config: GVPConfig =
     ransac = mask.ravel().astype(bool)
     if ransac.sum() < 8:
         return _failed(n)
-    ci, cj = principal_point_centre(scene.image_sizes[i]), principal_point_centre(scene.image_sizes[j])
-    Ki, Kj = intrinsics_matrix(focals[i], focals[i], *ci), intrinsics_matrix(focals[j], focals[j], *cj)
-    na, nb = (xa - ci) / focals[i], (xb - cj) / focals[j]
+    Ki, Kj = intrinsics[i], intrinsics[j]
+    na, nb = (xa - Ki[:2, 2]) / Ki[0, 0], (xb - Kj[:2, 2]) / Kj[0, 0]
     idx = np.flatnonzero(ransac)
     hypotheses = [Kj.T @ F[:3] @ Ki]
     sub = idx[:: max(1, len(idx) // 200)]  # a few hundred F-inliers pin E down
-    tol = 4.0 * config.ransac_threshold / float(np.sqrt(focals[i] * focals[j]))  # focals are a few % off
+    tol = 4.0 * config.ransac_threshold / float(np.sqrt(Ki[0, 0] * Kj[0, 0]))  # focals are a few % off
     try:
         E, _ = cv2.findEssentialMat(na[sub], nb[sub], np.eye(3), cv2.USAC_MAGSAC, config.ransac_confidence, tol, 1000)
         if E is not None and E.shape == (3, 3):
@@ -233,6 +232,7 @@ class Verification:
 
     Attributes:
         focals: (N,) pointmap focal of each view.
+        intrinsics: (N, 3, 3) pointmap intrinsics of each view.
         inlier: (M,) bool over all the scene's matches.
         raw_conf: (P,) summed confidence of all matches (MASt3R's own pair score).
         inlier_conf: (P,) summed confidence of the inliers (the edge weight candidate).
@@ -242,6 +242,7 @@ class Verification:
     """
 
     focals: np.ndarray
+    intrinsics: np.ndarray
     inlier: np.ndarray
     raw_conf: np.ndarray
     inlier_conf: np.ndarray
@@ -257,13 +258,13 @@ class Verification:
 def verify_pairs(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -> Verification:
     """:func:`verify_pair` for every pair of the scene."""
     t0 = time.perf_counter()
-    focals = focals_from_scene(scene)
+    intrinsics = intrinsics_from_scene(scene)
     p_count = scene.n_pairs
     inlier = np.zeros(scene.n_matches, bool)
     counts = {k: np.zeros(p_count, np.int64) for k in ("n_ransac", "n_cheirality", "n_in_image", "n_inliers")}
     poses = np.full((p_count, 4, 4), np.nan)
     for p in tqdm(range(p_count), desc="GVP: verifying pairs", disable=not progress, leave=False):
-        check = verify_pair(scene, p, focals, config)
+        check = verify_pair(scene, p, intrinsics, config)
         rows = scene.match_rows(p)
         inlier[rows] = check.inlier
         counts["n_ransac"][p] = check.ransac.sum()
@@ -273,7 +274,7 @@ def verify_pairs(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool =
         poses[p] = check.cam_j_from_cam_i
     pair_of = scene.match_pair()
     inlier_conf = np.bincount(pair_of, weights=scene.match_conf * inlier, minlength=p_count)
-    return Verification(focals=focals, inlier=inlier, raw_conf=scene.confidence_per_pair(), inlier_conf=inlier_conf,
+    return Verification(focals=intrinsics[:, 0, 0], intrinsics=intrinsics, inlier=inlier, raw_conf=scene.confidence_per_pair(), inlier_conf=inlier_conf,
                         n_matches=scene.matches_per_pair(), cam_j_from_cam_i=poses,
                         seconds=time.perf_counter() - t0, **counts)
 

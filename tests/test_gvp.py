@@ -9,7 +9,7 @@ from gmsfm_lite.gvp import (
     GVPConfig, communities_of, gvp, layout_scale, prune, random_groups, scene_graph, separation_scores,
     spring_positions, verify_pair,
 )
-from gmsfm_lite.pointmaps import focals_from_scene
+from gmsfm_lite.pointmaps import intrinsics_from_scene
 from gmsfm_lite.synthetic import preset, synthesize
 
 
@@ -75,7 +75,7 @@ def outlier_scene():
 
 def test_verification_stages_are_nested_and_keep_true_matches(outlier_scene):
     scene, truth = outlier_scene
-    focals = focals_from_scene(scene)
+    focals = intrinsics_from_scene(scene)
     best = int(np.argmax(truth.true_matches_per_pair))
     check = verify_pair(scene, best, focals)
     assert (check.inlier <= check.in_image).all() and (check.in_image <= check.cheirality).all()
@@ -90,7 +90,7 @@ def test_transfer_check_is_what_rejects_hallucinations():
     """RANSAC + in-image alone let coherent hallucinated matches through; the pointmap transfer
     removes most of what is left, and no pair without overlap reaches the edge threshold."""
     scene, truth = synthesize(preset("orbit-outliers"), seed=0)
-    focals = focals_from_scene(scene)
+    focals = intrinsics_from_scene(scene)
     loose = GVPConfig(transfer_threshold=None)
     kept_loose = kept = n = 0
     best_sum = 0.0
