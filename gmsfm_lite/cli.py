@@ -96,6 +96,51 @@ def _cmd_ablation(args) -> int:
     return 0
 
 
+def _cmd_compare(args) -> int:
+    from .compare import compare_dataset, table
+
+    rows = compare_dataset(args.dataset, max_side=args.max_side, max_images=args.max_images, mix_in=args.mix_in,
+                           mix_count=args.mix_count, methods=args.methods, colmap=not args.no_colmap,
+                           intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
+                           progress=not args.quiet)
+    print(table(rows))
+    if any("scene_views" in r["metrics"] for r in rows.values()):
+        print("\nscene views only (without the mixed-in views):")
+        print(table(rows, "scene_views"))
+    for method, row in rows.items():
+        if "pruning" in row:
+            p = row["pruning"]
+            print(f"{method}: pruned {p['pruned']} views, precision {p['precision']:.2f}, recall {p['recall']:.2f} "
+                  "against the mixed-in views")
+    return 0
+
+
+def _cmd_eth3d(args) -> int:
+    from .compare import eth3d, table
+
+    report = eth3d(args.root, args.scenes, max_side=args.max_side, out_dir=args.out, methods=args.methods,
+                   colmap=not args.no_colmap, intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
+                   progress=not args.quiet)
+    print(f"{len(report['scenes'])} scene(s): {', '.join(report['scenes'])}")
+    print(table(report["mean"]))
+    if args.out:
+        print(f"-> {args.out}/eth3d.md, eth3d.json")
+    return 0
+
+
+def _add_compare_options(p) -> None:
+    from .pipeline import METHODS
+
+    p.add_argument("--methods", nargs="+", default=["mast3r-sfm", "g-mast3r-sfm"], choices=sorted(METHODS))
+    p.add_argument("--no-colmap", action="store_true", help="skip the COLMAP baseline")
+    p.add_argument("--intrinsics", choices=["gt", "guess"], default="gt",
+                   help="gt: front end and COLMAP use the true intrinsics; guess: 1.2 x image size / COLMAP self-calibrates")
+    p.add_argument("--max-side", type=int, default=640, help="working resolution, longest side in px (default 640)")
+    p.add_argument("--workdir", default=None, help="COLMAP scratch folder (default ./.colmap-work)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
 def _cmd_demo(args) -> int:
     from .pipeline import run
     from .synthetic import load_saved_scene
@@ -152,6 +197,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_ablation)
+
+    p = sub.add_parser("compare", help="our methods vs COLMAP on a real dataset with ground truth")
+    p.add_argument("dataset", help="Middlebury folder/par file, ETH3D scene, COLMAP dataset folder")
+    p.add_argument("--max-images", type=int, default=50, help="more images: every second one (paper protocol)")
+    p.add_argument("--mix-in", help="another dataset whose views are mixed in as planted outliers")
+    p.add_argument("--mix-count", type=int, default=3, help="how many views to mix in (default 3)")
+    _add_compare_options(p)
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("eth3d", help="the paper's ETH3D protocol over the scenes under --root (Table 1 style)")
+    p.add_argument("--root", required=True, help="folder holding ETH3D scenes (SCENE/images/dslr_images_undistorted, ...)")
+    p.add_argument("--scenes", nargs="+", help="scene names (default: every scene found)")
+    p.add_argument("--out", help="write eth3d.md and eth3d.json here")
+    _add_compare_options(p)
+    p.set_defaults(func=_cmd_eth3d)
 
     p = sub.add_parser("demo", help="the quick-start demo: the methods on saved synthetic scenes")
     p.add_argument("--scenes", nargs="+", default=["orbit-clean", "orbit-outliers"], help="saved synthetic scenes")

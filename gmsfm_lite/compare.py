@@ -1,0 +1,138 @@
+"""Side by side on real images: MASt3R-SfM, G-MASt3R-SfM (classical front end) and COLMAP.
+
+``gmsfm-lite compare DATASET`` loads a dataset with ground truth, builds the scene
+with the classical front end once, runs the chosen methods on it, runs COLMAP on
+the same images at the same resolution, and prints one table: RRE, RTE, AUC@5,
+SfM rate and wall time per method (for our methods the front end's time is
+included). ``gmsfm-lite eth3d --root DIR`` does it for every ETH3D scene found,
+with the paper's protocol, and averages over scenes as the paper's Table 1 does.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .datasets import ImageSet, list_eth3d_scenes, load_dataset, load_eth3d_scene
+from .errors import ConfigError
+from .frontends.classical import ClassicalConfig, run_classical
+from .metrics import pose_metrics, pruning_precision_recall
+from .pipeline import PipelineConfig, run
+
+METRIC_KEYS = ("rre_mean", "rte_mean", "auc5", "sfm_rate")
+
+
+def _metrics(cam_from_world, registered, images: ImageSet) -> dict:
+    gt = images.gt_cam_from_world
+    known = np.isfinite(gt).reshape(len(gt), -1).all(1)
+    out = {"paper": pose_metrics(cam_from_world, gt, registered, np.flatnonzero(known)).as_dict()}
+    if images.gt_outlier is not None and images.gt_outlier.any():
+        views = np.flatnonzero(known & ~images.gt_outlier)
+        out["scene_views"] = pose_metrics(cam_from_world, gt, registered, views).as_dict()
+    return out
+
+
+def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm"), colmap: bool = True,
+                     intrinsics: str = "gt", frontend: ClassicalConfig = ClassicalConfig(),
+                     config: PipelineConfig = PipelineConfig(), workdir=None, device=None,
+                     progress: bool = False) -> dict:
+    """Every method on one image set with ground truth. Returns ``{method: row}``.
+
+    Args:
+        images: views with ``gt_cam_from_world`` (and ``gt_K`` for ``intrinsics="gt"``).
+        methods: pipeline methods to run on the classical scene.
+        colmap: also run COLMAP (needs pycolmap).
+        intrinsics: "gt" — the front end and COLMAP both use the true intrinsics;
+            "guess" — the front end assumes 1.2 x the image size, COLMAP calibrates itself.
+    """
+    if images.gt_cam_from_world is None:
+        raise ConfigError("comparing methods needs a dataset with ground-truth poses")
+    images = images.downscaled(frontend.max_side)
+    rows = {}
+    t0 = time.perf_counter()
+    front = run_classical(images, replace(frontend, max_side=None), intrinsics=intrinsics, progress=progress)
+    front_seconds = time.perf_counter() - t0
+    for method in methods:
+        result = run(front.scene, method, config, device=device, progress=progress)
+        recon = result.reconstruction
+        row = {"metrics": _metrics(recon.cam_from_world, recon.registered, images),
+               "registered": int(recon.n_registered), "n_views": images.n_views,
+               "seconds": front_seconds + result.timings["total"], "frontend_seconds": front_seconds}
+        if images.gt_outlier is not None and images.gt_outlier.any():
+            p, r = pruning_precision_recall(recon.pruned, images.gt_outlier)
+            row["pruning"] = {"precision": p, "recall": r, "pruned": int(recon.pruned.sum())}
+        rows[method] = row
+    if colmap:
+        from .colmap_baseline import run_colmap
+
+        work = Path(workdir) if workdir is not None else Path.cwd() / ".colmap-work"
+        c = run_colmap(images, work, intrinsics="gt" if intrinsics == "gt" else "auto")
+        rows["colmap"] = {"metrics": _metrics(c.reconstruction.cam_from_world, c.reconstruction.registered, images),
+                          "registered": int(c.reconstruction.n_registered), "n_views": images.n_views,
+                          "seconds": c.seconds["total"]}
+    return rows
+
+
+def table(rows: dict, protocol: str = "paper") -> str:
+    """A markdown table of RRE, RTE, AUC@5, SfM rate, registered views and wall time."""
+    lines = ["| method | RRE ° (median) | RTE ° (median) | AUC@5 | SfM rate % | registered | time s |",
+             "|---|---|---|---|---|---|---|"]
+    for method, row in rows.items():
+        m = row["metrics"].get(protocol, row["metrics"]["paper"])
+        lines.append(f"| {method} | {m['rre_mean']:.3f} ({m['rre_median']:.3f}) | {m['rte_mean']:.3f} "
+                     f"({m['rte_median']:.3f}) | {m['auc5']:.1f} | {m['sfm_rate']:.0f} | "
+                     f"{row['registered']}/{row['n_views']} | {row['seconds']:.1f} |")
+    return "\n".join(lines)
+
+
+def compare_dataset(path, *, max_side: int = 640, max_images: int | None = 50, mix_in=None, mix_count: int = 3,
+                    **kwargs) -> dict:
+    """:func:`compare_imageset` on a dataset folder (any layout ``datasets.load_dataset`` knows).
+
+    ``mix_in``: another dataset whose first ``mix_count`` views are appended as planted
+    outliers (e.g. lund_door views into templeRing).
+    """
+    images = load_dataset(path, max_side=max_side, max_images=max_images)
+    if mix_in is not None:
+        images = images.with_foreign_views(load_dataset(mix_in, max_side=max_side), mix_count)
+    return compare_imageset(images, frontend=ClassicalConfig(max_side=max_side), **kwargs)
+
+
+def eth3d(root, scenes=None, *, max_side: int = 640, out_dir=None, **kwargs) -> dict:
+    """The paper's ETH3D protocol on every scene under ``root`` (or ``scenes``): Table 1 style.
+
+    Each scene: at most 50 images (more: every second one), images downscaled to
+    ``max_side``, every method of :func:`compare_imageset`. Means over scenes.
+    """
+    names = list(scenes) if scenes else list_eth3d_scenes(root)
+    if not names:
+        raise ConfigError(f"no ETH3D scene (SCENE/images/dslr_images_undistorted + dslr_calibration_undistorted) under {root}")
+    per_scene = {}
+    for name in names:
+        images = load_eth3d_scene(Path(root) / name, max_images=50, max_side=max_side)
+        per_scene[name] = compare_imageset(images, frontend=ClassicalConfig(max_side=max_side), **kwargs)
+    methods = list(next(iter(per_scene.values())))
+    mean = {}
+    for method in methods:
+        rows = [per_scene[s][method] for s in names]
+        metrics = {k: float(np.nanmean([r["metrics"]["paper"][k] if r["metrics"]["paper"][k] is not None else np.nan
+                                         for r in rows])) for k in METRIC_KEYS}
+        metrics.update(rre_median=float("nan"), rte_median=float("nan"))
+        mean[method] = {"metrics": {"paper": metrics}, "registered": sum(r["registered"] for r in rows),
+                        "n_views": sum(r["n_views"] for r in rows), "seconds": sum(r["seconds"] for r in rows)}
+    report = {"scenes": names, "per_scene": per_scene, "mean": mean}
+    if out_dir is not None:
+        from .export import atomic_output_dir, to_jsonable
+
+        with atomic_output_dir(out_dir, overwrite=True) as tmp:
+            text = [f"# ETH3D protocol on {len(names)} scene(s): {', '.join(names)}", "",
+                    "Mean over scenes (paper protocol):", "", table(mean), ""]
+            for name in names:
+                text += [f"## {name}", "", table(per_scene[name]), ""]
+            (tmp / "eth3d.md").write_text("\n".join(text))
+            (tmp / "eth3d.json").write_text(json.dumps(to_jsonable(report), indent=1) + "\n")
+    return report

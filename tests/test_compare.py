@@ -1,0 +1,40 @@
+"""Real images end to end: our methods beside COLMAP, and the ETH3D protocol on an ETH3D-layout scene."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gmsfm_lite.cli import main
+from gmsfm_lite.compare import compare_imageset, table
+from gmsfm_lite.datasets import load_dataset, write_eth3d_layout
+
+
+@pytest.fixture(scope="module")
+def lund(shared_data):
+    return load_dataset(shared_data / "colmap" / "lund_door", max_side=480)
+
+
+def test_compare_lists_every_method_with_its_metrics(lund, tmp_path):
+    pytest.importorskip("pycolmap", reason="pycolmap not installed (pip install gmsfm-lite[colmap])")
+    rows = compare_imageset(lund, methods=("g-mast3r-sfm",), workdir=tmp_path / "colmap")
+    assert set(rows) == {"g-mast3r-sfm", "colmap"}
+    for row in rows.values():
+        m = row["metrics"]["paper"]
+        assert row["registered"] == 12 and row["seconds"] > 0
+        assert m["auc5"] > 80 and m["rre_mean"] < 1.5, row
+    assert "| colmap |" in table(rows)
+
+
+def test_eth3d_layout_runs_end_to_end_through_the_cli(lund, tmp_path, capsys):
+    root = tmp_path / "eth3d"
+    write_eth3d_layout(lund.subset(range(8)), root, "lund_door_eth3d")
+    out = tmp_path / "report"
+    assert main(["eth3d", "--root", str(root), "--out", str(out), "--no-colmap", "--methods", "mast3r-sfm+gvp",
+                 "--max-side", "480", "--quiet"]) == 0
+    report = json.loads((out / "eth3d.json").read_text())
+    assert report["scenes"] == ["lund_door_eth3d"]
+    row = report["per_scene"]["lund_door_eth3d"]["mast3r-sfm+gvp"]
+    assert row["registered"] == 8 and row["metrics"]["paper"]["auc5"] > 80
+    assert "lund_door_eth3d" in (out / "eth3d.md").read_text()
+    assert "mast3r-sfm+gvp" in capsys.readouterr().out
