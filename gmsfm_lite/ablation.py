@@ -98,19 +98,25 @@ def _mean(runs: list[SceneRuns], method: str, protocol: str, key: str) -> float:
 
 
 def summarise(runs: list[SceneRuns]) -> dict:
-    """The tables and checks as numbers (what ablation.json holds)."""
+    """The tables and checks as numbers (what ablation.json holds).
+
+    Works with any subset of the methods; a check whose methods were not run is NaN.
+    """
     keys = ("rre_mean", "rte_mean", "auc5", "sfm_rate")
-    table = {m: {k: _mean(runs, m, "paper", k) for k in keys} for m in ALL_METHODS}
-    scene_views = {m: {k: _mean(runs, m, "scene_views", k) for k in keys} for m in ALL_METHODS}
-    mso_better = [r.final_error["g-mast3r-sfm"] <= r.final_error["mast3r-sfm+gvp"] for r in runs]
-    ours, ours_nogvp = table["g-mast3r-sfm"], table["mast3r-sfm+mso"]
+    methods = [m for m in ALL_METHODS if runs and all(m in r.metrics for r in runs)]
+    table = {m: {k: _mean(runs, m, "paper", k) for k in keys} for m in methods}
+    scene_views = {m: {k: _mean(runs, m, "scene_views", k) for k in keys} for m in methods}
+    nan = {k: float("nan") for k in keys}
+    mso_better = [r.final_error["g-mast3r-sfm"] <= r.final_error["mast3r-sfm+gvp"] for r in runs
+                  if {"g-mast3r-sfm", "mast3r-sfm+gvp"} <= set(r.final_error)]
+    ours, ours_nogvp = table.get("g-mast3r-sfm", nan), table.get("mast3r-sfm+mso", nan)
     return {
         "scenes": [f"{r.name} seed {r.seed}" for r in runs],
         "paper_protocol": table,
         "scene_views": scene_views,
-        "final_error_px": {m: [r.final_error[m] for r in runs] for m in ALL_METHODS},
-        "mso_final_error_le_single_stage": {"count": int(sum(mso_better)), "of": len(runs),
-                                            "fraction": float(np.mean(mso_better)) if runs else float("nan")},
+        "final_error_px": {m: [r.final_error[m] for r in runs] for m in methods},
+        "mso_final_error_le_single_stage": {"count": int(sum(mso_better)), "of": len(mso_better),
+                                            "fraction": float(np.mean(mso_better)) if mso_better else float("nan")},
         "gvp_factor": {"rre": ours_nogvp["rre_mean"] / ours["rre_mean"], "rte": ours_nogvp["rte_mean"] / ours["rte_mean"]},
         "seconds_per_scene": float(np.mean([sum(r.seconds.values()) for r in runs])) if runs else float("nan"),
     }
@@ -122,7 +128,7 @@ def markdown(summary: dict, seconds_total: float) -> str:
     lines = [
         "# Ablation on the synthetic suite",
         "",
-        f"{len(summary['scenes'])} scenes ({', '.join(summary['scenes'])}), each with 3 planted sky views and "
+        f"{len(summary['scenes'])} scenes ({', '.join(summary['scenes'])}), each with planted sky views and "
         "MASt3R-like matches between non-overlapping pairs. Means over scenes; paper protocol "
         "(a pruned view is unregistered: it lowers the SfM rate and counts as a failure in AUC).",
         "",

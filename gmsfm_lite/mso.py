@@ -10,17 +10,19 @@ scope grows from local to global consistency, using the scene graph's communitie
 * **Neighbor** — each community with the views of its adjacent communities
   (``Adj(C_i)``: communities joined to it by a graph edge), one sub-problem per
   community. If that is more than half the views, ``round(N/2)`` are used: the
-  community's own views, topped up with a uniform random sample of its
-  neighbours' views (seeded).
+  community's own views, topped up with a uniform random sample (seeded) of its
+  neighbours' views — drawn first from those that share an edge with the
+  community, since views that do not touch it would bring no pair across.
 * **Global** — all views, the GA anchor holding its pose.
 
 Each sub-problem runs until converged, then the next; after Global the cycle
 returns to Local, until ``i_max`` iterations (of every stage, all counted) are spent.
 The paper does not say in which stage the budget may run out; here the run always
-ends with Global (a reconstruction should end globally consistent): once the
-budget left would not cover a Global stage as long as the last one (at least
-k + l), Local and Neighbor are skipped, and a Global stage that could not be
-followed by a whole cycle takes the rest of the budget.
+ends with Global (a reconstruction should end globally consistent): a Local or
+Neighbor run starts only if, after keeping a Global stage as long as the last one
+(at least k + l) in reserve, k + l iterations remain for it, and it may not eat
+into that reserve; a Global stage that could not be followed by a whole cycle
+takes the rest of the budget.
 
 **Convergence** (the paper's "ratio e^j < δ"): with the stage's e_rep history,
 ``e^j = mean(last k) / mean(the l before them)`` tends to 1 at convergence, never
@@ -124,16 +126,21 @@ def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: 
         graph: scene graph whose edges define adjacency between groups.
         anchor: the global gauge view (held in Global, and wherever it takes part).
         n_views: N, for the Neighbor cap round(N/2).
+
+    Every sub-problem holds one pose per connected piece of its views (the anchor
+    where it is in the piece, else the piece's best-connected view): only internal
+    pairs enter a sub-problem, so a piece without a held view would float freely.
     """
     rng = np.random.default_rng(config.seed)
     member = {v: g for g, views in enumerate(groups) for v in views}
     everyone = sorted(member)
 
     def hold(views):
-        return [anchor] if anchor in views else [_hub(views, graph)]
+        pieces = nx.connected_components(graph.subgraph(views))
+        return sorted(anchor if anchor in piece else _hub(sorted(piece), graph) for piece in pieces)
 
-    local_fixed = [hold(views)[0] for views in groups]
-    plan = {"local": [SubProblem("local", -1, [sorted(g) for g in groups], local_fixed)], "neighbor": [], "global": []}
+    plan = {"local": [SubProblem("local", -1, [sorted(g) for g in groups],
+                                 [v for g in groups for v in hold(g)])], "neighbor": [], "global": []}
     adjacent: dict[int, set[int]] = {g: set() for g in range(len(groups))}
     for u, v in graph.edges:
         if u in member and v in member and member[u] != member[v]:
@@ -144,15 +151,22 @@ def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: 
         if not adjacent[g]:
             continue  # an isolated group has no neighbours to become consistent with
         others = sorted(v for h in sorted(adjacent[g]) for v in groups[h])
-        if len(own) + len(others) > cap:
-            if len(own) >= cap:
-                views = sorted(rng.choice(own, cap, replace=False).tolist())
-            else:
-                views = sorted(own + rng.choice(others, cap - len(own), replace=False).tolist())
-        else:
+        if len(own) + len(others) <= cap:
             views = sorted(own + others)
+        elif len(own) >= cap:
+            views = sorted(rng.choice(own, cap, replace=False).tolist())
+        else:
+            # uniform sampling, first among the neighbours' views that share an edge with the
+            # community: a sample of views that do not touch it would carry no cross pair at all
+            touching = [v for v in others if any(graph.has_edge(v, u) for u in own)]
+            rest = [v for v in others if v not in touching]
+            room = cap - len(own)
+            picked = rng.choice(touching, min(room, len(touching)), replace=False).tolist()
+            if room > len(picked):
+                picked += rng.choice(rest, room - len(picked), replace=False).tolist()
+            views = sorted(own + picked)
         plan["neighbor"].append(SubProblem("neighbor", g, [views], hold(views)))
-    plan["global"].append(SubProblem("global", -1, [everyone], [anchor]))
+    plan["global"].append(SubProblem("global", -1, [everyone], hold(everyone)))
     return plan
 
 
@@ -191,13 +205,11 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
         spent_this_cycle = 0
         for stage in STAGES:
             final = False
-            if stage != "global" and config.i_max - i <= last_global:
-                continue  # what is left goes to the closing Global stage
             for sub in plan[stage]:
                 if i >= config.i_max:
                     break
-                if stage != "global" and config.i_max - i <= last_global:
-                    break
+                if stage != "global" and config.i_max - i - last_global < config.k + config.l:
+                    break  # no room for a run that could converge: the rest goes to the closing Global
                 rows = sub.rows(adjuster)
                 if len(rows) == 0:
                     continue
@@ -217,7 +229,9 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                     bar.update(1)
 
                 stop = None if final else (lambda h: converged(h, config.k, config.l, config.delta))
-                history = adjuster.optimize(config.i_max - i, rows=rows, free_views=sub.views, fixed_views=sub.fixed,
+                # Local and Neighbor runs leave the closing Global stage its share of the budget
+                budget = config.i_max - i - (0 if stage == "global" else last_global)
+                history = adjuster.optimize(budget, rows=rows, free_views=sub.views, fixed_views=sub.fixed,
                                             lr=lr, stop=stop, on_step=on_step)
                 trace.stage_error.extend(history)
                 trace.runs.append((sub.stage, sub.group, start, len(history)))

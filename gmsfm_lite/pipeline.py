@@ -76,8 +76,8 @@ class RunResult:
     Attributes:
         method: the method's name.
         reconstruction: cameras, registered/pruned flags, points.
-        history: ``ga_loss`` (Eq. 1 per iteration), ``ba_error`` (e_rep px over all matches per
-            iteration), ``ba_final_error``; for MSO also ``mso`` (the staged trace) and ``groups``.
+        history: ``ga_loss`` (Eq. 1 per iteration), ``ba_error`` (e_rep px over all matches after
+            each iteration), ``ba_final_error``; for MSO also ``mso`` (the staged trace) and ``groups``.
         timings: seconds per step and ``total``.
         alignment: the GA result (for inspection).
         gvp: the GVP result (None for methods without GVP).
@@ -137,7 +137,8 @@ def refine(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, c
     history: dict = {}
     if spec.optimizer == "single":
         ba_result, adjuster = bundle_adjust(scene, corr, alignment, config.ba, device=device, progress=progress)
-        history["ba_error"] = ba_result.error_history
+        # e_rep after each step, as MSO's trace records it (error_history holds it before each step)
+        history["ba_error"] = ba_result.error_history[1:] + [ba_result.final_error]
     else:
         groups, graph = _view_groups(scene, spec, config, gvp_result, corr, alignment)
         plan = plan_stages(groups, graph, alignment.anchor, len(np.flatnonzero(alignment.aligned)), config.mso)
