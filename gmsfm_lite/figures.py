@@ -582,18 +582,26 @@ def scene_graph(gvp_result, *, labels: Sequence[str] | None = None, planted: np.
             ax.scatter(p[:, 0], p[:, 1], s=60, marker="x", color=colour, zorder=4)
         else:
             ax.scatter(p[:, 0], p[:, 1], s=120, color=colour, edgecolors="white", zorder=3, gid="kept-views")
-        centre = p.mean(0)
-        ax.annotate(f"C{c}: s={gvp_result.scores[c]:.2f}" + (" pruned" if c in pruned else ""), centre,
-                    xytext=(8, 8), textcoords="offset points", fontsize=8, color=colour, zorder=5)
+        # label the community beside its member furthest from the layout's centre, pushed outwards,
+        # so that the label does not sit on the nodes of a ring
+        away = p - pos.mean(0)
+        far = int(np.argmax(np.linalg.norm(away, axis=1)))
+        d = away[far] / max(float(np.linalg.norm(away[far])), 1e-12)
+        ax.annotate(f"C{c}: s={gvp_result.scores[c]:.2f}" + (" pruned" if c in pruned else ""), p[far],
+                    xytext=(14 * d[0], 14 * d[1]), textcoords="offset points", fontsize=8, color=colour, zorder=5,
+                    ha="left" if d[0] >= 0 else "right", va="bottom" if d[1] >= 0 else "top", fontweight="bold")
     if planted is not None and np.any(planted):
         p = pos[np.asarray(planted, bool)]
         ax.scatter(p[:, 0], p[:, 1], s=320, facecolors="none", edgecolors=COLORS["outlier"], linestyle="--",
                    linewidths=1.2, zorder=2, gid="planted", label="planted outlier")
         ax.legend(fontsize=8, loc="lower right")
     if labels is not None:
+        pruned_views = {v for c in pruned for v in gvp_result.communities[c]}
         for v, name in enumerate(labels):
-            ax.annotate(str(name), pos[v], fontsize=6, ha="center", va="center", zorder=6, color="0.15")
+            ax.annotate(str(name), pos[v], fontsize=6, ha="center", va="center", zorder=6,
+                        color="0.15" if v in pruned_views else "white")
     ax.set_aspect("equal", adjustable="datalim")
+    ax.margins(0.25, 0.2)  # room for the community labels
     ax.autoscale_view()
     ax.set_xticks([])
     ax.set_yticks([])
@@ -620,6 +628,10 @@ def mso_trace(mso_errors: Sequence[float], runs: Sequence[Sequence], single_stag
         seen.add(stage)
         ax.axvspan(start, start + length, color=STAGE_COLORS.get(stage, "0.9"), alpha=0.25, lw=0, label=label,
                    gid=f"stage-{stage}")
+    starts = [start for _stage, _group, start, _length in runs][1:]
+    if starts:
+        ax.vlines(starts, 0, 1, transform=ax.get_xaxis_transform(), colors="0.5", linewidths=0.6, linestyles=":",
+                  gid="run-starts")
     m = np.asarray(mso_errors, float)
     ax.plot(np.arange(len(m)), m, color=COLORS["scene"], lw=1.6, label=f"MSO (final {m[-1]:.3f} px)" if len(m) else "MSO",
             gid="mso")
@@ -628,11 +640,459 @@ def mso_trace(mso_errors: Sequence[float], runs: Sequence[Sequence], single_stag
         ax.plot(np.arange(len(b)), b, color="black", lw=1.2, ls="--",
                 label=f"single-stage BA (final {b[-1]:.3f} px)" if len(b) else "single-stage BA", gid="single-stage")
     if logy:
+        from matplotlib.ticker import FormatStrFormatter
+
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))  # plain numbers: the range is often under 10x
+        ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
     ax.set_xlabel("iteration i (all stages counted)")
     ax.set_ylabel("e_rep, mean px, all views")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, ncols=2)
     if title:
         ax.set_title(title)
+    return fig
+
+
+# ----------------------------------------------------------------------------- GVP step by step (notebook 04)
+
+#: What happened to a match in GVP's verification (:func:`verification_lines`), in pipeline order.
+VERIFICATION_STAGES = ("F-RANSAC outlier", "behind a camera", "transfer outside the image", "transfer off its match",
+                       "inlier")
+VERIFICATION_COLORS = dict(zip(VERIFICATION_STAGES, (COLORS["hallucinated"], COLORS["wrong"], "#56B4E9",
+                                                     COLORS["outlier"], COLORS["true"])))
+GROUP_PALETTE = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#F0E442", "#D55E00", "#000000")
+
+
+def verification_stage(check) -> np.ndarray:
+    """(M_p,) index into :data:`VERIFICATION_STAGES` of how far each match of a ``gvp.PairCheck`` got.
+
+    The check's masks are nested (ransac ⊇ cheirality ⊇ in_image ⊇ inlier), so the
+    stage of a match is the number of masks it is in.
+    """
+    masks = [np.asarray(getattr(check, k), bool) for k in ("ransac", "cheirality", "in_image", "inlier")]
+    return np.sum(masks, axis=0).astype(np.int64)
+
+
+def _two_frames(ax, scene, i: int, j: int) -> float:
+    """Views i and j as empty frames side by side with their keypoints; returns the x offset of view j."""
+    wi, hi = scene.image_sizes[i]
+    wj, hj = scene.image_sizes[j]
+    dx = wi + 0.08 * wi
+    for off, (w, h), v in ((0.0, (wi, hi), i), (dx, (wj, hj), j)):
+        ax.add_patch(Rectangle((off - 0.5, -0.5), w, h, fill=False, edgecolor="black", linewidth=1.0))
+        xy = scene.kp_xy[scene.keypoint_rows(v)]
+        ax.scatter(xy[:, 0] + off, xy[:, 1], s=2, c=COLORS["points"], linewidths=0, gid="keypoints", rasterized=True)
+        ax.text(off + w / 2, -12, f"view {v}", ha="center", va="bottom", fontsize=10)
+    ax.set_xlim(-0.5 - 0.02 * wi, dx + wj + 0.02 * wj)
+    ax.set_ylim(max(hi, hj) + 0.04 * hi, -0.12 * hi)  # image y points down
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return dx
+
+
+def verification_lines(scene, pair: int, check, *, max_lines: int = 300, seed: int = 0, title: str | None = None,
+                       ax=None, figsize: tuple[float, float] = (11.0, 4.6)) -> Figure:
+    """The matches of one pair coloured by the GVP stage that stopped them (:data:`VERIFICATION_STAGES`).
+
+    Lines join a match's keypoint in view i (left) to its keypoint in view j (right);
+    green ones passed every check (the pair's inliers, whose confidences sum to the
+    edge weight). The legend counts *all* matches; at most ``max_lines`` are drawn,
+    inliers on top.
+
+    Args:
+        pair: pair index p into ``scene.pair_index``.
+        check: the ``gvp.PairCheck`` of that pair (``gvp.verify_pair``).
+    """
+    fig, ax = _axes(ax, figsize)
+    pair = int(pair)
+    i, j = (int(v) for v in scene.pair_index[pair])
+    rows = np.arange(scene.n_matches)[scene.match_rows(pair)]
+    stage = verification_stage(check)
+    if len(stage) != len(rows):
+        raise ValueError(f"check has {len(stage)} matches but pair {pair} has {len(rows)}")
+    dx = _two_frames(ax, scene, i, j)
+    show = _subsample(len(rows), max_lines, seed)
+    show = show[np.argsort(stage[show], kind="stable")]  # inliers drawn last, on top
+    a = scene.kp_xy[scene.match_kp[rows[show], 0]]
+    b = scene.kp_xy[scene.match_kp[rows[show], 1]] + [dx, 0.0]
+    colours = [VERIFICATION_COLORS[VERIFICATION_STAGES[s]] for s in stage[show]]
+    ax.add_collection(LineCollection(np.stack([a, b], 1), colors=colours, linewidths=0.7, alpha=0.75, gid="matches"))
+    for s, name in enumerate(VERIFICATION_STAGES):
+        ax.plot([], [], color=VERIFICATION_COLORS[name], linewidth=2, label=f"{name}: {int((stage == s).sum())}")
+    conf = scene.match_conf[rows]
+    ax.set_title(title or f"pair {pair}: views {i}-{j}, {len(rows)} matches; confidence sum {conf.sum():.0f}, "
+                 f"of the inliers {conf[stage == 4].sum():.0f} ({len(show)} lines drawn)", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=5, fontsize=8, frameon=False)
+    return fig
+
+
+def transfer_check(observed: np.ndarray, transferred: np.ndarray, image_size, *, passed: np.ndarray,
+                   tolerance_px: float, max_points: int = 300, seed: int = 0, title: str | None = None, ax=None,
+                   figsize: tuple[float, float] = (6.0, 5.0)) -> Figure:
+    """GVP's pointmap transfer check in one image: each match's keypoint against where the other view's 3D lands.
+
+    A dot is a matched keypoint in this view; a cross, joined to it, is the other
+    view's pointmap point for the same match, scaled to the estimated relative pose
+    and projected here. Green: the match passed (in front, inside the image and
+    within ``tolerance_px`` in both directions); red: it did not. Crosses outside
+    the frame fall off the drawing (the legend counts them). The bar in the corner
+    is the tolerance.
+
+    Args:
+        observed, transferred: (M, 2) pixels; rows of ``transferred`` may be NaN (behind the camera).
+        image_size: (W, H).
+        passed: (M,) bool.
+    """
+    fig, ax = _axes(ax, figsize)
+    obs, tr = np.asarray(observed, float), np.asarray(transferred, float)
+    passed = np.asarray(passed, bool)
+    w, h = image_size
+    show = _subsample(len(obs), max_points, seed)
+    ok = np.isfinite(tr[show]).all(1)
+    inside = np.isfinite(tr).all(1) & (tr[:, 0] >= 0) & (tr[:, 0] <= w - 1) & (tr[:, 1] >= 0) & (tr[:, 1] <= h - 1)
+    ax.add_patch(Rectangle((-0.5, -0.5), w, h, fill=False, edgecolor="black"))
+    for mask, colour, name, gid in ((passed, COLORS["true"], "passed", "transfer-passed"),
+                                    (~passed, "red", "failed", "transfer-failed")):
+        sel = show[mask[show] & ok]
+        ax.add_collection(LineCollection(np.stack([obs[sel], tr[sel]], 1), colors=colour, linewidths=0.8,
+                                         alpha=0.7, gid=gid + "-segments"))
+        ax.scatter(tr[sel, 0], tr[sel, 1], marker="x", s=16, c=colour, linewidths=0.9, gid=gid,
+                   label=f"{name}: {int(mask.sum())} of {len(obs)}")
+    ax.scatter(obs[show, 0], obs[show, 1], s=5, c="black", linewidths=0, gid="observed", label="matched keypoint")
+    ax.plot([0.04 * w, 0.04 * w + tolerance_px], [0.95 * h] * 2, color="black", linewidth=3, gid="tolerance",
+            label=f"tolerance {tolerance_px:.0f} px")
+    ax.set_xlim(-0.12 * w, 1.12 * w)
+    ax.set_ylim(1.12 * h, -0.12 * h)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=8, frameon=False)
+    outside = int((~inside).sum())
+    ax.set_title(title or f"pointmap transfer ({len(show)} of {len(obs)} drawn; {outside} land outside or behind)",
+                 fontsize=10)
+    return fig
+
+
+def pair_weights(raw: np.ndarray, verified: np.ndarray, *, kinds: np.ndarray | None = None, threshold: float = 1000.0,
+                 floor: float = 10.0, title: str | None = None, ax=None,
+                 figsize: tuple[float, float] = (6.5, 5.5)) -> Figure:
+    """Each pair's summed match confidence before (x) and after (y) verification, log-log, by pair kind.
+
+    The dashed lines are the edge threshold on either axis: a pair above the
+    horizontal one is an edge of the scene graph. Verification can only remove
+    matches, so every pair lies on or below the diagonal. Sums below ``floor``
+    (pairs with no inlier) are drawn at ``floor``.
+    """
+    fig, ax = _axes(ax, figsize)
+    raw, ver = np.asarray(raw, float), np.asarray(verified, float)
+    kinds = np.full(len(raw), "pairs") if kinds is None else np.asarray(kinds, str)
+    order = [k for k in PAIR_KINDS if k in set(kinds)] + sorted(set(kinds) - set(PAIR_KINDS))
+    for k in order:
+        sel = kinds == k
+        ax.scatter(np.maximum(raw[sel], floor), np.maximum(ver[sel], floor), s=18, alpha=0.75,
+                   c=PAIR_KIND_COLORS.get(k, COLORS["scene"]), linewidths=0, gid=f"pairs-{k}",
+                   label=f"{k}: {int(sel.sum())} pairs, {int((raw[sel] > threshold).sum())} -> "
+                         f"{int((ver[sel] > threshold).sum())} above")
+    hi = max(float(np.max(raw, initial=1.0)), threshold) * 1.5
+    ax.plot([floor, hi], [floor, hi], color="0.6", linestyle=":", linewidth=1, gid="diagonal", label="no match removed")
+    ax.axhline(threshold, color=COLORS["threshold"], linestyle="--", linewidth=1.3, gid="threshold",
+               label=f"threshold {threshold:g} (edge above)")
+    ax.axvline(threshold, color=COLORS["threshold"], linestyle="--", linewidth=0.8, alpha=0.6)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(floor * 0.8, hi)
+    ax.set_ylim(floor * 0.8, hi)
+    ax.set_xlabel("sum of confidences, all matches (MASt3R)")
+    ax.set_ylabel("sum of confidences, verified inliers")
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(fontsize=7.5, loc="upper left")
+    ax.set_title(title or f"pair weights before and after verification ({int((ver > threshold).sum())} edges)",
+                 fontsize=10)
+    return fig
+
+
+def separation_scores(scores: Mapping[str, np.ndarray], communities: Sequence[Sequence[int]], *,
+                      threshold: float = 1.5, planted: np.ndarray | None = None, bound: float | None = None,
+                      title: str | None = None, ax=None, figsize: tuple[float, float] = (6.5, 4.0)) -> Figure:
+    """Eq. 3 score of every community as bars, one bar group per community and one bar per named reading.
+
+    Bars of communities holding a planted outlier view are hatched. The dashed line
+    is the pruning threshold (prune where the score exceeds it); ``bound`` draws a
+    dotted ceiling (e.g. ``1/ln 2``, the most the literal Eq. 3 can give). Log y.
+
+    Args:
+        scores: ``{reading: (C,) scores}``, e.g. ``{"Scale = median edge": ..., "Scale = diagonal": ...}``.
+        communities: the C communities (for sizes and the planted flags).
+        planted: (N,) bool views planted as outliers.
+    """
+    fig, ax = _axes(ax, figsize)
+    names = list(scores)
+    c_count = len(communities)
+    width = 0.8 / max(len(names), 1)
+    has_planted = np.array([bool(planted is not None and np.asarray(planted, bool)[list(c)].any())
+                            for c in communities], bool)
+    palette = [COLORS["scene"], COLORS["wrong"], COLORS["true"], COLORS["hallucinated"]]
+    floor = 1e-3
+    for k, name in enumerate(names):
+        s = np.asarray(scores[name], float)
+        x = np.arange(c_count) - 0.4 + width * (k + 0.5)
+        bars = ax.bar(x, np.maximum(s, floor), width=width * 0.95, color=palette[k % 4], label=name,
+                      gid=f"scores-{name}")
+        for bar, p in zip(bars, has_planted):
+            if p:
+                bar.set_hatch("//")
+                bar.set_edgecolor("black")
+        for xi, si in zip(x, s):
+            ax.annotate(f"{si:.2f}" if c_count * len(names) <= 16 else f"{si:.1f}", (xi, max(si, floor)),
+                        xytext=(0, 2), textcoords="offset points", ha="center", va="bottom",
+                        fontsize=7 if c_count * len(names) <= 16 else 5.5)
+    ax.axhline(threshold, color=COLORS["threshold"], linestyle="--", linewidth=1.3, gid="threshold",
+               label=f"threshold {threshold:g} (prune above)")
+    if bound is not None:
+        ax.axhline(bound, color="0.3", linestyle=":", linewidth=1.2, gid="bound", label=f"ceiling {bound:.2f}")
+    from matplotlib.ticker import FormatStrFormatter, NullFormatter
+
+    values = np.concatenate([np.asarray(v, float) for v in scores.values()] + [[threshold]])
+    values = values[values > 0]
+    ax.set_yscale("log")
+    ax.set_ylim(min(0.01, float(values.min()) / 2), max(float(values.max()), threshold) * 4)
+    ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    crowded = c_count > 8
+    ax.set_xticks(range(c_count), [f"C{c}\n{len(v)}" + ("" if crowded else " views") + ("\nplanted" if p else "")
+                                   for c, (v, p) in enumerate(zip(communities, has_planted))],
+                  fontsize=6.5 if crowded else 8)
+    if crowded:
+        ax.set_xlabel("community, its number of views", fontsize=8)
+    ax.set_ylabel("separation score s_i (Eq. 3)")
+    ax.grid(True, axis="y", which="major", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper center", ncols=2, framealpha=0.9)
+    ax.set_title(title or "Eq. 3 per community (hatched: holds a planted view)", fontsize=10)
+    return fig
+
+
+def graph_groups(graph, positions: np.ndarray, groups: Sequence[Sequence[int]], *,
+                 active: Sequence[Sequence[int]] | None = None, fixed: Sequence[int] = (), labels: bool = True,
+                 active_label: str = "edges in the sub-problem", ungrouped: bool = True, title: str | None = None,
+                 legend: bool = True, ax=None, figsize: tuple[float, float] = (5.5, 5.0)) -> Figure:
+    """A scene graph in its layout with the views coloured by group (communities, Random groups, ...).
+
+    Views in no group (e.g. pruned) are small grey crosses. With ``active`` (the blocks
+    of an MSO sub-problem) the edges whose two views lie in one block — the pairs
+    whose matches enter that sub-problem's Eq. 2 — are drawn dark and the views outside
+    every block faded; views in ``fixed`` (pose held) get a black square.
+
+    Args:
+        graph: networkx graph over the views (edges with ``weight``).
+        positions: (N, 2) layout positions.
+        groups: disjoint lists of views.
+        active: lists of views (blocks), or None for "everything active".
+        active_label: legend text of the dark edges.
+        ungrouped: draw the views in no group (False: leave them and their edges out, zooming on the rest).
+    """
+    fig, ax = _axes(ax, figsize)
+    pos = np.asarray(positions, float)
+    n = len(pos)
+    group_of = np.full(n, -1)
+    for g, views in enumerate(groups):
+        group_of[list(views)] = g
+    block_of = np.full(n, -1)
+    if active is not None:
+        for b, views in enumerate(active):
+            block_of[list(views)] = b
+    in_scope = np.ones(n, bool) if active is None else block_of >= 0
+    edges = list(graph.edges(data="weight"))
+    if not ungrouped:
+        edges = [(u, v, w) for u, v, w in edges if group_of[u] >= 0 and group_of[v] >= 0]
+    on, off = [], []
+    for u, v, _ in edges:
+        inside = active is None or (block_of[u] >= 0 and block_of[u] == block_of[v])
+        (on if inside else off).append([pos[u], pos[v]])
+    if off:
+        ax.add_collection(LineCollection(off, colors="0.75", linewidths=0.8, linestyles=":", zorder=1,
+                                         gid="other-edges", label=f"other edges ({len(off)})"))
+    if on:
+        ax.add_collection(LineCollection(on, colors="0.25" if active is not None else "0.6", linewidths=1.4,
+                                         zorder=1, gid="active-edges",
+                                         label=f"{active_label} ({len(on)})" if active is not None
+                                         else f"edges ({len(on)})"))
+    for g in range(len(groups)):
+        sel = (group_of == g)
+        if not sel.any():
+            continue
+        colour = GROUP_PALETTE[g % len(GROUP_PALETTE)]
+        for mask, alpha, gid in ((sel & in_scope, 1.0, "views"), (sel & ~in_scope, 0.2, "faded-views")):
+            if mask.any():
+                ax.scatter(pos[mask, 0], pos[mask, 1], s=150, color=colour, alpha=alpha, edgecolors="white",
+                           zorder=3, gid=gid)
+    none = (group_of < 0) & ungrouped
+    if none.any():
+        ax.scatter(pos[none, 0], pos[none, 1], s=40, marker="x", color="0.5", zorder=3, gid="ungrouped-views",
+                   label=f"in no group ({int(none.sum())})")
+    fixed = [int(v) for v in fixed]
+    if fixed:
+        ax.scatter(pos[fixed, 0], pos[fixed, 1], s=330, marker="s", facecolors="none", edgecolors="black",
+                   linewidths=1.5, zorder=4, gid="fixed-views", label="pose held")
+    if labels:
+        for v in range(n):
+            if group_of[v] < 0 and not ungrouped:
+                continue
+            ax.annotate(str(v), pos[v], fontsize=6.5, ha="center", va="center", zorder=5,
+                        color="white" if group_of[v] >= 0 and in_scope[v] else "0.3")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.margins(0.08)
+    ax.autoscale_view()
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if legend and (edges or fixed or none.any()):
+        ax.legend(fontsize=7, loc="best", markerscale=0.5)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return fig
+
+
+# ----------------------------------------------------------------------------- MSO (notebook 05)
+
+
+def mso_stages(graph, positions: np.ndarray, groups: Sequence[Sequence[int]], plan: Mapping[str, Sequence], *,
+               ncols: int = 3, figsize: tuple[float, float] | None = None) -> Figure:
+    """One :func:`graph_groups` panel per MSO sub-problem, as in the paper's Fig. 2 (the MSO flow).
+
+    Panels in order: the groups, then Local, each Neighbor, Global.
+
+    The first panel shows the groups alone; each further panel highlights a
+    sub-problem's blocks (dark edges: the pairs its Eq. 2 uses) and the views whose
+    pose it holds.
+
+    Args:
+        plan: ``mso.plan_stages`` output: ``{"local": [SubProblem], "neighbor": [...], "global": [...]}``.
+    """
+    subs = [s for stage in ("local", "neighbor", "global") for s in plan.get(stage, [])]
+    k = 1 + len(subs)
+    nrows = int(np.ceil(k / ncols))
+    fig, axes = make_figure(figsize or (4.6 * ncols, 4.4 * nrows), nrows=nrows, ncols=ncols)
+    axes = np.atleast_1d(axes).ravel()
+    graph_groups(graph, positions, groups, ax=axes[0], ungrouped=False,
+                 title=f"{len(groups)} groups (views in none not drawn)")
+    for ax, sub in zip(axes[1:], subs):
+        name = sub.stage.capitalize() + (f" of group {sub.group}" if sub.group >= 0 else "")
+        blocks = "one block per group" if len(sub.blocks) > 1 else f"{len(sub.views)} views"
+        graph_groups(graph, positions, groups, active=sub.blocks, fixed=sub.fixed, ax=ax, title=f"{name}: {blocks}",
+                     ungrouped=False, legend=ax is axes[1])
+    for ax in axes[k:]:
+        ax.set_visible(False)
+    return fig
+
+
+def window_ratio(errors: Sequence[float], k: int = 5, l: int = 10) -> np.ndarray:
+    """The paper's ``e^j`` after every iteration: mean of the last ``k`` errors over the mean of the ``l`` before.
+
+    (T,) array; NaN until ``k + l`` errors exist. ``1 − e^j`` is the relative
+    decrease that ``mso.converged`` compares with δ.
+    """
+    e = np.asarray(errors, float)
+    out = np.full(len(e), np.nan)
+    c = np.concatenate([[0.0], np.cumsum(e)])
+    for t in range(k + l - 1, len(e)):
+        last = (c[t + 1] - c[t + 1 - k]) / k
+        before = (c[t + 1 - k] - c[t + 1 - k - l]) / l
+        out[t] = last / before if before > 0 else np.nan
+    return out
+
+
+def convergence_rule(errors: Sequence[float], k: int = 5, l: int = 10, delta: float = 0.01, *,
+                     title: str | None = None, figsize: tuple[float, float] = (12.0, 4.2)) -> Figure:
+    """MSO's stopping rule on an error history: where it would stop, and the two readings of "e^j < δ".
+
+    Left: the errors, with the ``l``-window (light) and the ``k``-window (dark) at the
+    first iteration where the relative decrease ``1 − e^j`` falls below δ. Right, log y:
+    ``e^j`` itself (the paper's literal "ratio < δ": it hovers near 1 and never gets near
+    δ) and ``|1 − e^j|`` (hollow where the error rose), against the line δ.
+    """
+    e = np.asarray(errors, float)
+    ratio = window_ratio(e, k, l)
+    decrease = 1.0 - ratio
+    hits = np.flatnonzero(decrease < delta)
+    stop = int(hits[0]) if len(hits) else None
+    fig, (ax, ax2) = make_figure(figsize, ncols=2)
+    t = np.arange(len(e))
+    ax.plot(t, e, color=COLORS["scene"], linewidth=1.5, gid="errors", label="e_rep per iteration")
+    if stop is not None:
+        ax.axvspan(stop - k - l + 0.5, stop - k + 0.5, color="0.85", gid="window-l", label=f"previous l = {l}")
+        ax.axvspan(stop - k + 0.5, stop + 0.5, color="0.6", gid="window-k", label=f"last k = {k}")
+        ax.axvline(stop, color=COLORS["threshold"], linewidth=1.2, gid="stop",
+                   label=f"stops after iteration {stop} (1 − e^j = {decrease[stop]:.4f} < {delta:g})")
+    ax.set_xlabel("iteration j")
+    ax.set_ylabel("e_rep (mean px)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("where the rule stops", fontsize=10)
+    valid = np.isfinite(ratio)
+    ax2.plot(t[valid], ratio[valid], color=COLORS["scene"], linewidth=1.5, gid="ratio",
+             label=f"e^j = mean(last k) / mean(previous l)  (min {np.nanmin(ratio) if valid.any() else np.nan:.3f})")
+    rose = valid & (decrease < 0)
+    fell = valid & (decrease >= 0)
+    ax2.scatter(t[fell], np.maximum(decrease[fell], 1e-7), s=8, color=COLORS["wrong"], gid="decrease",
+                label="1 − e^j (relative decrease)")
+    ax2.scatter(t[rose], np.maximum(-decrease[rose], 1e-7), s=10, facecolors="none", edgecolors=COLORS["wrong"],
+                gid="increase", label="e^j − 1 where the error rose")
+    ax2.axhline(delta, color=COLORS["threshold"], linestyle="--", linewidth=1.3, gid="delta", label=f"δ = {delta:g}")
+    ax2.set_yscale("log")
+    ax2.set_xlim(ax.get_xlim())
+    ax2.set_xlabel("iteration j")
+    ax2.set_ylabel("ratio / relative change")
+    ax2.grid(True, which="major", alpha=0.3)
+    ax2.legend(fontsize=8, loc="lower right")
+    ax2.set_title("\"e^j < δ\" read literally never fires; 1 − e^j < δ does", fontsize=10)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    return fig
+
+
+# ----------------------------------------------------------------------------- evaluation (notebook 06)
+
+
+def error_cdf(max_errors: Mapping[str, np.ndarray], threshold: int = 5, *, x_max: float | None = None,
+              title: str | None = None, ax=None, figsize: tuple[float, float] = (7.0, 4.5)) -> Figure:
+    """Cumulative curve of ``max(RRE, RTE)`` over *all* pairs, and the points AUC@δ averages.
+
+    For each named set of per-pair errors (``inf`` where a view is unregistered: such
+    a pair never counts as correct) the curve is the fraction of pairs with error
+    below x. The markers sit at x = 1, 2, ..., δ degrees; AUC@δ (in the legend) is 100
+    times their mean, the area under the staircase they define. A dotted line marks
+    the ceiling of a curve whose pairs are not all registered.
+    """
+    fig, ax = _axes(ax, figsize)
+    threshold = int(threshold)
+    x_max = float(x_max if x_max is not None else max(2 * threshold, 10))
+    palette = [COLORS["outlier"], COLORS["scene"], COLORS["true"], COLORS["hallucinated"], COLORS["wrong"], "black"]
+    ks = np.arange(1, threshold + 1)
+    for c, (name, errors) in enumerate(max_errors.items()):
+        e = np.asarray(errors, float)
+        colour = palette[c % len(palette)]
+        n = max(len(e), 1)
+        finite = np.sort(e[np.isfinite(e)])
+        x = np.r_[0.0, finite[finite <= x_max], x_max]
+        y = np.r_[0.0, np.arange(1, (finite <= x_max).sum() + 1) / n, (finite <= x_max).sum() / n]
+        at_k = np.array([(e < k).mean() for k in ks]) if len(e) else np.zeros(len(ks))
+        ax.step(x, y, where="post", color=colour, linewidth=1.6, gid=f"cdf-{name}",
+                label=f"{name}: AUC@{threshold} = {100 * at_k.mean():.1f}")
+        ax.plot(ks, at_k, "o", color=colour, markersize=5, gid=f"auc-points-{name}")
+        ceiling = np.isfinite(e).mean() if len(e) else 0.0
+        if ceiling < 1:
+            ax.axhline(ceiling, color=colour, linestyle=":", linewidth=1, gid=f"ceiling-{name}")
+            ax.annotate(f"registered pairs: {100 * ceiling:.0f} %", (x_max, ceiling), xytext=(-4, 3),
+                        textcoords="offset points", ha="right", va="bottom", fontsize=7, color=colour)
+    for k in ks:
+        ax.axvline(k, color="0.8", linewidth=0.8, zorder=0)
+    ax.axvspan(0, threshold, color="0.95", zorder=-1, gid="auc-range")
+    ax.set_xlim(0, x_max)
+    ax.set_ylim(0, 1.05)
+    ax.set_xlabel("max(RRE, RTE) in degrees")
+    ax.set_ylabel("fraction of all pairs below")
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=8, loc="center right")
+    ax.set_title(title or f"error CDF; AUC@{threshold} = mean of the markers at 1..{threshold}°", fontsize=10)
     return fig

@@ -24,6 +24,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import time
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -32,9 +33,11 @@ from matplotlib.figure import Figure
 
 from . import figures
 from .alignment import AlignmentConfig, AlignmentResult, global_alignment
-from .bundle_adjustment import BAConfig, bundle_adjust, start_from_alignment
+from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
-from .metrics import PoseMetrics, align_to_ground_truth, pose_metrics, transform_cameras
+from .gvp import GVPConfig, GVPResult, Verification, graph_analysis
+from .metrics import PoseMetrics, align_to_ground_truth, auc, pose_metrics, pruning_precision_recall, transform_cameras
+from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .synthetic import preset, synthesize
 
 #: Columns :func:`metrics_table` shows by default (names of :class:`~gmsfm_lite.metrics.PoseMetrics`).
@@ -225,7 +228,8 @@ def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int =
     """
     corr = Correspondences.from_scene(scene) if corr is None else corr
     cfg = BAConfig(iterations=int(iterations), lr=float(lr), shared_focal=bool(shared_focal))
-    _, f_start, _ = start_from_alignment(scene, alignment)
+    _, K_start, _ = start_from_alignment(scene, alignment)
+    f_start = K_start[:, 0, 0]
     result, _ = bundle_adjust(scene, corr, alignment, cfg)
     gt = scene.gt_cam_from_world
     views = alignment.aligned
@@ -252,3 +256,198 @@ def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int =
         f"\n\ne_rep {numbers['e_rep_start']:.3f} -> {numbers['e_rep_final']:.3f} px; median focal error "
         f"{numbers['focal_error_start']:.2f} % -> {numbers['focal_error_ba']:.2f} %  ({result.seconds:.1f} s)")
     return PanelResult(numbers=numbers, figure=fig, table=table)
+
+
+# ----------------------------------------------------------------------------- notebook 04
+
+
+def gvp_from_verification(scene, verification: Verification, config: GVPConfig = GVPConfig()) -> GVPResult:
+    """GVP's steps 2-5 (graph, Louvain, layout, Eq. 3, pruning) on an existing pair verification.
+
+    The same result as ``gvp.gvp(scene, config)`` when ``verification`` was made with
+    the same RANSAC and transfer settings, in milliseconds instead of seconds: the
+    verification does not depend on the graph's knobs. Unlike ``gvp.gvp`` it does not
+    refuse a threshold that leaves no edge (every view is then its own community).
+    """
+    graph, communities, community_of, positions, scale, scores, pruned_c = graph_analysis(
+        scene.n_views, scene.pair_index, verification.inlier_conf, config)
+    pruned = np.zeros(scene.n_views, bool)
+    for c in pruned_c:
+        pruned[communities[c]] = True
+    edge_pairs = np.zeros(scene.n_pairs, bool)
+    edge_pairs[[d["pair"] for _, _, d in graph.edges(data=True)]] = True
+    return GVPResult(config=config, verification=verification, graph=graph, edge_pairs=edge_pairs,
+                     communities=communities, community_of=community_of, positions=positions, scale=scale,
+                     scores=scores, pruned_communities=pruned_c, kept=~pruned, pruned=pruned)
+
+
+def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0, louvain_resolution: float = 1.0,
+              spring_k: float = 0.8, separation_threshold: float = 1.5, score_scale: str = "edge",
+              seed: int = 0) -> PanelResult:
+    """Notebook 04: re-run the graph half of GVP with these knobs on a fixed verification.
+
+    Draws the scene graph (``figures.scene_graph``: communities, layout, Eq. 3 scores,
+    pruned communities hollow, planted views ringed) and the scores per community
+    against the threshold. The paper's values are the defaults: edge threshold 1,000,
+    Louvain resolution 1.0, spring repulsion 0.8, separation threshold 1.5;
+    ``score_scale`` is this library's "edge" (Scale = median edge length in the layout)
+    or the literal "diagonal" (Scale = the layout's diagonal; scores then never exceed
+    1/ln 2).
+
+    Numbers: ``n_edges``, ``n_communities``, ``n_pruned_communities``, ``n_pruned_views``,
+    ``scale``, ``max_score``, ``max_scene_score`` (highest score of a community without a
+    planted view), ``min_planted_score`` (lowest score of a community holding one; NaN
+    when none does), ``precision``, ``recall`` (pruned views against the planted ones;
+    NaN without ground truth), ``seconds``.
+    """
+    t0 = time.perf_counter()
+    config = GVPConfig(conf_threshold=float(conf_threshold), louvain_resolution=float(louvain_resolution),
+                       spring_k=float(spring_k), separation_threshold=float(separation_threshold),
+                       score_scale=str(score_scale), seed=int(seed))
+    result = gvp_from_verification(scene, verification, config)
+    seconds = time.perf_counter() - t0
+    planted = scene.gt_outlier
+    holds = [bool(planted is not None and planted[c].any()) for c in result.communities]
+    scene_scores = [s for s, h in zip(result.scores, holds) if not h]
+    planted_scores = [s for s, h in zip(result.scores, holds) if h]
+    precision, recall = (pruning_precision_recall(result.pruned, planted) if planted is not None
+                         else (float("nan"), float("nan")))
+    numbers = {
+        "n_edges": int(result.graph.number_of_edges()),
+        "n_communities": len(result.communities),
+        "n_pruned_communities": len(result.pruned_communities),
+        "n_pruned_views": int(result.pruned.sum()),
+        "scale": float(result.scale),
+        "max_score": float(np.max(result.scores, initial=0.0)),
+        "max_scene_score": float(max(scene_scores)) if scene_scores else float("nan"),
+        "min_planted_score": float(min(planted_scores)) if planted_scores else float("nan"),
+        "precision": float(precision),
+        "recall": float(recall),
+        "seconds": round(seconds, 3),
+    }
+    fig, (ax0, ax1) = figures.make_figure((13.0, 5.6), ncols=2)
+    figures.scene_graph(result, labels=[str(v) for v in range(scene.n_views)], planted=planted, ax=ax0)
+    name = "Scale = median edge" if score_scale == "edge" else "Scale = diagonal"
+    figures.separation_scores({name: result.scores}, result.communities, threshold=config.separation_threshold,
+                              planted=planted, bound=1 / np.log(2) if score_scale == "diagonal" else None, ax=ax1)
+    lines = [f"edges {numbers['n_edges']} (inlier confidence > {conf_threshold:g}), "
+             f"{numbers['n_communities']} communities, Scale = {result.scale:.4g} ({score_scale})",
+             f"pruned: {numbers['n_pruned_views']} views in {numbers['n_pruned_communities']} communities; "
+             f"precision {precision:.2f}, recall {recall:.2f}  ({seconds:.2f} s)", "",
+             "community  size  score    pruned  planted  views"]
+    for c, views in enumerate(result.communities):
+        n_planted = int(planted[views].sum()) if planted is not None else 0
+        lines.append(f"C{c:<8d}  {len(views):4d}  {result.scores[c]:7.3f}  "
+                     f"{'yes' if c in result.pruned_communities else '':6s}  {n_planted:7d}  "
+                     + " ".join(str(v) for v in views))
+    return PanelResult(numbers=numbers, figure=fig, table="\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- notebook 05
+
+
+def mso_panel(scene, corr: Correspondences, alignment: AlignmentResult, groups, graph, k: int = 5, l: int = 10,
+              delta: float = 0.01, i_max: int = 300, compare: bool = True) -> PanelResult:
+    """Notebook 05: MSO (Local, Neighbor, Global) with these stopping knobs, against single-stage BA.
+
+    Both start from the same ``alignment`` (GA on the kept views) with the same
+    matches ``corr``, and both get ``i_max`` iterations: MSO across all its stages,
+    single-stage BA (``BAConfig(iterations=i_max)``) in one run over all views. The
+    paper's values are k = 5, l = 10, δ = 0.01, i_max = 500; the panel's default i_max is
+    300 so that it redraws in a few seconds.
+
+    Args:
+        groups: MSO's view groups (the kept communities, restricted to aligned views).
+        graph: the scene graph whose edges define adjacent groups.
+        compare: also run single-stage BA (doubles the time).
+
+    Numbers: ``mso_final``, ``single_final`` (e_rep in px over all matches; NaN without
+    ``compare``), ``iterations``, ``n_runs`` (sub-problem runs), ``n_cycles`` (Global
+    runs), ``local_iterations``, ``neighbor_iterations``, ``global_iterations``,
+    ``rre_mso``, ``rte_mso``, ``rre_single``, ``rte_single`` (mean degrees over the
+    aligned views; NaN without ground truth), ``seconds``.
+    """
+    t0 = time.perf_counter()
+    config = MSOConfig(k=int(k), l=int(l), delta=float(delta), i_max=int(i_max))
+    views = np.flatnonzero(alignment.aligned)
+    plan = plan_stages([list(g) for g in groups], graph, alignment.anchor, len(views), config)
+    cam, focal, depth = start_from_alignment(scene, alignment)
+    adjuster = BundleAdjuster(scene, corr, cam, focal, depth, views)
+    trace = multi_stage_optimize(adjuster, plan, config)
+    single = None
+    if compare:
+        single, _ = bundle_adjust(scene, corr, alignment, BAConfig(iterations=int(i_max)))
+    seconds = time.perf_counter() - t0
+    gt = scene.gt_cam_from_world
+    nan = float("nan")
+
+    def poses(cam_from_world):
+        if gt is None:
+            return nan, nan
+        m = pose_metrics(cam_from_world, gt, alignment.aligned, views)
+        return m.rre_mean, m.rte_mean
+
+    rre_mso, rte_mso = poses(adjuster.cam_from_world())
+    rre_single, rte_single = poses(single.cam_from_world) if single is not None else (nan, nan)
+    per_stage = {s: sum(n for st, _g, _start, n in trace.runs if st == s) for s in ("local", "neighbor", "global")}
+    numbers = {
+        "mso_final": float(adjuster.mean_error()),
+        "single_final": float(single.final_error) if single is not None else nan,
+        "iterations": len(trace.stage),
+        "n_runs": len(trace.runs),
+        "n_cycles": sum(1 for r in trace.runs if r[0] == "global"),
+        "local_iterations": per_stage["local"],
+        "neighbor_iterations": per_stage["neighbor"],
+        "global_iterations": per_stage["global"],
+        "rre_mso": float(rre_mso), "rte_mso": float(rte_mso),
+        "rre_single": float(rre_single), "rte_single": float(rte_single),
+        "seconds": round(seconds, 2),
+    }
+    fig = figures.mso_trace(trace.global_error, trace.runs, single.error_history if single is not None else None,
+                            title=f"k = {k}, l = {l}, δ = {delta:g}, i_max = {i_max}", figsize=(11.0, 4.5))
+    lines = [f"{'':22s}{'MSO':>10s}{'single-stage':>14s}",
+             f"{'final e_rep (px)':22s}{numbers['mso_final']:10.3f}{numbers['single_final']:14.3f}",
+             f"{'RRE mean (deg)':22s}{rre_mso:10.3f}{rre_single:14.3f}",
+             f"{'RTE mean (deg)':22s}{rte_mso:10.3f}{rte_single:14.3f}", "",
+             f"{numbers['iterations']} iterations in {numbers['n_runs']} sub-problem runs, "
+             f"{numbers['n_cycles']} cycles: "
+             f"Local {per_stage['local']}, Neighbor {per_stage['neighbor']}, Global {per_stage['global']}  "
+             f"({seconds:.1f} s)",
+             "runs: " + ", ".join(f"{st[0].upper()}{'' if g < 0 else g}:{n}" for st, g, _s, n in trace.runs)]
+    return PanelResult(numbers=numbers, figure=fig, table="\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- notebook 06
+
+
+def auc_panel(errors, threshold: int = 5, protocol: str = "paper") -> PanelResult:
+    """Notebook 06: the error CDF of max(RRE, RTE) and AUC@δ for a chosen δ and evaluation protocol.
+
+    Args:
+        errors: ``{protocol: {method: (P,) max(RRE, RTE) per pair, inf where a view is unregistered}}``,
+            e.g. protocols ``"paper"`` (every view; pruned views count as unregistered) and
+            ``"scene views"`` (planted outliers left out).
+        threshold: δ in whole degrees (the paper: 5).
+        protocol: which entry of ``errors`` to draw.
+
+    Numbers: ``threshold``, ``n_pairs``, and per method ``"auc <method>"`` (percent) and
+    ``"failed <method>"`` (fraction of pairs with an unregistered view).
+    """
+    threshold = int(threshold)
+    chosen = errors[protocol]
+    numbers: dict = {"threshold": threshold, "n_pairs": int(max((len(e) for e in chosen.values()), default=0))}
+    lines = [f"protocol {protocol!r}, AUC@{threshold} = 100 · mean over k = 1..{threshold} of "
+             f"(fraction of pairs with max(RRE, RTE) < k°)", ""]
+    ks = np.arange(1, threshold + 1)
+    header = "method".ljust(24) + f"{'AUC':>7s}{'failed':>8s}  " + " ".join(f"<{k}°".rjust(5) for k in ks[:10])
+    lines.append(header + (" ..." if threshold > 10 else ""))
+    for name, e in chosen.items():
+        e = np.asarray(e, float)
+        value = auc(e, threshold)
+        failed = float(np.mean(~np.isfinite(e))) if len(e) else float("nan")
+        numbers[f"auc {name}"] = float(value)
+        numbers[f"failed {name}"] = failed
+        fractions = " ".join(f"{(e < k).mean():5.2f}" for k in ks[:10])
+        lines.append(f"{name:24s}{value:7.1f}{failed:8.2f}  {fractions}")
+    fig = figures.error_cdf(chosen, threshold, title=f"{protocol}: error CDF and AUC@{threshold}", figsize=(8.0, 4.6))
+    return PanelResult(numbers=numbers, figure=fig, table="\n".join(lines))

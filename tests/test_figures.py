@@ -229,3 +229,213 @@ def test_figure_sizes_are_the_ones_asked_for(small):
     fig = gf.cameras_from_above(scene.gt_cam_from_world, figsize=(5.0, 4.0))
     assert tuple(fig.get_size_inches()) == (5.0, 4.0)
     assert fig.dpi == 100
+
+
+# ----------------------------------------------------------------------------- GVP, MSO and evaluation figures
+
+
+@pytest.fixture(scope="module")
+def small_gvp(small):
+    """GVP on the small scene, with an edge threshold scaled to its low match density."""
+    from gmsfm_lite import widgets as gw
+    from gmsfm_lite.gvp import GVPConfig, verify_pairs
+
+    scene, _ = small
+    verification = verify_pairs(scene, GVPConfig())
+    return gw.gvp_from_verification(scene, verification, GVPConfig(conf_threshold=50.0))
+
+
+def fake_check(n, counts):
+    """A PairCheck-like object whose nested masks keep the first counts[0], counts[1], ... matches."""
+    from types import SimpleNamespace
+
+    masks = [np.arange(n) < c for c in counts]
+    return SimpleNamespace(ransac=masks[0], cheirality=masks[1], in_image=masks[2], inlier=masks[3])
+
+
+def test_new_figures_are_plain_figures_that_pyplot_does_not_track(small, small_gvp):
+    from gmsfm_lite.mso import MSOConfig, plan_stages
+
+    scene, _ = small
+    before = plt.get_fignums()
+    n = int(scene.matches_per_pair()[0])
+    groups = [c for c in small_gvp.communities if len(c) > 1] or small_gvp.communities
+    plan = plan_stages(groups, small_gvp.graph, groups[0][0], scene.n_views, MSOConfig())
+    figs = [
+        gf.verification_lines(scene, 0, fake_check(n, [n, n, n, n])),
+        gf.transfer_check(np.zeros((3, 2)), np.ones((3, 2)), (512, 384), passed=np.ones(3, bool), tolerance_px=30),
+        gf.pair_weights(np.array([10.0, 2000.0]), np.array([0.0, 1500.0])),
+        gf.separation_scores({"a": np.array([0.5, 3.0])}, [[0, 1], [2]]),
+        gf.graph_groups(small_gvp.graph, small_gvp.positions, small_gvp.communities),
+        gf.mso_stages(small_gvp.graph, small_gvp.positions, groups, plan),
+        gf.convergence_rule(np.linspace(3.0, 1.0, 40)),
+        gf.error_cdf({"a": np.array([0.5, 2.0, np.inf])}),
+        gf.scene_graph(small_gvp, labels=[str(v) for v in range(scene.n_views)], planted=scene.gt_outlier),
+        gf.mso_trace([3.0, 2.0, 1.5, 1.2], [("local", -1, 0, 2), ("global", -1, 2, 2)], [3.0, 2.5, 2.0, 1.0]),
+    ]
+    assert all(isinstance(f, Figure) for f in figs)
+    assert plt.get_fignums() == before
+    for f in figs:
+        f.canvas.draw()
+
+
+def test_verification_stage_counts_the_nested_masks():
+    check = fake_check(10, [8, 6, 5, 3])
+    stage = gf.verification_stage(check)
+    assert np.bincount(stage, minlength=5).tolist() == [2, 2, 1, 2, 3]
+    assert gf.VERIFICATION_STAGES[stage[0]] == "inlier" and gf.VERIFICATION_STAGES[stage[-1]] == "F-RANSAC outlier"
+
+
+def test_verification_lines_colour_every_match_by_its_stage(small):
+    scene, _ = small
+    p = int(np.argmax(scene.matches_per_pair()))
+    n = int(scene.matches_per_pair()[p])
+    counts = [n - 1, n - 3, n - 4, n // 2]
+    fig = gf.verification_lines(scene, p, fake_check(n, counts), max_lines=20)
+    (ax,) = fig.axes
+    (lines,) = by_gid(ax, "matches")
+    assert len(lines.get_segments()) == min(n, 20)
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert legend[-1] == f"inlier: {n // 2}" and legend[0] == "F-RANSAC outlier: 1"
+    assert sum(int(t.split(": ")[1]) for t in legend) == n  # the legend counts every match
+    with pytest.raises(ValueError):
+        gf.verification_lines(scene, p, fake_check(n + 1, counts))
+
+
+def test_transfer_check_splits_passed_and_failed():
+    obs = np.array([[10.0, 10.0], [100.0, 100.0], [200.0, 50.0], [300.0, 300.0]])
+    tr = obs + [[1.0, 0.0], [50.0, 0.0], [0.0, 2.0], [np.nan, np.nan]]
+    passed = np.array([True, False, True, False])
+    fig = gf.transfer_check(obs, tr, (512, 384), passed=passed, tolerance_px=25.6)
+    (ax,) = fig.axes
+    assert len(offsets(ax, "transfer-passed")) == 2
+    assert len(offsets(ax, "transfer-failed")) == 1  # the NaN (behind the camera) is counted, not drawn
+    (bar,) = by_gid(ax, "tolerance")
+    assert np.isclose(np.ptp(bar.get_xdata()), 25.6)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "passed: 2 of 4" in labels and "failed: 2 of 4" in labels
+    assert "1 land outside or behind" in ax.get_title()
+
+
+def test_pair_weights_counts_pairs_above_the_threshold_per_kind():
+    raw = np.array([500.0, 1200.0, 3000.0, 2500.0])
+    ver = np.array([0.0, 800.0, 2900.0, 2400.0])
+    kinds = np.array(["no overlap", "overlap", "overlap", "outlier-outlier"])
+    fig = gf.pair_weights(raw, ver, kinds=kinds, threshold=1000, floor=10)
+    (ax,) = fig.axes
+    assert np.allclose(offsets(ax, "pairs-no overlap"), [[500.0, 10.0]])  # a zero sum drawn at the floor
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[0] == "overlap: 2 pairs, 2 -> 1 above"
+    assert "2 edges" in ax.get_title()
+    (line,) = by_gid(ax, "threshold")
+    assert np.allclose(line.get_ydata(), 1000)
+
+
+def test_separation_scores_one_bar_per_community_and_reading():
+    scores = {"edge": np.array([0.5, 6.0, 0.0]), "diagonal": np.array([0.03, 0.4, 0.0])}
+    planted = np.array([False, False, True, True, False])
+    fig = gf.separation_scores(scores, [[0, 1], [2, 3], [4]], threshold=1.5, planted=planted, bound=1 / np.log(2))
+    (ax,) = fig.axes
+    for name, s in scores.items():
+        bars = by_gid(ax, f"scores-{name}")  # one Rectangle per community
+        heights = [b.get_height() for b in bars]
+        assert np.allclose(heights, np.maximum(s, 1e-3))  # a score of 0 still shows, at the floor
+        assert [bool(b.get_hatch()) for b in bars] == [False, True, False]  # C1 holds the planted views
+    assert len(by_gid(ax, "threshold")) == len(by_gid(ax, "bound")) == 1
+
+
+def test_graph_groups_darkens_the_edges_inside_a_block():
+    import networkx as nx
+
+    g = nx.Graph()
+    g.add_nodes_from(range(6))
+    g.add_weighted_edges_from([(0, 1, 2000), (1, 2, 1500), (2, 3, 1200), (3, 4, 3000), (4, 5, 1100)])
+    pos = np.c_[np.arange(6.0), np.zeros(6)]
+    fig = gf.graph_groups(g, pos, [[0, 1, 2], [3, 4]], active=[[0, 1], [3, 4, 5]], fixed=[0, 3])
+    (ax,) = fig.axes
+    (on,) = by_gid(ax, "active-edges")
+    (off,) = by_gid(ax, "other-edges")
+    assert len(on.get_segments()) == 3 and len(off.get_segments()) == 2  # 0-1, 3-4, 4-5 lie inside one block
+    assert len(offsets(ax, "fixed-views")) == 2
+    assert len(offsets(ax, "ungrouped-views")) == 1  # view 5 is in no group
+    assert len(offsets(ax, "faded-views")) == 1  # view 2 is in a group but in no block
+    zoomed = gf.graph_groups(g, pos, [[0, 1, 2], [3, 4]], ungrouped=False).axes[0]
+    assert not by_gid(zoomed, "ungrouped-views")
+    assert len(by_gid(zoomed, "active-edges")[0].get_segments()) == 4  # 4-5 is left out with view 5
+
+
+def test_mso_stages_draws_one_panel_per_sub_problem(small_gvp):
+    from gmsfm_lite.mso import MSOConfig, plan_stages
+
+    groups = [[0, 1, 2], [3, 4, 5]]
+    g = small_gvp.graph.subgraph(range(6)).copy()
+    g.add_edge(2, 3, weight=2000.0)  # make the groups adjacent
+    plan = plan_stages(groups, g, 0, 6, MSOConfig())
+    n_sub = sum(len(v) for v in plan.values())
+    fig = gf.mso_stages(g, small_gvp.positions, groups, plan, ncols=3)
+    visible = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(visible) == 1 + n_sub
+    assert visible[1].get_title().startswith("Local") and visible[-1].get_title().startswith("Global")
+
+
+def test_window_ratio_is_the_paper_ratio_and_matches_mso_converged():
+    from gmsfm_lite.mso import converged
+
+    rng = np.random.default_rng(0)
+    e = 1.0 + 2.0 * np.exp(-np.arange(120) / 15.0) + 0.01 * rng.standard_normal(120)
+    r = gf.window_ratio(e, 5, 10)
+    assert np.isnan(r[:14]).all() and np.isfinite(r[14:]).all()
+    assert np.isclose(r[20], e[16:21].mean() / e[6:16].mean())
+    for t in range(len(e)):
+        assert converged(e[: t + 1], 5, 10, 0.01) == bool(1 - r[t] < 0.01)
+
+
+def test_convergence_rule_marks_the_first_stop():
+    e = np.r_[np.linspace(5.0, 1.0, 30), np.full(20, 1.0)]
+    fig = gf.convergence_rule(e, 5, 10, 0.01)
+    ax, ax2 = fig.axes[:2]
+    (stop,) = by_gid(ax, "stop")
+    r = gf.window_ratio(e, 5, 10)
+    assert stop.get_xdata()[0] == np.flatnonzero(1 - r < 0.01)[0]
+    (ratio,) = by_gid(ax2, "ratio")
+    assert np.nanmin(ratio.get_ydata()) > 0.5  # the ratio itself never approaches delta
+    assert len(by_gid(ax2, "delta")) == 1
+
+
+def test_error_cdf_markers_average_to_the_auc():
+    from gmsfm_lite.metrics import auc
+
+    e = np.array([0.2, 0.7, 1.5, 2.5, 4.9, 7.0, np.inf, np.inf])
+    fig = gf.error_cdf({"m": e}, threshold=5)
+    (ax,) = fig.axes
+    (points,) = by_gid(ax, "auc-points-m")
+    assert np.allclose(points.get_xdata(), [1, 2, 3, 4, 5])
+    assert np.allclose(points.get_ydata(), [(e < k).mean() for k in range(1, 6)])
+    assert np.isclose(100 * np.mean(points.get_ydata()), auc(e, 5))
+    assert f"AUC@5 = {auc(e, 5):.1f}" in ax.get_legend().get_texts()[0].get_text()
+    (ceiling,) = by_gid(ax, "ceiling-m")
+    assert np.allclose(ceiling.get_ydata(), 0.75)  # 2 of 8 pairs failed
+    (cdf,) = by_gid(ax, "cdf-m")
+    assert cdf.get_ydata().max() <= 0.75 + 1e-12
+
+
+def test_scene_graph_marks_pruned_and_planted_views(small, small_gvp):
+    scene, _ = small
+    fig = gf.scene_graph(small_gvp, labels=[str(v) for v in range(scene.n_views)], planted=scene.gt_outlier)
+    (ax,) = fig.axes
+    n_pruned = sum(len(small_gvp.communities[c]) for c in small_gvp.pruned_communities)
+    kept = by_gid(ax, "kept-views")
+    assert sum(len(c.get_offsets()) for c in kept) == scene.n_views - n_pruned
+    assert len(offsets(ax, "planted")) == int(scene.gt_outlier.sum())
+    texts = [t.get_text() for t in ax.texts]
+    assert sum(t.startswith("C") and ": s=" in t for t in texts) == len(small_gvp.communities)
+
+
+def test_mso_trace_shades_every_stage_run_and_marks_run_starts():
+    runs = [("local", -1, 0, 3), ("neighbor", 0, 3, 2), ("neighbor", 1, 5, 2), ("global", -1, 7, 3)]
+    fig = gf.mso_trace(np.linspace(3, 1, 10), runs, np.linspace(3, 0.9, 10))
+    (ax,) = fig.axes
+    assert len(by_gid(ax, "stage-neighbor")) == 2 and len(by_gid(ax, "stage-global")) == 1
+    (starts,) = by_gid(ax, "run-starts")
+    assert len(starts.get_segments()) == 3
+    assert "final 1.000 px" in by_gid(ax, "mso")[0].get_label()

@@ -121,3 +121,117 @@ def test_a_headless_interactive_panel_fills_result_and_reruns_on_a_change():
     knobs = {w.description: w for w in panel.kwargs_widgets}
     knobs["n_outlier_views"].value = 0
     assert panel.result["n_views"] == 8
+
+
+# ----------------------------------------------------------------------------- notebooks 04-06
+
+
+@pytest.fixture(scope="module")
+def small_outliers():
+    """The saved 10 + 2 sky-view orbit: GVP once, and a short GA on the kept views."""
+    from gmsfm_lite import load_saved_scene
+    from gmsfm_lite.gvp import gvp
+
+    scene = load_saved_scene("orbit-small-outliers")
+    result = gvp(scene)
+    corr = result.correspondences(scene)
+    ga = global_alignment(scene, corr, AlignmentConfig(iterations=60))
+    groups = [[v for v in c if ga.aligned[v]] for c in result.kept_communities()]
+    return scene, result, corr, ga, groups
+
+
+def test_gvp_from_verification_reproduces_gvp(small_outliers):
+    from gmsfm_lite.gvp import GVPConfig
+
+    scene, result, *_ = small_outliers
+    again = gw.gvp_from_verification(scene, result.verification, result.config)
+    assert again.communities == result.communities and again.pruned_communities == result.pruned_communities
+    assert np.allclose(again.scores, result.scores) and np.allclose(again.positions, result.positions)
+    assert np.array_equal(again.edge_pairs, result.edge_pairs) and np.array_equal(again.kept, result.kept)
+    # no edge at all: every view its own community, and no exception (gvp.gvp refuses this case)
+    none = gw.gvp_from_verification(scene, result.verification, GVPConfig(conf_threshold=1e9))
+    assert none.graph.number_of_edges() == 0 and len(none.communities) == scene.n_views
+    assert not none.edge_pairs.any()
+
+
+def test_gvp_panel_numbers_follow_the_knobs(small_outliers, capsys):
+    scene, result, *_ = small_outliers
+    before = plt.get_fignums()
+    default = gw.gvp_panel(scene, result.verification)
+    check_result(default)
+    assert capsys.readouterr().out == "" and plt.get_fignums() == before
+    assert default["precision"] == default["recall"] == 1.0
+    assert default["n_pruned_views"] == int(scene.gt_outlier.sum()) == 2
+    assert default["min_planted_score"] > 1.5 > default["max_scene_score"]
+    assert default["n_edges"] == result.graph.number_of_edges()
+    assert np.isclose(default["scale"], result.scale)
+    assert "C0" in default.table and "pruned" in default.table
+
+    literal = gw.gvp_panel(scene, result.verification, score_scale="diagonal")
+    assert literal["n_pruned_views"] == 0 and literal["max_score"] <= 1 / np.log(2)
+    assert literal["recall"] == 0.0 and literal["precision"] == 1.0
+    calibrated = gw.gvp_panel(scene, result.verification, score_scale="diagonal", separation_threshold=0.2)
+    assert calibrated["recall"] == 1.0
+    strict = gw.gvp_panel(scene, result.verification, conf_threshold=1e9)
+    assert strict["n_edges"] == 0 and strict["n_communities"] == scene.n_views
+    finer = gw.gvp_panel(scene, result.verification, louvain_resolution=3.0)
+    assert finer["n_communities"] >= default["n_communities"]
+    assert gw.gvp_panel(scene, result.verification).numbers.keys() == default.numbers.keys()
+
+
+def test_gvp_panel_without_ground_truth_reports_nan(small_outliers):
+    import dataclasses
+
+    scene, result, *_ = small_outliers
+    blind = dataclasses.replace(scene, gt_outlier=None)
+    out = gw.gvp_panel(blind, result.verification)
+    assert np.isnan(out["precision"]) and np.isnan(out["recall"]) and np.isnan(out["min_planted_score"])
+
+
+def test_mso_panel_spends_the_budget_and_compares(small_outliers, capsys):
+    scene, result, corr, ga, groups = small_outliers
+    before = plt.get_fignums()
+    out = gw.mso_panel(scene, corr, ga, groups, result.graph, i_max=60)
+    check_result(out)
+    assert capsys.readouterr().out == "" and plt.get_fignums() == before
+    assert out["iterations"] == 60
+    assert out["local_iterations"] + out["neighbor_iterations"] + out["global_iterations"] == 60
+    assert out["global_iterations"] > 0 and out["n_cycles"] >= 1
+    assert np.isfinite(out["single_final"]) and 0 < out["mso_final"] < 5
+    assert 0 <= out["rre_mso"] < 5 and 0 <= out["rre_single"] < 5
+    lines = {a.get_gid() for a in out.figure.axes[0].get_children()}
+    assert {"mso", "single-stage", "stage-local", "stage-global"} <= lines
+
+    alone = gw.mso_panel(scene, corr, ga, groups, result.graph, i_max=60, compare=False)
+    assert np.isnan(alone["single_final"]) and np.isnan(alone["rre_single"])
+    assert np.isclose(alone["mso_final"], out["mso_final"])  # same start, same knobs: the same run
+    nervous = gw.mso_panel(scene, corr, ga, groups, result.graph, k=2, l=3, delta=0.05, i_max=60, compare=False)
+    assert nervous["n_runs"] > alone["n_runs"]
+
+
+def test_auc_panel_is_the_metric_and_follows_the_protocol():
+    from gmsfm_lite.metrics import auc
+
+    errors = {"paper": {"a": np.array([0.5, 1.5, 3.0, np.inf]), "b": np.array([6.0, 8.0, 2.0, 0.1])},
+              "scene views": {"a": np.array([0.5, 1.5, 3.0]), "b": np.array([6.0, 8.0, 2.0])}}
+    out = gw.auc_panel(errors)
+    check_result(out)
+    assert out["threshold"] == 5 and out["n_pairs"] == 4
+    assert np.isclose(out["auc a"], auc(errors["paper"]["a"], 5)) and np.isclose(out["failed a"], 0.25)
+    assert np.isclose(out["auc b"], auc(errors["paper"]["b"], 5)) and out["failed b"] == 0.0
+    at1 = gw.auc_panel(errors, threshold=1)
+    assert np.isclose(at1["auc a"], 25.0)  # AUC@1 is the fraction below 1 degree
+    scene_only = gw.auc_panel(errors, protocol="scene views")
+    assert scene_only["failed a"] == 0.0 and scene_only["auc a"] > out["auc a"]
+    wide = gw.auc_panel(errors, threshold=30)
+    assert "..." in wide.table.splitlines()[2]  # more than ten thresholds: the table is cut
+
+
+def test_auc_panel_headless_interactive():
+    ipywidgets = pytest.importorskip("ipywidgets")
+    errors = {"paper": {"a": np.array([0.5, 1.5, 3.0, np.inf])}}
+    panel = ipywidgets.interactive(gw.auc_panel, errors=ipywidgets.fixed(errors), threshold=(1, 30),
+                                   protocol=["paper"])
+    assert np.isclose(panel.result["auc a"], 100 * np.mean([0.25, 0.5, 0.5, 0.75, 0.75]))
+    {w.description: w for w in panel.kwargs_widgets}["threshold"].value = 1
+    assert np.isclose(panel.result["auc a"], 25.0)
