@@ -1,0 +1,51 @@
+"""Wall time of whole methods on a 20 + 3-view scene with ~250k matches (not a test).
+
+    python benchmarks/bench_pipeline.py [--methods g-mast3r-sfm mast3r-sfm] [--device cuda]
+
+The scene: the orbit-outliers preset (20 views + 3 planted sky views, non-overlap
+matches) at 5,000 keypoints per view, which gives ~250k matches. That is 3.3 times
+the density the emulator is calibrated to (1,500 per view, docs/synthetic.md) — more
+than MASt3R's 8-pixel grid has cells on a 512 x 384 image — so confidence sums
+grow 3.3-fold and GVP's threshold is scaled the same way (1000 x 5000 / 1500):
+at the paper's 1,000 hallucinated pairs reach verified sums of ~1,700 here and
+get edges. The threshold is in MASt3R's units; calibrate it to the density.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from gmsfm_lite.gvp import GVPConfig
+from gmsfm_lite.pipeline import PipelineConfig, run
+from gmsfm_lite.synthetic import preset, synthesize
+
+KEYPOINTS = 5000
+CALIBRATED = 1500
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--methods", nargs="+", default=["g-mast3r-sfm", "mast3r-sfm"])
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    scene, _ = synthesize(preset("orbit-outliers", keypoints_per_view=KEYPOINTS), seed=0)
+    config = PipelineConfig(gvp=GVPConfig(conf_threshold=1000.0 * KEYPOINTS / CALIBRATED))
+    print(f"scene: {scene.n_views} views, {scene.n_matches} matches (generated in {time.perf_counter() - t0:.1f} s); "
+          f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}; "
+          f"GVP threshold {config.gvp.conf_threshold:.0f}")
+    print("| method | total s | GVP s | GA s | BA/MSO s | RRE ° (scene views) | AUC@5 (paper) |")
+    print("|---|---|---|---|---|---|---|")
+    for method in args.methods:
+        r = run(scene, method, config, device=args.device)
+        t = r.timings
+        refine = t.get("mso", t.get("bundle_adjustment", 0.0))
+        print(f"| {method} | {t['total']:.1f} | {t.get('gvp', 0.0):.1f} | {t['global_alignment']:.1f} | {refine:.1f} | "
+              f"{r.metrics['scene_views']['rre_mean']:.3f} | {r.metrics['paper']['auc5']:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
