@@ -430,14 +430,14 @@ def graph_analysis(n_views: int, pair_index: np.ndarray, weights: np.ndarray, co
     return graph, communities, community_of, positions, scale, scores, pruned_communities
 
 
-def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -> GVPResult:
-    """Graph-based View Pruning of a scene (verification, graph, Louvain, layout, Eq. 3)."""
-    verification = verify_pairs(scene, config, progress)
+def gvp_from_verification(scene: Scene, verification: Verification, config: GVPConfig = GVPConfig()) -> GVPResult:
+    """GVP's steps 2-5 (graph, Louvain, layout, Eq. 3, pruning) on an existing pair verification.
+
+    The verification does not depend on the graph's knobs, so a notebook can move
+    the thresholds and re-run this in milliseconds. A threshold that leaves no edge
+    is allowed here (every view is then its own community); :func:`gvp` refuses it.
+    """
     t0 = time.perf_counter()
-    if not (verification.inlier_conf > config.conf_threshold).any():
-        raise ReconstructionError(
-            f"GVP: no pair has verified matches summing to more than {config.conf_threshold:g} "
-            f"(best: {verification.inlier_conf.max(initial=0):.0f}); lower conf_threshold or check the front end")
     graph, communities, community_of, positions, scale, scores, pruned_c = graph_analysis(
         scene.n_views, scene.pair_index, verification.inlier_conf, config)
     pruned = np.zeros(scene.n_views, bool)
@@ -449,6 +449,16 @@ def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -
                      communities=communities, community_of=community_of, positions=positions, scale=scale,
                      scores=scores, pruned_communities=pruned_c, kept=~pruned, pruned=pruned,
                      seconds={"verification": verification.seconds, "graph": time.perf_counter() - t0})
+
+
+def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -> GVPResult:
+    """Graph-based View Pruning of a scene (verification, graph, Louvain, layout, Eq. 3)."""
+    verification = verify_pairs(scene, config, progress)
+    if not (verification.inlier_conf > config.conf_threshold).any():
+        raise ReconstructionError(
+            f"GVP: no pair has verified matches summing to more than {config.conf_threshold:g} "
+            f"(best: {verification.inlier_conf.max(initial=0):.0f}); lower conf_threshold or check the front end")
+    return gvp_from_verification(scene, verification, config)
 
 
 def random_groups(sizes: list[int], views: np.ndarray, pair_index: np.ndarray, pair_conf: np.ndarray,

@@ -35,7 +35,7 @@ from . import figures
 from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
-from .gvp import GVPConfig, GVPResult, Verification, graph_analysis
+from .gvp import GVPConfig, GVPResult, Verification, gvp_from_verification
 from .metrics import PoseMetrics, align_to_ground_truth, auc, pose_metrics, pruning_precision_recall, transform_cameras
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .synthetic import preset, synthesize
@@ -259,26 +259,6 @@ def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int =
 
 
 # ----------------------------------------------------------------------------- notebook 04
-
-
-def gvp_from_verification(scene, verification: Verification, config: GVPConfig = GVPConfig()) -> GVPResult:
-    """GVP's steps 2-5 (graph, Louvain, layout, Eq. 3, pruning) on an existing pair verification.
-
-    The same result as ``gvp.gvp(scene, config)`` when ``verification`` was made with
-    the same RANSAC and transfer settings, in milliseconds instead of seconds: the
-    verification does not depend on the graph's knobs. Unlike ``gvp.gvp`` it does not
-    refuse a threshold that leaves no edge (every view is then its own community).
-    """
-    graph, communities, community_of, positions, scale, scores, pruned_c = graph_analysis(
-        scene.n_views, scene.pair_index, verification.inlier_conf, config)
-    pruned = np.zeros(scene.n_views, bool)
-    for c in pruned_c:
-        pruned[communities[c]] = True
-    edge_pairs = np.zeros(scene.n_pairs, bool)
-    edge_pairs[[d["pair"] for _, _, d in graph.edges(data=True)]] = True
-    return GVPResult(config=config, verification=verification, graph=graph, edge_pairs=edge_pairs,
-                     communities=communities, community_of=community_of, positions=positions, scale=scale,
-                     scores=scores, pruned_communities=pruned_c, kept=~pruned, pruned=pruned)
 
 
 def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0, louvain_resolution: float = 1.0,

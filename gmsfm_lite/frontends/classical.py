@@ -274,41 +274,6 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
                 bar.update(len(js))
     bar.close()
     return result
-    D = torch.zeros((n, kmax, 128), dtype=torch.float32)
-    pad = torch.ones((n, kmax), dtype=torch.bool)
-    for v, (_, desc) in enumerate(features):
-        D[v, : len(desc)] = torch.from_numpy(desc)
-        pad[v, : len(desc)] = False
-    norms = (D * D).sum(2)  # (n, kmax) exact integers
-    bar = tqdm(total=n * (n - 1) // 2, desc="matching", unit="pair", disable=not progress)
-    with torch.no_grad():
-        for i in range(n):
-            ki = counts[i]
-            if ki == 0:
-                bar.update(n - 1 - i)
-                continue
-            Di = D[i, :ki]
-            block = max(1, budget // (ki * kmax))
-            for j0 in range(i + 1, n, block):
-                js = list(range(j0, min(n, j0 + block)))
-                # squared distances |a|^2 + |b|^2 - 2 a.b, exact integers (see extract_features)
-                D2 = torch.matmul(Di, D[js].transpose(1, 2))  # (B, ki, kmax)
-                D2.mul_(-2.0).add_(norms[i, :ki][None, :, None]).add_(norms[js][:, None, :])
-                D2.masked_fill_(pad[js][:, None, :], float("inf"))  # padding never wins
-                top, idx = torch.topk(D2, 2, dim=2, largest=False)
-                r = torch.sqrt(top[..., 0]) / torch.clamp(torch.sqrt(top[..., 1]), min=1e-12)
-                best_of_col = D2.argmin(dim=1)  # (B, kmax) nearest row of i for each keypoint of j
-                rows = torch.arange(ki)
-                for b, j in enumerate(js):
-                    nn = idx[b, :, 0]
-                    keep = (r[b] < ratio) & (best_of_col[b, nn] == rows)
-                    a = torch.nonzero(keep).reshape(-1)
-                    if len(a):
-                        result[(i, j)] = (a.numpy().astype(np.int64), nn[a].numpy().astype(np.int64),
-                                          r[b, a].numpy().astype(np.float64))
-                bar.update(len(js))
-    bar.close()
-    return result
 
 
 # ----------------------------------------------------------------------------- geometry
