@@ -1096,3 +1096,220 @@ def error_cdf(max_errors: Mapping[str, np.ndarray], threshold: int = 5, *, x_max
     ax.legend(fontsize=8, loc="center right")
     ax.set_title(title or f"error CDF; AUC@{threshold} = mean of the markers at 1..{threshold}°", fontsize=10)
     return fig
+
+
+# ----------------------------------------------------------------------------- real images (notebook 07)
+
+
+def _show_image(ax, image, x_offset: float = 0.0, gid: str = "image"):
+    """Draw an (H, W, 3) RGB or (H, W) grey image with pixel (0, 0) centred at ``(x_offset, 0)``."""
+    img = np.asarray(image)
+    h, w = img.shape[:2]
+    ax.imshow(img, cmap="gray" if img.ndim == 2 else None, vmin=0 if img.ndim == 2 else None,
+              vmax=255 if img.ndim == 2 else None, extent=(x_offset - 0.5, x_offset + w - 0.5, h - 0.5, -0.5),
+              interpolation="antialiased", gid=gid)
+    return w, h
+
+
+def image_keypoints(image: np.ndarray, xy: np.ndarray, values: np.ndarray | None = None, *,
+                    value_label: str = "value", cmap: str = "viridis", vmin: float | None = None,
+                    vmax: float | None = None, max_points: int | None = None, seed: int = 0,
+                    title: str | None = None, ax=None, figsize: tuple[float, float] = (6.0, 4.8)) -> Figure:
+    """Keypoints on a real image, optionally coloured by a value per keypoint (confidence, depth, ...).
+
+    Args:
+        image: (H, W, 3) RGB uint8 or (H, W) grey at the size the keypoints live in
+            (``ImageSet.read_image`` returns BGR: pass ``img[..., ::-1]``).
+        xy: (K, 2) pixels, (0, 0) the centre of the top-left pixel.
+        values: (K,) a number per keypoint (colour bar labelled ``value_label``), or None.
+        max_points: draw at most this many (a seeded subsample).
+    """
+    fig, ax = _axes(ax, figsize)
+    w, h = _show_image(ax, image)
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    show = _subsample(len(xy), max_points, seed)
+    if values is None:
+        ax.scatter(xy[show, 0], xy[show, 1], s=6, c=COLORS["wrong"], edgecolors="black", linewidths=0.2,
+                   gid="keypoints")
+    else:
+        v = np.asarray(values, float).reshape(-1)
+        if len(v) != len(xy):
+            raise ValueError(f"values has {len(v)} entries for {len(xy)} keypoints")
+        sc = ax.scatter(xy[show, 0], xy[show, 1], s=7, c=v[show], cmap=cmap, vmin=vmin, vmax=vmax,
+                        edgecolors="black", linewidths=0.2, gid="keypoints")
+        fig.colorbar(sc, ax=ax, shrink=0.8, label=value_label)
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(title or f"{len(xy)} keypoints ({len(show)} drawn)", fontsize=10)
+    return fig
+
+
+def image_matches(image_i: np.ndarray, image_j: np.ndarray, xy_i: np.ndarray, xy_j: np.ndarray, *,
+                  stage: np.ndarray | None = None, max_lines: int = 200, seed: int = 0, title: str | None = None,
+                  labels: tuple[str, str] | None = None, ax=None, figsize: tuple[float, float] = (11.0, 4.4)) -> Figure:
+    """The matches of one pair drawn between two real images side by side (top-aligned).
+
+    Without ``stage`` every line is a putative match (one colour). With ``stage``
+    (``verification_stage(check)`` of the pair's ``gvp.PairCheck``) each line gets
+    the colour of the GVP stage that stopped it (:data:`VERIFICATION_STAGES`;
+    inliers green, drawn on top). The legend counts *all* matches; at most
+    ``max_lines`` are drawn (a seeded subsample).
+
+    Args:
+        image_i, image_j: (H, W, 3) RGB uint8 or (H, W) grey, at the size of the pixels.
+        xy_i, xy_j: (M, 2) matched pixels in view i and view j.
+        labels: the two images' captions (default "view i" / "view j" left empty).
+    """
+    fig, ax = _axes(ax, figsize)
+    a_all, b_all = np.asarray(xy_i, float).reshape(-1, 2), np.asarray(xy_j, float).reshape(-1, 2)
+    if len(a_all) != len(b_all):
+        raise ValueError(f"xy_i has {len(a_all)} rows but xy_j has {len(b_all)}")
+    w0 = np.asarray(image_i).shape[1]
+    dx = w0 + 0.06 * w0
+    wi, hi = _show_image(ax, image_i, 0.0, gid="image-i")
+    wj, hj = _show_image(ax, image_j, dx, gid="image-j")
+    show = _subsample(len(a_all), max_lines, seed)
+    if stage is None:
+        cat = np.zeros(len(a_all), np.int64)
+        names, colours = ["putative match"], [COLORS["wrong"]]
+    else:
+        cat = np.asarray(stage, np.int64).reshape(-1)
+        if len(cat) != len(a_all):
+            raise ValueError(f"stage has {len(cat)} entries for {len(a_all)} matches")
+        names = list(VERIFICATION_STAGES)
+        colours = [VERIFICATION_COLORS[s] for s in names]
+    show = show[np.argsort(cat[show], kind="stable")]  # inliers (highest stage) drawn last, on top
+    a, b = a_all[show], b_all[show] + [dx, 0.0]
+    if len(show):
+        ax.add_collection(LineCollection(np.stack([a, b], 1), colors=[colours[c] for c in cat[show]],
+                                         linewidths=0.8, alpha=0.8, gid="matches"))
+        ax.scatter(np.r_[a[:, 0], b[:, 0]], np.r_[a[:, 1], b[:, 1]], s=5,
+                   c=[colours[c] for c in np.r_[cat[show], cat[show]]], linewidths=0, gid="matched-keypoints")
+    for k, (name, colour) in enumerate(zip(names, colours)):
+        ax.plot([], [], color=colour, linewidth=2, label=f"{name}: {int((cat == k).sum())}")
+    if labels is not None:
+        for off, w, text in ((0.0, wi, labels[0]), (dx, wj, labels[1])):
+            ax.text(off + w / 2, -0.02 * max(hi, hj), text, ha="center", va="bottom", fontsize=9)
+    ax.set_xlim(-0.5 - 0.01 * wi, dx + wj - 0.5 + 0.01 * wj)
+    ax.set_ylim(max(hi, hj) - 0.5 + 0.01 * hi, -0.5 - 0.09 * max(hi, hj))
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=min(len(names), 5), fontsize=8, frameon=False)
+    ax.set_title(title or f"{len(a_all)} matches ({len(show)} lines drawn)", fontsize=10)
+    return fig
+
+
+#: Axis labels of :func:`method_bars` per metric key of ``compare_imageset`` rows.
+METHOD_BAR_LABELS = {"rre_mean": "RRE mean (°)", "rte_mean": "RTE mean (°)", "rre_median": "RRE median (°)",
+                     "rte_median": "RTE median (°)", "auc5": "AUC@5 (%)", "sfm_rate": "SfM rate (%)"}
+
+
+def method_bars(rows: Mapping[str, Mapping], *, protocol: str = "paper",
+                metrics: Sequence[str] = ("rre_mean", "rte_mean", "auc5"), title: str | None = None,
+                figsize: tuple[float, float] = (12.0, 3.6)) -> Figure:
+    """The rows of ``gmsfm_lite.compare.compare_imageset`` as bars: one panel per metric, one bar per method.
+
+    Each bar is labelled with its value; the x labels give the registered views
+    (``registered/n_views``) and the wall time. A row without ``protocol`` (e.g.
+    ``"scene_views"`` on a set without mixed-in views) falls back to ``"paper"``,
+    as :func:`gmsfm_lite.compare.table` does.
+    """
+    metrics = list(metrics)
+    fig, axes = make_figure(figsize, ncols=len(metrics))
+    axes = np.atleast_1d(axes)
+    names = list(rows)
+    palette = [COLORS["scene"], COLORS["true"], COLORS["wrong"], COLORS["hallucinated"], COLORS["outlier"], "0.4"]
+    ticks = [f"{m}\n{rows[m].get('registered', '?')}/{rows[m].get('n_views', '?')} views"
+             + (f", {rows[m]['seconds']:.0f} s" if "seconds" in rows[m] else "") for m in names]
+    for ax, key in zip(axes, metrics):
+        values = []
+        for m in names:
+            table = rows[m]["metrics"].get(protocol, rows[m]["metrics"]["paper"])
+            v = table.get(key)
+            values.append(np.nan if v is None else float(v))
+        x = np.arange(len(names))
+        bars = ax.bar(x, np.nan_to_num(values), color=[palette[k % len(palette)] for k in range(len(names))],
+                      gid=f"bars-{key}")
+        for bar, v in zip(bars, values):
+            ax.annotate("n/a" if not np.isfinite(v) else (f"{v:.1f}" if abs(v) >= 10 else f"{v:.3f}"),
+                        (bar.get_x() + bar.get_width() / 2, 0 if not np.isfinite(v) else v), xytext=(0, 2),
+                        textcoords="offset points", ha="center", va="bottom", fontsize=8)
+        finite = [v for v in values if np.isfinite(v)]
+        top = max(finite) if finite else 1.0
+        ax.set_ylim(0, (105 if key in ("auc5", "sfm_rate") and top > 50 else top * 1.25) or 1.0)
+        ax.set_xticks(x, ticks, fontsize=7)
+        ax.set_ylabel(METHOD_BAR_LABELS.get(key, key))
+        ax.grid(True, axis="y", alpha=0.3)
+        ax.set_title(METHOD_BAR_LABELS.get(key, key) + (" (lower is better)" if key.startswith(("rre", "rte"))
+                                                        else " (higher is better)"), fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    return fig
+
+
+def image_grid(images: Sequence[np.ndarray], *, titles: Sequence[str] | None = None,
+               outlier: np.ndarray | None = None, ncols: int = 5, title: str | None = None,
+               figsize: tuple[float, float] | None = None) -> Figure:
+    """Thumbnails of an image set in a grid; views flagged in ``outlier`` get a thick frame in the outlier colour.
+
+    Args:
+        images: N images, (H, W, 3) RGB uint8 or (H, W) grey (sizes may differ).
+        titles: N captions (default the view index).
+        outlier: (N,) bool, e.g. ``ImageSet.gt_outlier`` (mixed-in views).
+    """
+    n = len(images)
+    ncols = max(1, min(int(ncols), n))
+    nrows = int(np.ceil(n / ncols)) if n else 1
+    fig, axes = make_figure(figsize or (2.4 * ncols, 2.1 * nrows), nrows=nrows, ncols=ncols)
+    axes = np.atleast_1d(axes).ravel()
+    flags = np.zeros(n, bool) if outlier is None else np.asarray(outlier, bool)
+    for v, ax in enumerate(axes):
+        if v >= n:
+            ax.set_visible(False)
+            continue
+        _show_image(ax, images[v], gid="thumbnail")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        colour = COLORS["outlier"] if flags[v] else "0.7"
+        for spine in ax.spines.values():
+            spine.set_edgecolor(colour)
+            spine.set_linewidth(3.0 if flags[v] else 0.8)
+        ax.set_title(str(v) if titles is None else f"{v}: {titles[v]}", fontsize=7.5,
+                     color=COLORS["outlier"] if flags[v] else "black")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def pointmap_from_above(pts3d: np.ndarray, values: np.ndarray | None = None, *, value_label: str = "value",
+                        cmap: str = "viridis", vmin: float | None = None, vmax: float | None = None,
+                        title: str | None = None, ax=None, figsize: tuple[float, float] = (5.0, 4.5)) -> Figure:
+    """One view's pointmap in its own camera frame, seen from above: X (right) against Z (depth, away from the camera).
+
+    The camera is below the drawing, at Z = 0, looking up the page. Shows what a
+    sparse, triangulated pointmap holds next to MASt3R's dense one: one point per
+    keypoint, at the depth its pairs agreed on.
+
+    Args:
+        pts3d: (K, 3) camera-frame points (any scale).
+        values: (K,) a number per point for the colour (e.g. ``kp_conf``), or None.
+    """
+    fig, ax = _axes(ax, figsize)
+    P = np.asarray(pts3d, float).reshape(-1, 3)
+    ok = np.isfinite(P).all(1)
+    P = P[ok]
+    if values is None:
+        ax.scatter(P[:, 0], P[:, 2], s=4, c=COLORS["scene"], linewidths=0, gid="pointmap")
+    else:
+        v = np.asarray(values, float).reshape(-1)[ok]
+        sc = ax.scatter(P[:, 0], P[:, 2], s=5, c=v, cmap=cmap, vmin=vmin, vmax=vmax, linewidths=0, gid="pointmap")
+        fig.colorbar(sc, ax=ax, shrink=0.8, label=value_label)
+    ax.set_xlabel("X (camera right)")
+    ax.set_ylabel("Z (depth)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title or f"pointmap from above: {len(P)} points", fontsize=10)
+    return fig

@@ -431,3 +431,96 @@ def auc_panel(errors, threshold: int = 5, protocol: str = "paper") -> PanelResul
         lines.append(f"{name:24s}{value:7.1f}{failed:8.2f}  {fractions}")
     fig = figures.error_cdf(chosen, threshold, title=f"{protocol}: error CDF and AUC@{threshold}", figsize=(8.0, 4.6))
     return PanelResult(numbers=numbers, figure=fig, table="\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- notebook 07
+
+
+def _viewing_angle_deg(cam_from_world: np.ndarray | None, i: int, j: int) -> float:
+    """Angle (degrees) between the optical axes of views i and j from true poses; NaN when unknown."""
+    if cam_from_world is None:
+        return float("nan")
+    Ri, Rj = cam_from_world[i, :3, :3], cam_from_world[j, :3, :3]
+    if not (np.isfinite(Ri).all() and np.isfinite(Rj).all()):
+        return float("nan")
+    cos = float(np.clip(Ri[2] @ Rj[2], -1.0, 1.0))  # third rows: the optical axes in world coordinates
+    return float(np.degrees(np.arccos(cos)))
+
+
+def real_pair_panel(scene, verification: Verification, images=None, view_i: int = 0, view_j: int = 1,
+                    max_lines: int = 200, conf_threshold: float = 1000.0) -> PanelResult:
+    """Notebook 07: one pair of a real scene through GVP's verification, drawn on the images.
+
+    Re-runs ``gvp.verify_pair`` for the pair (a few milliseconds) with the intrinsics of
+    ``verification`` and ``GVPConfig``'s RANSAC and transfer settings, so for a verification
+    made with those (``gvp.gvp(scene)``) it gives exactly ``verification``'s inliers
+    and draws its matches coloured by the stage that stopped them: on the real images
+    (``figures.image_matches``) when ``images`` is given, else on empty frames
+    (``figures.verification_lines``, for scenes without pixels such as the synthetic ones).
+
+    Args:
+        scene: the scene (e.g. from the classical front end).
+        verification: ``gvp.verify_pairs(scene)`` (or ``gvp.gvp(scene).verification``).
+        images: N images at the scene's working size, (H, W, 3) RGB or (H, W) grey, or None.
+        view_i, view_j: the two views (any order).
+        max_lines: matches drawn at most.
+        conf_threshold: the edge threshold ``is_edge`` compares with (the paper: 1,000).
+
+    Numbers: ``view_i``, ``view_j`` (sorted), ``n_matches``, ``n_ransac``, ``n_cheirality``,
+    ``n_in_image``, ``n_inliers``, ``raw_sum`` (summed confidence of all matches),
+    ``inlier_sum`` (of the inliers: the edge weight), ``is_edge`` (1 if ``inlier_sum`` exceeds
+    ``conf_threshold``), ``n_foreign`` (views of the pair flagged in ``gt_outlier``) and
+    ``angle_deg`` (between the true optical axes; NaN where a pose is unknown).
+    """
+    from .gvp import verify_pair
+
+    config = GVPConfig(conf_threshold=float(conf_threshold))
+    i, j = sorted((int(view_i), int(view_j)))
+    numbers = {"view_i": i, "view_j": j, "n_matches": 0, "n_ransac": 0, "n_cheirality": 0, "n_in_image": 0,
+               "n_inliers": 0, "raw_sum": 0.0, "inlier_sum": 0.0, "is_edge": 0,
+               "n_foreign": int(scene.gt_outlier[[i, j]].sum()) if scene.gt_outlier is not None else 0,
+               "angle_deg": _viewing_angle_deg(scene.gt_cam_from_world, i, j) if i != j else float("nan")}
+    names = [str(s) for s in scene.view_names]
+    if i == j or not (0 <= i < scene.n_views and 0 <= j < scene.n_views):
+        fig, ax = figures.make_figure((11.0, 4.4))
+        ax.set_axis_off()
+        ax.set_title(f"pick two different views in [0, {scene.n_views})", fontsize=10)
+        return PanelResult(numbers=numbers, figure=fig, table=f"views {i} and {j}: pick two different views")
+    pair = scene.pair_lookup().get((i, j))
+    check, rows = None, np.zeros(0, np.int64)
+    if pair is not None:
+        rows = np.arange(scene.n_matches)[scene.match_rows(pair)]
+        check = verify_pair(scene, pair, verification.intrinsics, config)
+        conf = scene.match_conf[rows]
+        numbers.update(n_matches=len(rows), n_ransac=int(check.ransac.sum()),
+                       n_cheirality=int(check.cheirality.sum()), n_in_image=int(check.in_image.sum()),
+                       n_inliers=int(check.inlier.sum()), raw_sum=float(conf.sum()),
+                       inlier_sum=float(conf[check.inlier].sum()))
+        numbers["is_edge"] = int(numbers["inlier_sum"] > config.conf_threshold)
+    angle = numbers["angle_deg"]
+    kind = "foreign view" if numbers["n_foreign"] == 1 else ("both foreign" if numbers["n_foreign"] == 2 else
+                                                             (f"{angle:.0f}° apart" if np.isfinite(angle) else ""))
+    title = (f"views {i} ({names[i]}) and {j} ({names[j]}), {kind}: {numbers['n_matches']} matches, "
+             f"sum {numbers['raw_sum']:.0f} -> inliers {numbers['inlier_sum']:.0f} "
+             f"({'edge' if numbers['is_edge'] else 'no edge'} at {config.conf_threshold:g})")
+    stage = figures.verification_stage(check) if check is not None else np.zeros(0, np.int64)
+    if images is not None:
+        xy_i = scene.kp_xy[scene.match_kp[rows, 0]]
+        xy_j = scene.kp_xy[scene.match_kp[rows, 1]]
+        fig = figures.image_matches(images[i], images[j], xy_i, xy_j, stage=stage, max_lines=int(max_lines),
+                                    labels=(names[i], names[j]), title=title, figsize=(11.0, 4.6))
+    elif pair is not None:
+        fig = figures.verification_lines(scene, pair, check, max_lines=int(max_lines), title=title,
+                                         figsize=(11.0, 4.6))
+    else:
+        fig, ax = figures.make_figure((11.0, 4.6))
+        ax.set_axis_off()
+        ax.set_title(title, fontsize=10)
+    lines = [title, "",
+             "stage        matches  (each keeps a subset of the one before)",
+             f"all          {numbers['n_matches']:7d}",
+             f"F-RANSAC     {numbers['n_ransac']:7d}",
+             f"cheirality   {numbers['n_cheirality']:7d}",
+             f"in image     {numbers['n_in_image']:7d}",
+             f"inliers      {numbers['n_inliers']:7d}   confidence sum {numbers['inlier_sum']:.0f}"]
+    return PanelResult(numbers=numbers, figure=fig, table="\n".join(lines))

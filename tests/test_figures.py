@@ -439,3 +439,65 @@ def test_mso_trace_shades_every_stage_run_and_marks_run_starts():
     (starts,) = by_gid(ax, "run-starts")
     assert len(starts.get_segments()) == 3
     assert "final 1.000 px" in by_gid(ax, "mso")[0].get_label()
+
+
+# ----------------------------------------------------------------------------- real images (notebook 07)
+
+
+def test_real_image_figures_are_plain_figures_with_their_artists():
+    rng = np.random.default_rng(0)
+    img_a = rng.integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    img_b = rng.integers(0, 255, (90, 50), dtype=np.uint8)  # grey, another size
+    xy_a = rng.uniform(0, 50, (30, 2))
+    xy_b = rng.uniform(0, 50, (30, 2))
+    before = plt.get_fignums()
+    kp = gf.image_keypoints(img_a, xy_a, np.arange(30.0), value_label="conf", max_points=20)
+    plain = gf.image_keypoints(img_b, xy_b)
+    stage = np.repeat(np.arange(5), 6)
+    matches = gf.image_matches(img_a, img_b, xy_a, xy_b, stage=stage, max_lines=12, labels=("a", "b"))
+    putative = gf.image_matches(img_a, img_b, xy_a[:0], xy_b[:0])
+    grid = gf.image_grid([img_a, img_b, img_a], titles=["x", "y", "z"], outlier=np.array([False, True, False]),
+                         ncols=2)
+    above = gf.pointmap_from_above(np.c_[xy_a, np.ones(30)], np.arange(30.0))
+    assert plt.get_fignums() == before
+    for f in (kp, plain, matches, putative, grid, above):
+        assert isinstance(f, Figure)
+        f.canvas.draw()
+    ax = kp.axes[0]
+    assert len(offsets(ax, "keypoints")) == 20 and len(kp.axes) == 2  # the subsample, and a colour bar
+    assert len(offsets(plain.axes[0], "keypoints")) == 30 and len(plain.axes) == 1
+    ax = matches.axes[0]
+    (lines,) = by_gid(ax, "matches")
+    assert len(lines.get_segments()) == 12
+    # image j sits to the right of image i; every segment ends there
+    assert all(seg[1, 0] >= 80 for seg in lines.get_segments())
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert legend == [f"{name}: 6" for name in gf.VERIFICATION_STAGES]  # counts of all matches, not of the drawn
+    assert [t.get_text() for t in putative.axes[0].get_legend().get_texts()] == ["putative match: 0"]
+    visible = [a for a in grid.axes if a.get_visible()]
+    assert len(visible) == 3 and visible[1].title.get_text() == "1: y"
+    assert visible[1].spines["left"].get_linewidth() > visible[0].spines["left"].get_linewidth()
+    with pytest.raises(ValueError):
+        gf.image_matches(img_a, img_b, xy_a, xy_b[:5])
+    with pytest.raises(ValueError):
+        gf.image_keypoints(img_a, xy_a, np.ones(3))
+
+
+def test_method_bars_draw_one_bar_per_method_and_metric():
+    def row(rre, auc, registered=12, protocol="paper"):
+        m = {"rre_mean": rre, "rte_mean": 2 * rre, "auc5": auc, "sfm_rate": 100.0}
+        return {"metrics": {protocol: m, "paper": m}, "registered": registered, "n_views": 12, "seconds": 3.0}
+
+    rows = {"a": row(0.1, 95.0), "b": row(0.5, 80.0, registered=11, protocol="scene_views"), "c": row(0.2, 90.0)}
+    before = plt.get_fignums()
+    fig = gf.method_bars(rows, title="t")
+    assert plt.get_fignums() == before
+    axes = fig.axes
+    assert len(axes) == 3
+    heights = [b.get_height() for b in by_gid(axes[0], "bars-rre_mean")]
+    assert np.allclose(heights, [0.1, 0.5, 0.2])
+    assert np.allclose([b.get_height() for b in by_gid(axes[2], "bars-auc5")], [95.0, 80.0, 90.0])
+    assert "11/12 views" in axes[0].get_xticklabels()[1].get_text()
+    # a protocol a row does not have falls back to the paper protocol
+    fig2 = gf.method_bars(rows, protocol="scene_views", metrics=("auc5",))
+    assert np.allclose([b.get_height() for b in by_gid(fig2.axes[0], "bars-auc5")], [95.0, 80.0, 90.0])

@@ -235,3 +235,52 @@ def test_auc_panel_headless_interactive():
     assert np.isclose(panel.result["auc a"], 100 * np.mean([0.25, 0.5, 0.5, 0.75, 0.75]))
     {w.description: w for w in panel.kwargs_widgets}["threshold"].value = 1
     assert np.isclose(panel.result["auc a"], 25.0)
+
+
+# ----------------------------------------------------------------------------- notebook 07
+
+
+def test_real_pair_panel_re_runs_the_verification_of_one_pair(small_outliers, capsys):
+    scene, result, *_ = small_outliers
+    v = result.verification
+    before = plt.get_fignums()
+    p = int(np.argmax(v.inlier_conf))
+    i, j = (int(x) for x in scene.pair_index[p])
+    out = gw.real_pair_panel(scene, v, None, j, i)  # either order
+    check_result(out)
+    assert capsys.readouterr().out == "" and plt.get_fignums() == before
+    rows = scene.match_rows(p)
+    assert (out["view_i"], out["view_j"]) == (i, j)
+    assert out["n_matches"] == v.n_matches[p] and out["n_inliers"] == v.n_inliers[p] == int(v.inlier[rows].sum())
+    assert out["n_matches"] >= out["n_ransac"] >= out["n_cheirality"] >= out["n_in_image"] >= out["n_inliers"]
+    assert np.isclose(out["inlier_sum"], v.inlier_conf[p]) and np.isclose(out["raw_sum"], v.raw_conf[p])
+    assert out["is_edge"] == 1 and out["n_foreign"] == 0 and 0 < out["angle_deg"] < 90
+
+    sky = int(np.flatnonzero(scene.gt_outlier)[0])
+    other = int(np.flatnonzero(~scene.gt_outlier)[0])
+    foreign = gw.real_pair_panel(scene, v, None, other, sky)
+    assert foreign["n_foreign"] == 1 and foreign["is_edge"] == 0
+    strict = gw.real_pair_panel(scene, v, None, i, j, conf_threshold=1e9)
+    assert strict["is_edge"] == 0 and strict["n_inliers"] == out["n_inliers"]
+
+    same = gw.real_pair_panel(scene, v, None, 3, 3)  # no exception inside a widget: a message instead
+    assert same["n_matches"] == 0 and "different" in same.table and np.isnan(same["angle_deg"])
+    assert same.numbers.keys() == out.numbers.keys()
+
+
+def test_real_pair_panel_draws_on_images_and_headless(small_outliers):
+    ipywidgets = pytest.importorskip("ipywidgets")
+    scene, result, *_ = small_outliers
+    images = [np.full((h, w, 3), 40 * (v % 5), np.uint8) for v, (w, h) in enumerate(scene.image_sizes)]
+    out = gw.real_pair_panel(scene, result.verification, images, 0, 2, max_lines=30)
+    check_result(out)
+    ax = out.figure.axes[0]
+    assert {a.get_gid() for a in ax.get_images()} == {"image-i", "image-j"}
+    (lines,) = [c for c in ax.collections if c.get_gid() == "matches"]
+    assert len(lines.get_segments()) == min(30, out["n_matches"])
+    panel = ipywidgets.interactive(gw.real_pair_panel, scene=ipywidgets.fixed(scene),
+                                   verification=ipywidgets.fixed(result.verification), images=ipywidgets.fixed(None),
+                                   view_i=(0, scene.n_views - 1), view_j=(0, scene.n_views - 1))
+    first = panel.result
+    {w.description: w for w in panel.kwargs_widgets}["view_j"].value = 5
+    assert panel.result["view_j"] == 5 and panel.result.numbers != first.numbers
