@@ -193,6 +193,34 @@ class MSOTrace:
                 "global_error": self.global_error, "runs": [list(r) for r in self.runs]}
 
 
+class _AllViewError:
+    """e_rep over all matches after each step of one sub-problem run, without a full pass per step.
+
+    A match whose two views are both outside the run does not change during it (its
+    poses, focals and depths are not stepped): its error is summed once. The run's own
+    matches are evaluated anyway: their error before step t + 1 is their error after
+    step t. Only the matches between the run's views and the rest need a pass per step.
+    """
+
+    def __init__(self, adjuster: BundleAdjuster, rows: np.ndarray, views: list[int]):
+        self.adjuster, self.rows, self.n = adjuster, rows, len(adjuster.corr)
+        outside = adjuster.rows_within(sorted(set(adjuster.views.tolist()) - set(views)))
+        self.cross = np.setdiff1d(np.arange(self.n), np.concatenate([rows, outside]))
+        self.constant = self._sum(outside)
+        self.cross_sums: list[float] = []
+
+    def _sum(self, rows) -> float:
+        return self.adjuster.mean_error(rows) * len(rows) if len(rows) else 0.0
+
+    def after_step(self):
+        self.cross_sums.append(self._sum(self.cross))
+
+    def trace(self, history: list[float]) -> list[float]:
+        """All-view e_rep after each step, given the run's own e_rep before each step."""
+        own = history[1:] + [self.adjuster.mean_error(self.rows)] if history else []
+        return [(e * len(self.rows) + c + self.constant) / self.n for e, c in zip(own, self.cross_sums)]
+
+
 def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProblem]], config: MSOConfig = MSOConfig(),
                          progress: bool = False) -> MSOTrace:
     """Run MSO on ``adjuster`` (its parameters are refined in place) and return the trace."""
@@ -221,11 +249,13 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                 def lr(step, start=start):
                     return cosine_lr(base_lr, start + step, config.i_max)
 
-                def on_step(_err):
+                record = _AllViewError(adjuster, rows, sub.views) if config.record_global_error else None
+
+                def on_step(_err, record=record):
                     trace.stage.append(sub.stage)
                     trace.group.append(sub.group)
-                    if config.record_global_error:
-                        trace.global_error.append(adjuster.mean_error())
+                    if record is not None:
+                        record.after_step()
                     bar.update(1)
 
                 stop = None if final else (lambda h: converged(h, config.k, config.l, config.delta))
@@ -234,6 +264,8 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                 history = adjuster.optimize(budget, rows=rows, free_views=sub.views, fixed_views=sub.fixed,
                                             lr=lr, stop=stop, on_step=on_step)
                 trace.stage_error.extend(history)
+                if record is not None:
+                    trace.global_error.extend(record.trace(history))
                 trace.runs.append((sub.stage, sub.group, start, len(history)))
                 i += len(history)
                 spent_this_cycle += len(history)

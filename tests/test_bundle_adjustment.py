@@ -82,3 +82,14 @@ def test_depths_stay_positive(orbit_clean):
     result, _ = bundle_adjust(scene, corr, ga, BAConfig(iterations=20))
     d = result.depth[np.isfinite(result.depth)]
     assert (d > 0).all()
+
+
+def test_error_before_a_step_is_the_error_after_the_previous_one(orbit_clean):
+    # MSO's all-view trace relies on this to skip a forward pass per Global iteration
+    scene, corr, ga = orbit_clean
+    c, f, d = start_from_alignment(scene, ga)
+    ba = BundleAdjuster(scene, corr, c, f, d, np.arange(scene.n_views), BAConfig())
+    after = []
+    history = ba.optimize(12, on_step=lambda _e: after.append(ba.mean_error()))
+    assert history[1:] + [ba.mean_error()] == pytest.approx(after, rel=1e-6)
+    assert len(set(after)) > 1

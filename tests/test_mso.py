@@ -109,3 +109,25 @@ def test_random_selection_uses_groups_of_the_community_sizes():
     assert sorted(map(len, ours.history["groups"])) == sorted(map(len, rnd.history["groups"]))
     assert sorted(v for g in rnd.history["groups"] for v in g) == sorted(v for g in ours.history["groups"] for v in g)
     assert len(rnd.history["ba_error"]) == 60
+
+
+def test_all_view_trace_equals_a_full_evaluation_after_every_step(monkeypatch):
+    # the trace skips the matches a run cannot change; it must still be e_rep over all matches
+    from gmsfm_lite.bundle_adjustment import BundleAdjuster
+
+    direct = []
+    original = BundleAdjuster.optimize
+
+    def optimize(self, iterations, *args, on_step=None, **kwargs):
+        def both(err):
+            on_step(err)
+            direct.append(self.mean_error())
+        return original(self, iterations, *args, on_step=both, **kwargs)
+
+    monkeypatch.setattr(BundleAdjuster, "optimize", optimize)
+    config = PipelineConfig(mso=MSOConfig(i_max=120))
+    result = run(load_saved_scene("orbit-small-outliers"), "g-mast3r-sfm", config)
+    stages = result.history["mso"]["stage"]
+    assert {"local", "neighbor", "global"} <= set(stages) and len(direct) == 120
+    np.testing.assert_allclose(result.history["ba_error"], direct, rtol=1e-5)
+    assert result.history["ba_error"][-1] == pytest.approx(result.history["ba_final_error"], rel=1e-5)
