@@ -165,7 +165,8 @@ class BundleAdjuster:
         Row r of the list projects the world point of keypoint ``src[r]`` into view
         ``chunks`` assigns it to and compares with pixel ``observed[r]``; ``weight[r]``
         is its ``c^p / Σ c^p``. Sorting by view makes the projection one dense product
-        per view. Cached for the current row set (MSO switches sets per stage).
+        per view. Cached for the last few row sets (MSO switches sets per stage, and its
+        trace evaluates another set after every step).
         """
         key = rows.tobytes()
         if key not in self._row_cache:
@@ -176,13 +177,15 @@ class BundleAdjuster:
             order = np.argsort(view, kind="stable")
             dev = self.dev
             chunks = ViewChunks(view[order])
-            self._row_cache = {key: (
+            if len(self._row_cache) >= 3:  # a run's rows, and MSO's trace rows: keep a few, drop the oldest
+                self._row_cache.pop(next(iter(self._row_cache)))
+            self._row_cache[key] = (
                 torch.tensor(src[order], device=dev),
                 self._xy.index_select(1, torch.tensor(dst[order], device=dev)),
                 chunks,
                 torch.tensor(conf[order] / max(conf.sum() / 2, 1e-12), dtype=torch.float32, device=dev),
                 chunks.row_view(dev),
-            )}
+            )
         return self._row_cache[key]
 
     def _loss_and_residuals(self, rows: np.ndarray, params):
