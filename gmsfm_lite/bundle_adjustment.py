@@ -188,10 +188,10 @@ class BundleAdjuster:
             )
         return self._row_cache[key]
 
-    def _loss_and_residuals(self, rows: np.ndarray, params):
-        """Eq. 2 (normalised, robust) and the pixel residual norms (2R,) of both directions."""
+    def _loss_and_residuals(self, plan, params):
+        """Eq. 2 (normalised, robust) and the pixel residual norms (2R,) of both directions, for a ``_plan``."""
         R, t, f, pp, _ = params
-        src, observed, chunks, weight, row_view = self._plan(rows)
+        src, observed, chunks, weight, row_view = plan
         Y = chunks.rigid(R, t, self._world_points(params).index_select(1, src))  # index_select: backward is index_add
         return ReprojectionLoss.apply(Y, f, pp, observed, weight, row_view, chunks, self.config.robust_g)
 
@@ -213,7 +213,7 @@ class BundleAdjuster:
         rows = np.arange(len(self.corr)) if rows is None else np.asarray(rows, dtype=np.int64)
         if len(rows) == 0:
             return float("nan")
-        return float(self._loss_and_residuals(rows, self._params())[1].mean())
+        return float(self._loss_and_residuals(self._plan(rows), self._params())[1].mean())
 
     def optimize(self, iterations: int, rows=None, free_views=None, fixed_views=(), lr: Callable[[int], float] | None = None,
                  stop: Callable[[list[float]], bool] | None = None, on_step: Callable[[float], None] | None = None,
@@ -251,9 +251,10 @@ class BundleAdjuster:
         history: list[float] = []
         if len(rows) == 0:
             return history
+        plan = self._plan(rows)
         for it in tqdm(range(iterations), desc=desc, disable=not progress, leave=False):
             base = schedule(it)
-            loss, r = self._loss_and_residuals(rows, self._params())
+            loss, r = self._loss_and_residuals(plan, self._params())
             for p in self._adam.params:
                 p.grad = None
             loss.backward()
