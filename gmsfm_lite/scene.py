@@ -286,7 +286,7 @@ def _check_header(arrays: Mapping[str, Any]) -> None:
         if key not in arrays:
             raise SceneFormatError(key, "is required but missing")
     fmt = np.asarray(arrays["format"])
-    if fmt.size != 1 or fmt.dtype.kind not in "US" or str(fmt.reshape(-1)[0]) != FORMAT_NAME:
+    if fmt.size != 1 or fmt.dtype.kind not in "US" or str(_as_str("format", fmt).reshape(-1)[0]) != FORMAT_NAME:
         raise SceneFormatError("format", f"must be the string '{FORMAT_NAME}', got {fmt!r}")
     ver = np.asarray(arrays["version"])
     if ver.size != 1 or ver.dtype.kind not in "iu" or int(ver.reshape(-1)[0]) != FORMAT_VERSION:

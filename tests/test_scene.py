@@ -51,6 +51,18 @@ def test_numpy_written_scene_loads(tmp_path):
     assert scene.gt_K is None
 
 
+def test_other_writers_dtypes_are_accepted(tmp_path):
+    # programs in other languages write bytes strings, 32-bit integers and float32
+    arrays = numpy_only_scene_arrays()
+    arrays.update(format=np.array(b"gmsfm-scene"), version=np.array(1, np.int32),
+                  view_names=arrays["view_names"].astype("S"), image_sizes=arrays["image_sizes"].astype(np.uint16),
+                  kp_offsets=arrays["kp_offsets"].astype(np.int32), match_offsets=arrays["match_offsets"].astype(np.int32),
+                  match_kp=arrays["match_kp"].astype(np.int32), kp_xy=arrays["kp_xy"].astype(np.float32))
+    scene = read_scene(save(tmp_path, arrays))
+    assert list(scene.view_names) == ["a.jpg", "b.jpg", "c.jpg"] and scene.match_kp.dtype == np.int64
+    np.testing.assert_allclose(scene.kp_xy, numpy_only_scene_arrays()["kp_xy"], rtol=1e-6)
+
+
 def test_round_trip_is_exact(tmp_path):
     scene = make_scene("orbit-small", seed=3)
     path = write_scene(scene, tmp_path / "s.npz")
