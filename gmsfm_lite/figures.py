@@ -692,6 +692,25 @@ def _two_frames(ax, scene, i: int, j: int) -> float:
     return dx
 
 
+def _match_lines(ax, xy_i: np.ndarray, xy_j: np.ndarray, dx: float, category: np.ndarray, names, colours, *,
+                 max_lines: int | None, seed: int, linewidth: float, alpha: float):
+    """Lines from each match's pixel in view i to its pixel in view j (drawn ``dx`` to the right).
+
+    One colour per ``category`` (index into ``names``/``colours``); at most
+    ``max_lines`` drawn (a seeded subsample), the highest category on top; the legend
+    counts *all* matches. Returns the drawn ends ``a``, ``b`` (shifted) and their categories.
+    """
+    show = _subsample(len(xy_i), max_lines, seed)
+    show = show[np.argsort(category[show], kind="stable")]
+    a, b = xy_i[show], xy_j[show] + [dx, 0.0]
+    if len(show):
+        ax.add_collection(LineCollection(np.stack([a, b], 1), colors=[colours[c] for c in category[show]],
+                                         linewidths=linewidth, alpha=alpha, gid="matches"))
+    for k, (name, colour) in enumerate(zip(names, colours)):
+        ax.plot([], [], color=colour, linewidth=2, label=f"{name}: {int((category == k).sum())}")
+    return a, b, category[show]
+
+
 def verification_lines(scene, pair: int, check, *, max_lines: int = 300, seed: int = 0, title: str | None = None,
                        ax=None, figsize: tuple[float, float] = (11.0, 4.6)) -> Figure:
     """The matches of one pair coloured by the GVP stage that stopped them (:data:`VERIFICATION_STAGES`).
@@ -713,17 +732,12 @@ def verification_lines(scene, pair: int, check, *, max_lines: int = 300, seed: i
     if len(stage) != len(rows):
         raise ValueError(f"check has {len(stage)} matches but pair {pair} has {len(rows)}")
     dx = _two_frames(ax, scene, i, j)
-    show = _subsample(len(rows), max_lines, seed)
-    show = show[np.argsort(stage[show], kind="stable")]  # inliers drawn last, on top
-    a = scene.kp_xy[scene.match_kp[rows[show], 0]]
-    b = scene.kp_xy[scene.match_kp[rows[show], 1]] + [dx, 0.0]
-    colours = [VERIFICATION_COLORS[VERIFICATION_STAGES[s]] for s in stage[show]]
-    ax.add_collection(LineCollection(np.stack([a, b], 1), colors=colours, linewidths=0.7, alpha=0.75, gid="matches"))
-    for s, name in enumerate(VERIFICATION_STAGES):
-        ax.plot([], [], color=VERIFICATION_COLORS[name], linewidth=2, label=f"{name}: {int((stage == s).sum())}")
+    a, _, _ = _match_lines(ax, scene.kp_xy[scene.match_kp[rows, 0]], scene.kp_xy[scene.match_kp[rows, 1]], dx, stage,
+                           VERIFICATION_STAGES, [VERIFICATION_COLORS[n] for n in VERIFICATION_STAGES],
+                           max_lines=max_lines, seed=seed, linewidth=0.7, alpha=0.75)  # inliers on top
     conf = scene.match_conf[rows]
     ax.set_title(title or f"pair {pair}: views {i}-{j}, {len(rows)} matches; confidence sum {conf.sum():.0f}, "
-                 f"of the inliers {conf[stage == 4].sum():.0f} ({len(show)} lines drawn)", fontsize=10)
+                 f"of the inliers {conf[stage == 4].sum():.0f} ({len(a)} lines drawn)", fontsize=10)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=5, fontsize=8, frameon=False)
     return fig
 
@@ -1170,7 +1184,6 @@ def image_matches(image_i: np.ndarray, image_j: np.ndarray, xy_i: np.ndarray, xy
     dx = w0 + 0.06 * w0
     wi, hi = _show_image(ax, image_i, 0.0, gid="image-i")
     wj, hj = _show_image(ax, image_j, dx, gid="image-j")
-    show = _subsample(len(a_all), max_lines, seed)
     if stage is None:
         cat = np.zeros(len(a_all), np.int64)
         names, colours = ["putative match"], [COLORS["wrong"]]
@@ -1180,15 +1193,11 @@ def image_matches(image_i: np.ndarray, image_j: np.ndarray, xy_i: np.ndarray, xy
             raise ValueError(f"stage has {len(cat)} entries for {len(a_all)} matches")
         names = list(VERIFICATION_STAGES)
         colours = [VERIFICATION_COLORS[s] for s in names]
-    show = show[np.argsort(cat[show], kind="stable")]  # inliers (highest stage) drawn last, on top
-    a, b = a_all[show], b_all[show] + [dx, 0.0]
-    if len(show):
-        ax.add_collection(LineCollection(np.stack([a, b], 1), colors=[colours[c] for c in cat[show]],
-                                         linewidths=0.8, alpha=0.8, gid="matches"))
+    a, b, drawn = _match_lines(ax, a_all, b_all, dx, cat, names, colours, max_lines=max_lines, seed=seed,
+                               linewidth=0.8, alpha=0.8)
+    if len(a):
         ax.scatter(np.r_[a[:, 0], b[:, 0]], np.r_[a[:, 1], b[:, 1]], s=5,
-                   c=[colours[c] for c in np.r_[cat[show], cat[show]]], linewidths=0, gid="matched-keypoints")
-    for k, (name, colour) in enumerate(zip(names, colours)):
-        ax.plot([], [], color=colour, linewidth=2, label=f"{name}: {int((cat == k).sum())}")
+                   c=[colours[c] for c in np.r_[drawn, drawn]], linewidths=0, gid="matched-keypoints")
     if labels is not None:
         for off, w, text in ((0.0, wi, labels[0]), (dx, wj, labels[1])):
             ax.text(off + w / 2, -0.02 * max(hi, hj), text, ha="center", va="bottom", fontsize=9)
@@ -1198,7 +1207,7 @@ def image_matches(image_i: np.ndarray, image_j: np.ndarray, xy_i: np.ndarray, xy
     ax.set_xticks([])
     ax.set_yticks([])
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=min(len(names), 5), fontsize=8, frameon=False)
-    ax.set_title(title or f"{len(a_all)} matches ({len(show)} lines drawn)", fontsize=10)
+    ax.set_title(title or f"{len(a_all)} matches ({len(a)} lines drawn)", fontsize=10)
     return fig
 
 

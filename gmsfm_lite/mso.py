@@ -251,7 +251,7 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
 
                 record = _AllViewError(adjuster, rows, sub.views) if config.record_global_error else None
 
-                def on_step(_err, record=record):
+                def on_step(_err):
                     trace.stage.append(sub.stage)
                     trace.group.append(sub.group)
                     if record is not None:

@@ -122,28 +122,15 @@ class LazyAdam:
         for p, m, v, t, lr, mask in zip(self.params, self.m, self.v, self.t, lrs, rows):
             if p.grad is None or not bool(mask.any()):
                 continue
-            # every row active (single-stage BA, Global): plain in-place updates, no gather/scatter
-            full = bool(mask.all())
-            idx = None if full else torch.nonzero(mask).squeeze(1)
-
-            def take(x):
-                return x if full else x.index_select(0, idx)
-
-            def put(x, rows_value):
-                if full:
-                    x.copy_(rows_value)
-                else:
-                    x.index_copy_(0, idx, rows_value)
-
-            g = take(p.grad)
-            t_rows = take(t) + 1
-            m_rows = b1 * take(m) + (1 - b1) * g
-            v_rows = b2 * take(v) + (1 - b2) * g * g
+            # every row active (single-stage BA, Global): a slice, so no gather/scatter
+            sel = slice(None) if bool(mask.all()) else torch.nonzero(mask).squeeze(1)
+            g = p.grad[sel]
+            t_rows = t[sel] + 1
+            m_rows = b1 * m[sel] + (1 - b1) * g
+            v_rows = b2 * v[sel] + (1 - b2) * g * g
             shape = (-1,) + (1,) * (p.dim() - 1)
             m_hat = m_rows / (1 - b1 ** t_rows).view(shape)
             v_hat = v_rows / (1 - b2 ** t_rows).view(shape)
             ramp = torch.clamp(t_rows / self.warmup, max=1.0).view(shape) if self.warmup > 0 else 1.0
-            put(p, take(p) - lr * ramp * m_hat / (v_hat.sqrt() + self.eps))
-            put(m, m_rows)
-            put(v, v_rows)
-            put(t, t_rows)
+            p[sel] = p[sel] - lr * ramp * m_hat / (v_hat.sqrt() + self.eps)
+            m[sel], v[sel], t[sel] = m_rows, v_rows, t_rows
