@@ -222,8 +222,9 @@ class BundleAdjuster:
 
         The optimiser is a :class:`~gmsfm_lite.optim.LazyAdam` kept for the adjuster's
         life: only the rows of this sub-problem step (the poses of ``free_views`` minus
-        ``fixed_views``, their focals and their keypoints' depths), everything else stays
-        bit-for-bit put, and each row keeps its moments from earlier calls.
+        ``fixed_views``, their focals and their keypoints' depths, each only if a match of
+        ``rows`` uses it), everything else stays bit-for-bit put, and each row keeps its
+        moments from earlier calls.
 
         Args:
             iterations: at most this many steps.
@@ -243,14 +244,20 @@ class BundleAdjuster:
         if free_views is None:
             free_views = self.views
         rows = np.asarray(rows, dtype=np.int64)
-        free, pose = self._masks(free_views, fixed_views)
-        focal_rows = free if self.config.optimize_focal else torch.zeros_like(free)
-        pp_rows = free if self.config.optimize_principal_point else torch.zeros_like(free)
-        step_rows = [pose, pose, focal_rows, free[self._kv], pp_rows]
-        schedule = lr or (lambda i: cosine_lr(self.config.lr, i, iterations))
         history: list[float] = []
         if len(rows) == 0:
             return history
+        # only what a match of ``rows`` uses steps: a parameter without a term here has zero
+        # gradient, and Adam would still drift it along its stale momentum
+        used = np.intersect1d(np.asarray(free_views, dtype=np.int64),
+                              np.concatenate([self.corr.view_a[rows], self.corr.view_b[rows]]))
+        free, pose = self._masks(used, fixed_views)
+        kp_used = torch.zeros(len(self.used_kp), dtype=torch.bool, device=self.dev)
+        kp_used[torch.tensor(np.concatenate([self._ia[rows], self._ib[rows]]), device=self.dev)] = True
+        focal_rows = free if self.config.optimize_focal else torch.zeros_like(free)
+        pp_rows = free if self.config.optimize_principal_point else torch.zeros_like(free)
+        step_rows = [pose, pose, focal_rows, free[self._kv] & kp_used, pp_rows]
+        schedule = lr or (lambda i: cosine_lr(self.config.lr, i, iterations))
         plan = self._plan(rows)
         for it in tqdm(range(iterations), desc=desc, disable=not progress, leave=False):
             base = schedule(it)

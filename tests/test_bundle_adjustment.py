@@ -77,6 +77,26 @@ def test_subset_moves_only_its_views(orbit_clean):
     assert ba.mean_error(rows) == pytest.approx(ba.mean_error(rows))
 
 
+def test_parameters_without_a_term_do_not_drift_on_momentum(orbit_clean):
+    # after a run over every match, a run over pairs inside [1..4] must leave the depths of
+    # keypoints those pairs do not use where they were, though the views are free and Adam has momentum
+    scene, corr, ga = orbit_clean
+    c, f, d = start_from_alignment(scene, ga)
+    ba = BundleAdjuster(scene, corr, c, f, d, np.arange(scene.n_views), BAConfig())
+    ba.optimize(10)
+    group = [1, 2, 3, 4]
+    rows = ba.rows_within(group)
+    used = np.zeros(scene.n_keypoints, bool)
+    used[ba.corr.kp_a[rows]] = used[ba.corr.kp_b[rows]] = True
+    before = ba.depths()
+    ba.optimize(10, rows=rows, free_views=group, fixed_views=[2])
+    after = ba.depths()
+    idle = np.isin(scene.keypoint_view(), group) & ~used & np.isfinite(before)
+    assert idle.sum() > 0 and (np.isin(scene.keypoint_view(), group) & used).sum() > 0
+    np.testing.assert_array_equal(after[idle], before[idle])
+    assert not np.array_equal(after[used], before[used])
+
+
 def test_depths_stay_positive(orbit_clean):
     scene, corr, ga = orbit_clean
     result, _ = bundle_adjust(scene, corr, ga, BAConfig(iterations=20))
