@@ -62,8 +62,14 @@ def _pipeline_config(args):
     cfg = PipelineConfig()
     if args.ga_iterations is not None:
         cfg = dataclasses.replace(cfg, alignment=dataclasses.replace(cfg.alignment, iterations=args.ga_iterations))
-    if args.ba_iterations is not None:
-        cfg = dataclasses.replace(cfg, ba=dataclasses.replace(cfg.ba, iterations=args.ba_iterations))
+    if args.ba_iterations is not None:  # one budget for both optimisers, so methods stay comparable
+        cfg = dataclasses.replace(cfg, ba=dataclasses.replace(cfg.ba, iterations=args.ba_iterations),
+                                  mso=dataclasses.replace(cfg.mso, i_max=args.ba_iterations))
+    gvp_changes = {name: value for name, value in (("conf_threshold", args.conf_threshold),
+                                                   ("separation_threshold", args.separation_threshold))
+                   if value is not None}
+    if gvp_changes:
+        cfg = dataclasses.replace(cfg, gvp=dataclasses.replace(cfg.gvp, **gvp_changes))
     return cfg
 
 
@@ -186,7 +192,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--ga-iterations", type=int, help="global alignment iterations (default 500)")
-    p.add_argument("--ba-iterations", type=int, help="bundle adjustment iterations (default 500)")
+    p.add_argument("--ba-iterations", type=int,
+                   help="bundle adjustment iterations, MSO's i_max for the staged methods (default 500)")
+    p.add_argument("--conf-threshold", type=float,
+                   help="GVP: edge where the verified matches' confidences sum above this (default 1000, MASt3R units)")
+    p.add_argument("--separation-threshold", type=float, help="GVP: prune communities scoring above this (default 1.5)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_run)
 

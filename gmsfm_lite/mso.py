@@ -69,8 +69,8 @@ class MSOConfig:
             raise ConfigError(f"k and l must be >= 1, got k={self.k}, l={self.l}")
         if self.delta <= 0:
             raise ConfigError(f"delta must be > 0, got {self.delta}")
-        if self.i_max < 1:
-            raise ConfigError(f"i_max must be >= 1, got {self.i_max}")
+        if self.i_max < 0:
+            raise ConfigError(f"i_max must be >= 0, got {self.i_max}")
         if not 0 < self.neighbor_fraction <= 1:
             raise ConfigError(f"neighbor_fraction must lie in (0, 1], got {self.neighbor_fraction}")
 

@@ -30,3 +30,23 @@ def test_errors_are_one_clear_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("gmsfm-lite: error:") and "unknown preset" in err
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_run_options_reach_the_pipeline_config():
+    from gmsfm_lite.cli import _pipeline_config, build_parser
+
+    args = build_parser().parse_args(["run", "s.npz", "--out", "o", "--ba-iterations", "120",
+                                      "--conf-threshold", "250", "--separation-threshold", "2.5"])
+    cfg = _pipeline_config(args)
+    assert cfg.ba.iterations == 120 and cfg.mso.i_max == 120  # one budget for single-stage BA and MSO
+    assert cfg.gvp.conf_threshold == 250 and cfg.gvp.separation_threshold == 2.5
+    default = _pipeline_config(build_parser().parse_args(["run", "s.npz", "--out", "o"]))
+    assert default.mso.i_max == 500 and default.gvp.conf_threshold == 1000
+
+
+def test_bad_threshold_is_one_clear_line(tmp_path, capsys):
+    scene_file = tmp_path / "s.npz"
+    assert main(["synth", "--preset", "orbit-small", "--views", "6", "--out", str(scene_file)]) == 0
+    assert main(["run", str(scene_file), "--out", str(tmp_path / "o"), "--conf-threshold", "-1", "--quiet"]) == 2
+    assert "conf_threshold must be > 0" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
