@@ -1,4 +1,4 @@
-"""COLMAP's text model format: ``cameras.txt``, ``images.txt``, ``points3D.txt``.
+"""COLMAP models: the text format (``cameras.txt``, ``images.txt``, ``points3D.txt``) and the binary one (``*.bin``).
 
 COLMAP stores ``cam_from_world`` as a quaternion ``(qw, qx, qy, qz)`` and a
 translation, and puts pixel (0, 0) at the *corner* of the top-left pixel; this
@@ -9,6 +9,7 @@ lund_door use (their distortion parameters are returned, not applied).
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -142,6 +143,79 @@ def read_colmap_text(folder) -> ColmapModel:
     return ColmapModel(cameras, images, np.array(pts).reshape(-1, 3), np.array(ids, dtype=np.int64))
 
 
+def read_colmap(folder) -> ColmapModel:
+    """Read the COLMAP model in ``folder``: text if ``cameras.txt`` and ``images.txt`` are there, else binary."""
+    folder = Path(folder)
+    if (folder / "cameras.txt").is_file() and (folder / "images.txt").is_file():
+        return read_colmap_text(folder)
+    return read_colmap_binary(folder)
+
+
+class _Bytes:
+    """A cursor over one binary model file; a short read is an error that names the file."""
+
+    def __init__(self, path: Path):
+        if not path.is_file():
+            raise DatasetError(f"COLMAP model file missing: {path}")
+        self.path, self.data, self.at = path, path.read_bytes(), 0
+
+    def take(self, fmt: str) -> tuple:
+        size = struct.calcsize(fmt)
+        if self.at + size > len(self.data):
+            raise DatasetError(f"{self.path} is truncated at byte {self.at} (or is not a COLMAP binary model)")
+        values = struct.unpack_from(fmt, self.data, self.at)
+        self.at += size
+        return values
+
+    def array(self, dtype, count: int) -> np.ndarray:
+        dtype = np.dtype(dtype)
+        if self.at + dtype.itemsize * count > len(self.data):
+            raise DatasetError(f"{self.path} is truncated at byte {self.at} (or is not a COLMAP binary model)")
+        out = np.frombuffer(self.data, dtype, count, self.at)
+        self.at += dtype.itemsize * count
+        return out
+
+    def name(self) -> str:
+        end = self.data.find(b"\0", self.at)
+        if end < 0:
+            raise DatasetError(f"{self.path}: an image name has no terminating NUL byte")
+        text = self.data[self.at:end].decode("utf-8", errors="replace")
+        self.at = end + 1
+        return text
+
+
+def read_colmap_binary(folder) -> ColmapModel:
+    """Read a COLMAP binary model from ``folder`` (cameras.bin, images.bin, optional points3D.bin)."""
+    folder = Path(folder)
+    f = _Bytes(folder / "cameras.bin")
+    cameras = {}
+    for _ in range(f.take("<Q")[0]):
+        cid, model_id, w, h = f.take("<IiQQ")
+        if model_id not in MODEL_NAMES:
+            raise DatasetError(f"{f.path}: camera {cid} has unsupported model number {model_id}")
+        model = MODEL_NAMES[model_id]
+        cameras[cid] = ColmapCamera(cid, model, w, h, f.array("<f8", CAMERA_MODELS[model][0]).astype(float))
+    f = _Bytes(folder / "images.bin")
+    images = {}
+    for _ in range(f.take("<Q")[0]):
+        iid, *qt, cid = f.take("<I7dI")
+        name = f.name()
+        n_obs = f.take("<Q")[0]
+        obs = f.array([("xy", "<f8", 2), ("id", "<u8")], n_obs)
+        ids = np.where(obs["id"] == _NO_POINT, -1, obs["id"].astype(np.int64))
+        images[iid] = ColmapImage(iid, cid, name, rigid_matrix(quat_wxyz_to_rotmat(np.array(qt[:4])), np.array(qt[4:])),
+                                  obs["xy"].astype(float) - 0.5, ids)
+    pts, ids = [], []
+    if (folder / "points3D.bin").is_file():
+        f = _Bytes(folder / "points3D.bin")
+        for _ in range(f.take("<Q")[0]):
+            pid, x, y, z, _r, _g, _b, _err, n_track = f.take("<Q3d3BdQ")
+            f.array("<u4", 2 * n_track)
+            ids.append(pid)
+            pts.append([x, y, z])
+    return ColmapModel(cameras, images, np.array(pts, dtype=float).reshape(-1, 3), np.array(ids, dtype=np.int64))
+
+
 def _lines_keep_empty(path: Path):
     """Non-comment lines of images.txt, keeping empty POINTS2D lines (they pair with a header)."""
     if not path.is_file():
@@ -152,52 +226,119 @@ def _lines_keep_empty(path: Path):
         yield number, line.strip()
 
 
-def write_colmap_text(recon, scene, folder) -> None:
-    """Write a reconstruction as a COLMAP text model (PINHOLE camera per registered view).
+@dataclass
+class _Records:
+    """What a COLMAP model holds, in COLMAP's conventions (ids from 1, pixel origin at the corner)."""
+
+    cameras: list  # (camera_id, model, width, height, params)
+    images: list  # (image_id, q_wxyz, t, camera_id, name, xy (n, 2), point3d_ids (n,))
+    points: list  # (point3d_id, xyz, error, image_ids (m,), point2d_idx (m,))
+
+
+def _records(recon, scene) -> _Records:
+    """A reconstruction as COLMAP records: a PINHOLE camera per registered view.
 
     Image names are the view names; views not registered are left out. Every
-    keypoint of a registered view is listed in POINTS2D (index = its row within the
+    keypoint of a registered view is a POINTS2D entry (index = its row within the
     view), with the id of the 3D point whose track holds it, or -1.
     """
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     reg = np.flatnonzero(recon.registered)
-    for v in reg:
-        if any(c.isspace() for c in recon.view_names[v]):
-            raise GmsfmError(f"view name {recon.view_names[v]!r} contains white space; COLMAP text models cannot hold it")
     point_of_kp = np.full(scene.n_keypoints, -1, dtype=np.int64)
     sizes = np.diff(recon.track_offsets)
     point_of_kp[recon.track_kp] = np.repeat(np.arange(len(sizes)), sizes) + 1  # COLMAP ids start at 1
+    cameras, images = [], []
+    for v in reg:
+        K = recon.K[v]
+        w, h = (int(x) for x in recon.image_sizes[v])
+        cameras.append((v + 1, "PINHOLE", w, h, np.array([K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5])))
+        T = recon.cam_from_world[v]
+        rows = scene.keypoint_rows(v)
+        images.append((v + 1, rotmat_to_quat_wxyz(T[:3, :3]), T[:3, 3], v + 1, str(recon.view_names[v]),
+                       scene.kp_xy[rows] + 0.5, point_of_kp[rows]))
+    kv = scene.keypoint_view()
+    errors = point_reprojection_errors(recon, scene)
+    points = []
+    for q in range(len(sizes)):
+        track = recon.track_kp[recon.track_offsets[q]:recon.track_offsets[q + 1]]
+        points.append((q + 1, recon.points3d[q], float(errors[q]), kv[track] + 1, track - scene.kp_offsets[kv[track]]))
+    return _Records(cameras, images, points)
+
+
+def write_colmap(recon, scene, folder) -> str:
+    """Write a reconstruction as a COLMAP model; returns ``"text"`` or ``"binary"``.
+
+    Text (``cameras.txt``, ``images.txt``, ``points3D.txt``) unless a registered
+    view's name contains white space: COLMAP's text reader splits a line at spaces,
+    so such a name only survives in the binary format (``*.bin``), which is written then.
+    """
+    names = [recon.view_names[v] for v in np.flatnonzero(recon.registered)]
+    if any(c.isspace() for name in names for c in name):
+        write_colmap_binary(recon, scene, folder)
+        return "binary"
+    write_colmap_text(recon, scene, folder)
+    return "text"
+
+
+def write_colmap_text(recon, scene, folder) -> None:
+    """Write a reconstruction as a COLMAP text model (see :func:`_records`); names must hold no white space."""
+    rec = _records(recon, scene)
+    for image in rec.images:
+        if any(c.isspace() for c in image[4]):
+            raise GmsfmError(f"view name {image[4]!r} contains white space; COLMAP text models cannot hold it "
+                             "(write_colmap writes the binary format then)")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
     with open(folder / "cameras.txt", "w") as fh:
         fh.write("# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n")
-        fh.write(f"# Number of cameras: {len(reg)}\n")
-        for v in reg:
-            K = recon.K[v]
-            w, h = recon.image_sizes[v]
-            fh.write(f"{v + 1} PINHOLE {w} {h} {K[0, 0]:.10g} {K[1, 1]:.10g} {K[0, 2] + 0.5:.10g} {K[1, 2] + 0.5:.10g}\n")
-    kv = scene.keypoint_view()
+        fh.write(f"# Number of cameras: {len(rec.cameras)}\n")
+        for cid, model, w, h, params in rec.cameras:
+            fh.write(f"{cid} {model} {w} {h} " + " ".join(f"{x:.10g}" for x in params) + "\n")
     with open(folder / "images.txt", "w") as fh:
         fh.write("# Image list with two lines of data per image:\n"
                  "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n#   POINTS2D[] as (X, Y, POINT3D_ID)\n")
-        fh.write(f"# Number of images: {len(reg)}\n")
-        for v in reg:
-            T = recon.cam_from_world[v]
-            q = rotmat_to_quat_wxyz(T[:3, :3])
-            t = T[:3, 3]
-            fh.write(f"{v + 1} " + " ".join(f"{x:.12g}" for x in (*q, *t)) + f" {v + 1} {recon.view_names[v]}\n")
-            rows = scene.keypoint_rows(v)
-            xy = scene.kp_xy[rows] + 0.5
-            fh.write(" ".join(f"{x:.6f} {y:.6f} {p}" for (x, y), p in zip(xy, point_of_kp[rows])) + "\n")
+        fh.write(f"# Number of images: {len(rec.images)}\n")
+        for iid, q, t, cid, name, xy, pids in rec.images:
+            fh.write(f"{iid} " + " ".join(f"{x:.12g}" for x in (*q, *t)) + f" {cid} {name}\n")
+            fh.write(" ".join(f"{x:.6f} {y:.6f} {p}" for (x, y), p in zip(xy, pids)) + "\n")
     with open(folder / "points3D.txt", "w") as fh:
         fh.write("# 3D point list with one line of data per point:\n"
                  "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n")
-        fh.write(f"# Number of points: {len(sizes)}\n")
-        errors = point_reprojection_errors(recon, scene)
-        for q in range(len(sizes)):
-            track = recon.track_kp[recon.track_offsets[q]:recon.track_offsets[q + 1]]
-            X = recon.points3d[q]
-            items = " ".join(f"{kv[k] + 1} {k - scene.kp_offsets[kv[k]]}" for k in track)
-            fh.write(f"{q + 1} {X[0]:.10g} {X[1]:.10g} {X[2]:.10g} 200 200 200 {errors[q]:.6g} {items}\n")
+        fh.write(f"# Number of points: {len(rec.points)}\n")
+        for pid, X, err, image_ids, idx in rec.points:
+            items = " ".join(f"{i} {k}" for i, k in zip(image_ids, idx))
+            fh.write(f"{pid} {X[0]:.10g} {X[1]:.10g} {X[2]:.10g} 200 200 200 {err:.6g} {items}\n")
+
+
+# COLMAP's binary format: little-endian; camera models by number; an unset POINT3D_ID is 2^64 - 1
+MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3, "OPENCV": 4, "OPENCV_FISHEYE": 5,
+             "FULL_OPENCV": 6, "SIMPLE_RADIAL_FISHEYE": 8, "RADIAL_FISHEYE": 9, "THIN_PRISM_FISHEYE": 10}
+MODEL_NAMES = {i: name for name, i in MODEL_IDS.items()}
+_NO_POINT = np.uint64(2**64 - 1)
+
+
+def write_colmap_binary(recon, scene, folder) -> None:
+    """Write a reconstruction as a COLMAP binary model (``cameras.bin``, ``images.bin``, ``points3D.bin``)."""
+    rec = _records(recon, scene)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "cameras.bin", "wb") as fh:
+        fh.write(struct.pack("<Q", len(rec.cameras)))
+        for cid, model, w, h, params in rec.cameras:
+            fh.write(struct.pack("<IiQQ", cid, MODEL_IDS[model], w, h) + np.asarray(params, "<f8").tobytes())
+    with open(folder / "images.bin", "wb") as fh:
+        fh.write(struct.pack("<Q", len(rec.images)))
+        for iid, q, t, cid, name, xy, pids in rec.images:
+            fh.write(struct.pack("<I7dI", iid, *q, *t, cid) + name.encode() + b"\0" + struct.pack("<Q", len(xy)))
+            obs = np.zeros(len(xy), dtype=[("xy", "<f8", 2), ("id", "<u8")])
+            obs["xy"] = xy
+            obs["id"] = np.where(pids > 0, pids, 0).astype(np.uint64)
+            obs["id"][pids <= 0] = _NO_POINT
+            fh.write(obs.tobytes())
+    with open(folder / "points3D.bin", "wb") as fh:
+        fh.write(struct.pack("<Q", len(rec.points)))
+        for pid, X, err, image_ids, idx in rec.points:
+            fh.write(struct.pack("<Q3d3BdQ", pid, *X, 200, 200, 200, err, len(image_ids)))
+            fh.write(np.stack([image_ids, idx], 1).astype("<u4").tobytes())
 
 
 def point_reprojection_errors(recon, scene) -> np.ndarray:

@@ -40,7 +40,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .colmap_io import ColmapCamera, read_colmap_text
+from .colmap_io import ColmapCamera, read_colmap
 from .errors import ConfigError, DatasetError
 from .geometry import nearest_rotation, rigid_matrix, rotmat_to_quat_wxyz
 
@@ -76,7 +76,7 @@ class ImageSet:
     Attributes:
         paths: (N,) str, absolute paths of the image files.
         names: (N,) str, unique view names without white space at the ends (for a
-            COLMAP dataset: the image NAME of images.txt, relative to the images folder).
+            COLMAP dataset: the image NAME in its model, relative to the images folder).
         image_sizes: (N, 2) int64, working width and height.
         original_sizes: (N, 2) int64, width and height of the files.
         gt_K: (N, 3, 3) float64 true intrinsics at the working size, or None.
@@ -393,30 +393,30 @@ def load_middlebury(par_file_or_folder: str | os.PathLike, max_side: int | None 
 
 def load_colmap_dataset(images_dir: str | os.PathLike, model_dir: str | os.PathLike,
                         max_side: int | None = None) -> ImageSet:
-    """Images with a COLMAP text model as ground truth (cameras.txt, images.txt, points3D.txt).
+    """Images with a COLMAP model as ground truth (text ``*.txt`` or binary ``*.bin``).
 
-    Every image of images.txt is a view, sorted by its NAME, which is a path relative
+    Every image of the model is a view, sorted by its NAME, which is a path relative
     to ``images_dir`` and becomes the view name. Intrinsics are the pinhole part of
     each camera in this package's pixel convention; distortion parameters go to
-    ``gt_distortion`` (they are not applied). Image sizes come from cameras.txt and
+    ``gt_distortion`` (they are not applied). Image sizes come from the cameras and
     are checked against the files when the images are read.
     """
     images_dir, model_dir = Path(images_dir), Path(model_dir)
     if not images_dir.is_dir():
         raise DatasetError(f"images folder {images_dir} does not exist")
-    model = read_colmap_text(model_dir)
+    model = read_colmap(model_dir)
     if not model.images:
-        raise DatasetError(f"{model_dir / 'images.txt'} lists no images")
+        raise DatasetError(f"the COLMAP model in {model_dir} lists no images")
     images = sorted(model.images.values(), key=lambda im: im.name)
     paths, Ks, Ts, sizes, dist = [], [], [], [], []
     for im in images:
         if im.camera_id not in model.cameras:
-            raise DatasetError(f"{model_dir / 'images.txt'}: image {im.name} uses camera {im.camera_id}, "
-                               f"which cameras.txt does not define")
+            raise DatasetError(f"COLMAP model {model_dir}: image {im.name} uses camera {im.camera_id}, "
+                               f"which its cameras do not define")
         cam = model.cameras[im.camera_id]
         path = images_dir / im.name
         if not path.is_file():
-            raise DatasetError(f"image {im.name} of {model_dir / 'images.txt'} is not in {images_dir}")
+            raise DatasetError(f"image {im.name} of the COLMAP model in {model_dir} is not in {images_dir}")
         paths.append(str(path.resolve()))
         Ks.append(cam.K)
         Ts.append(im.cam_from_world)
@@ -563,9 +563,9 @@ def write_eth3d_layout(imageset: ImageSet, root: str | os.PathLike, scene_name: 
 
 
 def _colmap_model_dir(folder: Path) -> Path | None:
-    """Where a COLMAP dataset folder keeps its text model, if it has one."""
+    """Where a COLMAP dataset folder keeps its model (text or binary), if it has one."""
     for cand in (folder / "colmap_ground_truth", folder / "sparse" / "0", folder / "sparse", folder / "colmap"):
-        if (cand / "cameras.txt").is_file() and (cand / "images.txt").is_file():
+        if any(all((cand / f"{name}.{ext}").is_file() for name in ("cameras", "images")) for ext in ("txt", "bin")):
             return cand
     return None
 
@@ -575,7 +575,7 @@ def detect_dataset(path: str | os.PathLike) -> str:
 
     * ``middlebury``: a ``*_par.txt`` file, or a folder holding one;
     * ``eth3d``: a folder in the ETH3D layout (:func:`load_eth3d_scene`);
-    * ``colmap``: a folder with ``images/`` and a text model in ``colmap_ground_truth/``,
+    * ``colmap``: a folder with ``images/`` and a model (text or binary) in ``colmap_ground_truth/``,
       ``sparse/0/``, ``sparse/`` or ``colmap/``;
     * ``images``: a folder with image files and none of the above.
 
@@ -595,9 +595,6 @@ def detect_dataset(path: str | os.PathLike) -> str:
         return "colmap"
     if list(path.glob("*_par.txt")):
         return "middlebury"
-    if (path / "images").is_dir() and any((path / "sparse").glob("**/cameras.bin")):
-        raise DatasetError(f"{path} has a binary COLMAP model only; convert it to text first "
-                           f"(colmap model_converter --output_type TXT, or pycolmap)")
     if any(_is_image(p) for p in path.iterdir()):
         return "images"
     scenes = list_eth3d_scenes(path)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .colmap_io import write_colmap_text
+from .colmap_io import write_colmap
 from .errors import OutputExistsError
 
 
@@ -81,14 +81,15 @@ def write_ply(points: np.ndarray, path, colors: np.ndarray | None = None) -> Non
 
 
 def write_outputs(result, scene, out_dir, overwrite: bool = False, extra_report: dict | None = None) -> Path:
-    """``out_dir/colmap/*.txt``, ``out_dir/points.ply`` and ``out_dir/report.json`` for a run."""
+    """``out_dir/colmap/`` (text, or binary for names with white space), ``points.ply``, ``report.json``."""
     from .report import run_report
 
     out_dir = Path(out_dir)
     with atomic_output_dir(out_dir, overwrite) as tmp:
-        write_colmap_text(result.reconstruction, scene, tmp / "colmap")
+        colmap_format = write_colmap(result.reconstruction, scene, tmp / "colmap")
         write_ply(result.reconstruction.points3d, tmp / "points.ply")
         report = run_report(result, scene)
+        report["colmap_model"] = colmap_format
         if extra_report:
             report.update(extra_report)
         (tmp / "report.json").write_text(json.dumps(to_jsonable(report), indent=2, allow_nan=False) + "\n")

@@ -222,6 +222,29 @@ def test_load_colmap_dataset_shifts_the_principal_point_and_sorts_by_name(tmp_pa
         load_colmap_dataset(tmp_path / "images", tmp_path / "sparse" / "0")
 
 
+def test_colmap_dataset_with_a_binary_model_only(tmp_path, rng):
+    pycolmap = pytest.importorskip("pycolmap", reason="pycolmap not installed (pip install gmsfm-lite[colmap])")
+    (tmp_path / "images").mkdir()
+    names = ["b.png", "a.png", "c.png"]
+    for s in names:
+        cv2.imwrite(str(tmp_path / "images" / s), texture(rng, 64, 48))
+    T = random_poses(rng, 3)
+    write_colmap_model(tmp_path / "text", names, (70.0, 32.0, 24.0), T)
+    images_txt = tmp_path / "text" / "images.txt"  # without the observations, whose tracks pycolmap would check
+    images_txt.write_text("\n".join(line if k % 2 == 0 else "" for k, line in
+                                    enumerate(images_txt.read_text().splitlines()[1:])) + "\n")
+    (tmp_path / "sparse" / "0").mkdir(parents=True)
+    pycolmap.Reconstruction(str(tmp_path / "text")).write_binary(str(tmp_path / "sparse" / "0"))
+    assert not list((tmp_path / "sparse" / "0").glob("*.txt"))
+    assert detect_dataset(tmp_path) == "colmap"
+    images = load_dataset(tmp_path)
+    expected = load_colmap_dataset(tmp_path / "images", tmp_path / "text")
+    assert images.names.tolist() == ["a.png", "b.png", "c.png"]
+    np.testing.assert_allclose(images.gt_cam_from_world, expected.gt_cam_from_world, atol=1e-9)
+    np.testing.assert_allclose(images.gt_K, expected.gt_K)
+    np.testing.assert_allclose(images.gt_distortion, expected.gt_distortion)
+
+
 def test_lund_door_distortion_is_opencvs_k1(shared_data):
     """Projecting the true points with gt_K and gt_distortion through OpenCV hits COLMAP's observations."""
     from gmsfm_lite.colmap_io import read_colmap_text
