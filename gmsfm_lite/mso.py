@@ -205,7 +205,9 @@ class _AllViewError:
     def __init__(self, adjuster: BundleAdjuster, rows: np.ndarray, views: list[int]):
         self.adjuster, self.rows, self.n = adjuster, rows, len(adjuster.corr)
         outside = adjuster.rows_within(sorted(set(adjuster.views.tolist()) - set(views)))
-        self.cross = np.setdiff1d(np.arange(self.n), np.concatenate([rows, outside]))
+        cross = np.ones(self.n, bool)
+        cross[rows] = cross[outside] = False
+        self.cross = np.flatnonzero(cross)
         self.constant = self._sum(outside)
         self.cross_sums: list[float] = []
 
