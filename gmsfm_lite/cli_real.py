@@ -81,6 +81,7 @@ def _cmd_predict(args) -> int:
     t = result.timings
     print(f"wrote {out}: features {t['features']:.1f} s, matching {t['matching']:.1f} s, "
           f"geometry {t['geometry']:.1f} s, total {t['total']:.1f} s")
+    print(f"intrinsics the pointmaps assume: {result.intrinsics_source}")
     print(result.scene.summary())
     return 0
 
@@ -104,7 +105,7 @@ def add_commands(subparsers) -> None:
                    help="working resolution: longest image side in pixels (default 640)")
     p.add_argument("--max-keypoints", type=_positive_int, default=2048, help="SIFT keypoints per view (default 2048)")
     p.add_argument("--intrinsics", type=_intrinsics_arg, default="guess",
-                   help="what the pointmaps assume: 'guess' (focal 1.2 x longest side, default), "
+                   help="what the pointmaps assume: 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x longest side; default), "
                         "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
     p.add_argument("--max-images", type=_positive_int, default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")

@@ -267,6 +267,33 @@ def resized_size(width: int, height: int, max_side: int) -> tuple[int, int]:
     return max(1, int(round(width * s))), max(1, int(round(height * s)))
 
 
+#: the 35 mm film frame (36 x 24 mm) whose diagonal "35 mm-equivalent" focal lengths refer to
+FILM_DIAGONAL_MM = math.hypot(36.0, 24.0)
+
+
+def exif_focal_px(path: str | os.PathLike) -> float | None:
+    """Focal length in pixels of an image file from its EXIF ``FocalLengthIn35mmFilm``, or None.
+
+    The 35 mm-equivalent focal scales with the frame's diagonal, so in pixels it is
+    ``f35 * hypot(W, H) / hypot(36, 24)`` for the file's W x H (orientation ignored,
+    as everywhere here). None when the file has no such tag (PNGs, most rendered or
+    edited images) or Pillow cannot read it: the caller then falls back to a guess.
+    """
+    try:
+        from PIL import Image
+
+        with Image.open(str(path)) as im:
+            f35 = im.getexif().get_ifd(0x8769).get(0xA405)  # Exif IFD, FocalLengthIn35mmFilm
+            w, h = im.size
+    except Exception:  # no Pillow, or a file it cannot parse: no EXIF focal, not an error
+        return None
+    try:
+        f35 = float(f35)
+    except (TypeError, ValueError):
+        return None
+    return f35 * math.hypot(w, h) / FILM_DIAGONAL_MM if f35 > 0 else None
+
+
 def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     """Intrinsics (3, 3) of an image resized by ``(sx, sy)``, centre-of-pixel origin.
 

@@ -166,6 +166,31 @@ def test_given_intrinsics_are_rescaled_to_the_working_size(planes):
         _working_intrinsics(small, np.eye(4), cfg)
 
 
+def test_guess_takes_the_exif_35mm_focal_where_the_file_has_one(planes, tmp_path):
+    from PIL import Image
+
+    from gmsfm_lite.datasets import exif_focal_px, load_images_folder
+    from gmsfm_lite.frontends.classical import _working_intrinsics
+
+    images, _ = planes
+    for k in range(3):  # views 0 and 1 as JPEGs with FocalLengthIn35mmFilm = 32 mm, view 2 a PNG without EXIF
+        pixels = Image.open(images.paths[k])
+        if k < 2:
+            exif = Image.Exif()
+            exif[0x8769] = {0xA405: 32}
+            pixels.save(tmp_path / f"v{k}.jpg", exif=exif, quality=95)
+        else:
+            pixels.save(tmp_path / f"v{k}.png")
+    f_file = 32 * np.hypot(W, H) / np.hypot(36, 24)  # 295.8 px: the 35 mm rule on the frame diagonal
+    assert exif_focal_px(tmp_path / "v0.jpg") == pytest.approx(f_file)
+    assert exif_focal_px(tmp_path / "v2.png") is None
+    folder = load_images_folder(tmp_path, max_side=160)
+    K, label = _working_intrinsics(folder, "guess", ClassicalConfig(max_side=160))
+    np.testing.assert_allclose(K[:2, 0, 0], f_file / 2)
+    np.testing.assert_allclose(K[2], guess_intrinsics(folder.image_sizes[2:])[0])
+    assert "EXIF" in label and "2 of 3" in label
+
+
 def test_fusion_brings_pairs_to_one_scale():
     """Three pairs see overlapping keypoints at scales 1, 3 and 0.5: one depth per keypoint comes out."""
     rng = np.random.default_rng(0)
@@ -384,7 +409,8 @@ def test_predict_command_writes_a_scene(planes, tmp_path, capsys):
     assert args.func(args) == 0
     scene = read_scene(out)
     assert scene.n_views == 3 and scene.gt_K is None and scene.image_paths.tolist()[0] == "imgs/view0.png"
-    assert "wrote" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "wrote" in printed and "intrinsics the pointmaps assume: guess (1.2 x max side)" in printed
     with pytest.raises(GmsfmError, match="exists"):
         args.func(args)
 

@@ -25,8 +25,9 @@ confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
    distance ratio falls from the threshold to 0, times a density weight that turns
    SIFT's texture-dependent match counts into MASt3R's grid-seeded ones.
 
-The camera intrinsics the pointmaps assume are a guess (focal ``1.2 max(W, H)``,
-principal point at the image centre) unless calibration is given. Everything is
+The camera intrinsics the pointmaps assume are a guess (the EXIF 35 mm-equivalent
+focal where the file has one, else ``1.2 max(W, H)``; principal point at the image
+centre) unless calibration is given. Everything is
 deterministic: descriptor distances are exact integers (the same matches whatever
 order a BLAS sums in) and RANSAC runs with fixed seeds.
 """
@@ -39,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..datasets import ImageSet, scale_intrinsics
+from ..datasets import ImageSet, exif_focal_px, scale_intrinsics
 from ..errors import ConfigError, DatasetError
 from ..geometry import intrinsics_matrix
 from ..scene import Scene
@@ -54,8 +55,9 @@ class ClassicalConfig:
             set's own size). 640 keeps SIFT on a CPU fast and is close to MASt3R's 512.
         max_keypoints: SIFT keypoints kept per view (strongest responses).
         ratio: Lowe's ratio-test threshold on descriptor distances.
-        intrinsics: ``"guess"`` (focal ``focal_guess * max(W, H)``, centred principal
-            point) or ``"gt"`` (the image set's true intrinsics). :func:`predict_scene`
+        intrinsics: ``"guess"`` (focal from the file's EXIF 35 mm-equivalent focal length
+            where it has one, else ``focal_guess * max(W, H)``; centred principal point)
+            or ``"gt"`` (the image set's true intrinsics). :func:`predict_scene`
             also takes an explicit focal or K.
         focal_guess: the guess as a multiple of the longest image side (1.2 ≈ a 45°
             field of view across the longest side, a common default of SfM tools).
@@ -112,6 +114,7 @@ class ClassicalResult:
     Attributes:
         scene: the scene (validated).
         K: (N, 3, 3) intrinsics the pointmaps assume (working resolution).
+        intrinsics_source: where ``K`` came from (e.g. "EXIF 35 mm-equivalent focal for 8 of 10 views, ...").
         n_features: (N,) SIFT keypoints detected per view.
         pair_geometry_inliers: (P,) triangulated inliers of each scene pair (0: no
             depth from that pair), aligned with ``scene.pair_index``.
@@ -123,6 +126,7 @@ class ClassicalResult:
 
     scene: Scene
     K: np.ndarray
+    intrinsics_source: str
     n_features: np.ndarray
     pair_geometry_inliers: np.ndarray
     pair_inlier_confidence: np.ndarray
@@ -150,7 +154,15 @@ def _working_intrinsics(imageset: ImageSet, spec, config: ClassicalConfig) -> tu
         spec = config.intrinsics
     if isinstance(spec, str):
         if spec == "guess":
-            return guess_intrinsics(imageset.image_sizes, config.focal_guess), f"guess ({config.focal_guess} x max side)"
+            K = guess_intrinsics(imageset.image_sizes, config.focal_guess)
+            exif = np.array([exif_focal_px(path) or np.nan for path in imageset.paths], dtype=np.float64)
+            has = np.isfinite(exif)
+            K[has, 0, 0] = exif[has] * imageset.scales[has, 0]
+            K[has, 1, 1] = exif[has] * imageset.scales[has, 1]
+            label = f"guess ({config.focal_guess} x max side)"
+            if has.any():
+                label = f"EXIF 35 mm-equivalent focal for {int(has.sum())} of {n} views, else {label}"
+            return K, label
         if spec == "gt":
             if imageset.gt_K is None:
                 raise ConfigError(f"intrinsics='gt' but {imageset.source or 'the image set'} has no true intrinsics")
@@ -446,7 +458,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     if imageset.n_views < 2:
         raise DatasetError(f"the classical front end needs at least 2 images, got {imageset.n_views}")
     images = imageset.downscaled(config.max_side)
-    K, _ = _working_intrinsics(images, intrinsics, config)
+    K, intrinsics_source = _working_intrinsics(images, intrinsics, config)
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
@@ -527,8 +539,8 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
         gt_outlier=images.gt_outlier, image_paths=image_paths,
     )
     timings["total"] = time.perf_counter() - t_start
-    return ClassicalResult(scene=scene, K=K, n_features=n_feat, pair_geometry_inliers=inliers,
-                           pair_inlier_confidence=inlier_conf, timings=timings)
+    return ClassicalResult(scene=scene, K=K, intrinsics_source=intrinsics_source, n_features=n_feat,
+                           pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf, timings=timings)
 
 
 def predict_scene(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
