@@ -33,7 +33,7 @@ import numpy as np
 from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
-from .errors import ConfigError
+from .errors import ConfigError, ReconstructionError
 from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .metrics import evaluate
@@ -159,6 +159,9 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
     spec = METHODS[method]
+    if scene.n_matches == 0:
+        raise ReconstructionError(f"the scene has {scene.n_views} view(s) and no match between any two: "
+                                  "nothing to reconstruct")
     t_start = time.perf_counter()
     gvp_result, corr, pruned, gvp_seconds = prepare(scene, spec, config, progress)
     timings = {"gvp": gvp_seconds} if spec.gvp else {}

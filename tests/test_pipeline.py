@@ -8,7 +8,7 @@ import pytest
 from gmsfm_lite import export
 from gmsfm_lite.cli import main
 from gmsfm_lite.colmap_io import read_colmap_text
-from gmsfm_lite.errors import ConfigError, OutputExistsError
+from gmsfm_lite.errors import ConfigError, OutputExistsError, ReconstructionError
 from gmsfm_lite.export import write_outputs
 from gmsfm_lite.pipeline import run
 from gmsfm_lite.synthetic import load_saved_scene
@@ -82,6 +82,13 @@ def test_refuses_to_overwrite_and_crash_leaves_nothing(small_run, tmp_path, monk
 def test_unknown_method_is_refused():
     with pytest.raises(ConfigError, match="unknown method"):
         run(load_saved_scene("orbit-small"), "colmap-magic")
+
+
+@pytest.mark.parametrize("method", ["mast3r-sfm", "g-mast3r-sfm"])
+def test_a_scene_without_matches_is_refused_in_words(method):
+    one_view = load_saved_scene("orbit-small").subset([0])
+    with pytest.raises(ReconstructionError, match="1 view.* no match between any two"):
+        run(one_view, method)
 
 
 def test_cli_run_and_same_result_twice(tmp_path, capsys):
