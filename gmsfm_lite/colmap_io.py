@@ -159,21 +159,18 @@ class _Bytes:
             raise DatasetError(f"COLMAP model file missing: {path}")
         self.path, self.data, self.at = path, path.read_bytes(), 0
 
-    def take(self, fmt: str) -> tuple:
-        size = struct.calcsize(fmt)
+    def _advance(self, size: int) -> int:
         if self.at + size > len(self.data):
             raise DatasetError(f"{self.path} is truncated at byte {self.at} (or is not a COLMAP binary model)")
-        values = struct.unpack_from(fmt, self.data, self.at)
         self.at += size
-        return values
+        return self.at - size
+
+    def take(self, fmt: str) -> tuple:
+        return struct.unpack_from(fmt, self.data, self._advance(struct.calcsize(fmt)))
 
     def array(self, dtype, count: int) -> np.ndarray:
         dtype = np.dtype(dtype)
-        if self.at + dtype.itemsize * count > len(self.data):
-            raise DatasetError(f"{self.path} is truncated at byte {self.at} (or is not a COLMAP binary model)")
-        out = np.frombuffer(self.data, dtype, count, self.at)
-        self.at += dtype.itemsize * count
-        return out
+        return np.frombuffer(self.data, dtype, count, self._advance(dtype.itemsize * count))
 
     def name(self) -> str:
         end = self.data.find(b"\0", self.at)
