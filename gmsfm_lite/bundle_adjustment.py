@@ -251,7 +251,8 @@ class BundleAdjuster:
         # gradient, and Adam would still drift it along its stale momentum
         in_rows = np.zeros(self.scene.n_views, bool)
         in_rows[self.corr.view_a[rows]] = in_rows[self.corr.view_b[rows]] = True
-        free, pose = self._masks([v for v in np.asarray(free_views, dtype=np.int64).tolist() if in_rows[v]], fixed_views)
+        free_views = np.asarray(free_views, dtype=np.int64)
+        free, pose = self._masks(free_views[in_rows[free_views]], fixed_views)
         kp_used = torch.zeros(len(self.used_kp), dtype=torch.bool, device=self.dev)
         kp_used[torch.tensor(np.concatenate([self._ia[rows], self._ib[rows]]), device=self.dev)] = True
         focal_rows = free if self.config.optimize_focal else torch.zeros_like(free)

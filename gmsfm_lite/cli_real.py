@@ -105,7 +105,8 @@ def add_commands(subparsers) -> None:
                    help="working resolution: longest image side in pixels (default 640)")
     p.add_argument("--max-keypoints", type=_positive_int, default=2048, help="SIFT keypoints per view (default 2048)")
     p.add_argument("--intrinsics", type=_intrinsics_arg, default="guess",
-                   help="what the pointmaps assume: 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x longest side; default), "
+                   help="what the pointmaps assume: 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x "
+                        "longest side; default), "
                         "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
     p.add_argument("--max-images", type=_positive_int, default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")
