@@ -247,19 +247,18 @@ class BundleAdjuster:
         history: list[float] = []
         if len(rows) == 0:
             return history
+        plan = self._plan(rows)
         # only what a match of ``rows`` uses steps: a parameter without a term here has zero
-        # gradient, and Adam would still drift it along its stale momentum
-        in_rows = np.zeros(self.scene.n_views, bool)
-        in_rows[self.corr.view_a[rows]] = in_rows[self.corr.view_b[rows]] = True
-        free_views = np.asarray(free_views, dtype=np.int64)
-        free, pose = self._masks(free_views[in_rows[free_views]], fixed_views)
+        # gradient, and Adam would still drift it along its stale momentum. The plan lists every
+        # used keypoint (``src``, both directions) and every view projected into (``chunks``).
+        src, _, chunks, *_ = plan
+        free, pose = self._masks(np.intersect1d(np.asarray(free_views, dtype=np.int64), chunks.views), fixed_views)
         kp_used = torch.zeros(len(self.used_kp), dtype=torch.bool, device=self.dev)
-        kp_used[torch.tensor(np.concatenate([self._ia[rows], self._ib[rows]]), device=self.dev)] = True
+        kp_used[src] = True
         focal_rows = free if self.config.optimize_focal else torch.zeros_like(free)
         pp_rows = free if self.config.optimize_principal_point else torch.zeros_like(free)
         step_rows = [pose, pose, focal_rows, free[self._kv] & kp_used, pp_rows]
         schedule = lr or (lambda i: cosine_lr(self.config.lr, i, iterations))
-        plan = self._plan(rows)
         for it in tqdm(range(iterations), desc=desc, disable=not progress, leave=False):
             base = schedule(it)
             loss, r = self._loss_and_residuals(plan, self._params())

@@ -268,21 +268,26 @@ def write_colmap(recon, scene, folder) -> str:
     view's name contains white space: COLMAP's text reader splits a line at spaces,
     so such a name only survives in the binary format (``*.bin``), which is written then.
     """
-    names = [recon.view_names[v] for v in np.flatnonzero(recon.registered)]
-    if any(c.isspace() for name in names for c in name):
+    if _name_with_space(recon) is not None:
         write_colmap_binary(recon, scene, folder)
         return "binary"
     write_colmap_text(recon, scene, folder)
     return "text"
 
 
+def _name_with_space(recon) -> str | None:
+    """The first registered view name holding white space, or None."""
+    return next((str(recon.view_names[v]) for v in np.flatnonzero(recon.registered)
+                 if any(c.isspace() for c in str(recon.view_names[v]))), None)
+
+
 def write_colmap_text(recon, scene, folder) -> None:
     """Write a reconstruction as a COLMAP text model (see :func:`_records`); names must hold no white space."""
+    name = _name_with_space(recon)
+    if name is not None:
+        raise GmsfmError(f"view name {name!r} contains white space; COLMAP text models cannot hold it "
+                         "(write_colmap writes the binary format then)")
     rec = _records(recon, scene)
-    for image in rec.images:
-        if any(c.isspace() for c in image[4]):
-            raise GmsfmError(f"view name {image[4]!r} contains white space; COLMAP text models cannot hold it "
-                             "(write_colmap writes the binary format then)")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / "cameras.txt", "w") as fh:
@@ -328,8 +333,7 @@ def write_colmap_binary(recon, scene, folder) -> None:
             fh.write(struct.pack("<I7dI", iid, *q, *t, cid) + name.encode() + b"\0" + struct.pack("<Q", len(xy)))
             obs = np.zeros(len(xy), dtype=[("xy", "<f8", 2), ("id", "<u8")])
             obs["xy"] = xy
-            obs["id"] = np.where(pids > 0, pids, 0).astype(np.uint64)
-            obs["id"][pids <= 0] = _NO_POINT
+            obs["id"] = np.where(pids > 0, pids.astype(np.uint64), _NO_POINT)
             fh.write(obs.tobytes())
     with open(folder / "points3D.bin", "wb") as fh:
         fh.write(struct.pack("<Q", len(rec.points)))

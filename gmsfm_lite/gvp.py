@@ -457,7 +457,8 @@ def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -
     if not (verification.inlier_conf > config.conf_threshold).any():
         raise ReconstructionError(
             f"GVP: no pair has verified matches summing to more than {config.conf_threshold:g} "
-            f"(best: {verification.inlier_conf.max(initial=0):.0f}); lower conf_threshold (run --conf-threshold) or check the front end")
+            f"(best: {verification.inlier_conf.max(initial=0):.0f}); lower conf_threshold (run --conf-threshold) "
+            "or check the front end")
     return gvp_from_verification(scene, verification, config)
 
 
