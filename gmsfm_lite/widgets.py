@@ -436,6 +436,14 @@ def auc_panel(errors, threshold: int = 5, protocol: str = "paper") -> PanelResul
 # ----------------------------------------------------------------------------- notebook 07
 
 
+def _blank_figure(title: str, figsize: tuple[float, float] = (11.0, 4.6)) -> Figure:
+    """A figure with only a title: what a panel draws when there is nothing to draw."""
+    fig, ax = figures.make_figure(figsize)
+    ax.set_axis_off()
+    ax.set_title(title, fontsize=10)
+    return fig
+
+
 def _viewing_angle_deg(cam_from_world: np.ndarray | None, i: int, j: int) -> float:
     """Angle (degrees) between the optical axes of views i and j from true poses; NaN when unknown."""
     if cam_from_world is None:
@@ -477,15 +485,14 @@ def real_pair_panel(scene, verification: Verification, images=None, view_i: int 
     config = GVPConfig(conf_threshold=float(conf_threshold))
     i, j = sorted((int(view_i), int(view_j)))
     numbers = {"view_i": i, "view_j": j, "n_matches": 0, "n_ransac": 0, "n_cheirality": 0, "n_in_image": 0,
-               "n_inliers": 0, "raw_sum": 0.0, "inlier_sum": 0.0, "is_edge": 0,
-               "n_foreign": int(scene.gt_outlier[[i, j]].sum()) if scene.gt_outlier is not None else 0,
-               "angle_deg": _viewing_angle_deg(scene.gt_cam_from_world, i, j) if i != j else float("nan")}
-    names = [str(s) for s in scene.view_names]
+               "n_inliers": 0, "raw_sum": 0.0, "inlier_sum": 0.0, "is_edge": 0, "n_foreign": 0,
+               "angle_deg": float("nan")}
     if i == j or not (0 <= i < scene.n_views and 0 <= j < scene.n_views):
-        fig, ax = figures.make_figure((11.0, 4.4))
-        ax.set_axis_off()
-        ax.set_title(f"pick two different views in [0, {scene.n_views})", fontsize=10)
-        return PanelResult(numbers=numbers, figure=fig, table=f"views {i} and {j}: pick two different views")
+        return PanelResult(numbers=numbers, figure=_blank_figure(f"pick two different views in [0, {scene.n_views})"),
+                           table=f"views {i} and {j}: pick two different views")
+    numbers.update(n_foreign=int(scene.gt_outlier[[i, j]].sum()) if scene.gt_outlier is not None else 0,
+                   angle_deg=_viewing_angle_deg(scene.gt_cam_from_world, i, j))
+    names = [str(s) for s in scene.view_names]
     pair = scene.pair_lookup().get((i, j))
     check, rows = None, np.zeros(0, np.int64)
     if pair is not None:
@@ -513,9 +520,7 @@ def real_pair_panel(scene, verification: Verification, images=None, view_i: int 
         fig = figures.verification_lines(scene, pair, check, max_lines=int(max_lines), title=title,
                                          figsize=(11.0, 4.6))
     else:
-        fig, ax = figures.make_figure((11.0, 4.6))
-        ax.set_axis_off()
-        ax.set_title(title, fontsize=10)
+        fig = _blank_figure(title)
     lines = [title, "",
              "stage        matches  (each keeps a subset of the one before)",
              f"all          {numbers['n_matches']:7d}",

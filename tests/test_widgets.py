@@ -266,6 +266,9 @@ def test_real_pair_panel_re_runs_the_verification_of_one_pair(small_outliers, ca
     same = gw.real_pair_panel(scene, v, None, 3, 3)  # no exception inside a widget: a message instead
     assert same["n_matches"] == 0 and "different" in same.table and np.isnan(same["angle_deg"])
     assert same.numbers.keys() == out.numbers.keys()
+    beyond = gw.real_pair_panel(scene, v, None, 0, scene.n_views)  # a slider past the last view: a message too
+    assert beyond["n_foreign"] == 0 and "pick two different views" in beyond.table
+    assert beyond.figure.axes[0].get_title() == f"pick two different views in [0, {scene.n_views})"
 
 
 def test_real_pair_panel_draws_on_images_and_headless(small_outliers):
