@@ -1,9 +1,9 @@
 """Widget callbacks for the notebooks: plain functions that compute, draw and return a result.
 
-A notebook builds a panel with ``ipywidgets.interactive(callback, knob=range, ...)``;
-``interactive`` calls the callback once when it is built (so ``panel.result`` is
-filled even with no browser, as in CI) and again whenever a knob moves. Each
-callback here
+A notebook builds a panel with :func:`panel` (``ipywidgets.interactive`` that also
+shows what the callback returns); it calls the callback once when it is built (so
+``panel.result`` is filled even with no browser, as in CI) and again whenever a knob
+moves. Each callback here
 
 * takes only plain values (numbers, strings, booleans) plus, through
   ``ipywidgets.fixed(...)``, the scene or alignment it works on;
@@ -11,7 +11,7 @@ callback here
   :func:`gmsfm_lite.figures.make_figure`, which pyplot does not track);
 * returns a :class:`PanelResult`: the numbers that matter (``result["rre_mean"]``),
   a text table and the Figure. In a notebook the result displays as the table
-  above the figure.
+  above the figure, with the knob values the callback received.
 
 Because an exception inside a widget callback is easy to miss, every callback is
 unit-tested directly (``tests/test_widgets.py``) and each notebook asserts on
@@ -60,21 +60,106 @@ class PanelResult:
     numbers: dict = field(default_factory=dict)
     figure: Figure | None = None
     table: str = ""
+    knobs: dict = field(default_factory=dict)
 
     def __getitem__(self, key: str):
         return self.numbers[key]
 
+    def knobs_line(self) -> str:
+        """``"called with: name = value, ..."``: the knob values this result was computed from."""
+        shown = (f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}" for k, v in self.knobs.items())
+        return "called with: " + ", ".join(shown)
+
     def __repr__(self) -> str:
-        return self.table or repr(self.numbers)
+        text = self.table or repr(self.numbers)
+        return f"{text}\n{self.knobs_line()}" if self.knobs else text
 
     def _repr_html_(self) -> str:
         parts = [f"<pre style='font-size: 12px'>{html.escape(self.table)}</pre>"] if self.table else []
+        if self.knobs:
+            parts.append(f"<pre style='font-size: 11px; color: #555'>{html.escape(self.knobs_line())}</pre>")
         if self.figure is not None:
             buf = io.BytesIO()
             self.figure.savefig(buf, format="png")
             data = base64.b64encode(buf.getvalue()).decode("ascii")
             parts.append(f"<img src='data:image/png;base64,{data}' style='max-width: 100%'/>")
         return "\n".join(parts)
+
+
+def panel(callback, **knobs):
+    """A notebook panel: ``ipywidgets.interactive(callback, **knobs)`` that shows its result.
+
+    ``interactive`` keeps the callback's return value in ``.result`` but displays it
+    only with its ``auto_display`` option (``interact`` sets it, ``interactive`` does
+    not), so a bare ``interactive`` panel shows knobs and nothing else in JupyterLab.
+    This one displays each :class:`PanelResult` (table, figure) and records in
+    ``result.knobs`` the values the callback received, which the panel prints under
+    the table: what a reader sees on the sliders is what was computed.
+
+    Args:
+        callback: a function of this module returning a :class:`PanelResult`.
+        **knobs: as for ``interactive``: ``(lo, hi[, step])`` tuples, option lists,
+            booleans, widgets (e.g. :func:`log_knob`) or ``ipywidgets.fixed(value)``.
+
+    Returns:
+        The ``ipywidgets.interactive`` box; ``panel.result`` is the last result and
+        ``panel.kwargs_widgets`` the knobs.
+    """
+    import functools
+
+    import ipywidgets
+
+    held = {name for name, knob in knobs.items() if isinstance(knob, ipywidgets.fixed)}
+
+    @functools.wraps(callback)  # interactive reads the knobs' defaults from the callback's signature
+    def compute_and_record(**kwargs):
+        result = callback(**kwargs)
+        result.knobs = {name: value for name, value in kwargs.items() if name not in held}
+        return result
+
+    box = ipywidgets.interactive(compute_and_record, {"auto_display": True}, **knobs)
+    shown = [knob for knob in box.kwargs_widgets if not isinstance(knob, ipywidgets.fixed)]
+    width = max((len(knob.description) for knob in shown), default=0)
+    for knob in shown:
+        if isinstance(knob, ipywidgets.FloatSlider):  # ".2f" would show 0.015 as 0.01: as many decimals as the step
+            knob.readout_format = f".{_decimals(knob.step)}f"
+        if not isinstance(knob, ipywidgets.Checkbox):  # whole names ("keypoints_per_view", not "keypoints..."), aligned
+            knob.style.description_width = f"{0.6 * width + 1:.1f}em"
+    return box
+
+
+def _decimals(step: float) -> int:
+    """The decimals that write every multiple of ``step`` exactly (0.005 -> 3, 0.1 -> 1, 5 -> 0)."""
+    text = f"{step:.10f}".rstrip("0")
+    return len(text.split(".")[1])
+
+
+#: The stops of a :func:`log_knob` in each decade (times a power of ten).
+LOG_STOPS = (1, 1.5, 2, 3, 5, 7)
+
+
+def log_stops(lo: float, hi: float) -> list[float]:
+    """The values 1, 1.5, 2, 3, 5, 7 x 10^k in ``[lo, hi]``, each parsed from its decimal text (so 0.0015 is exact)."""
+    if not (0 < lo < hi and np.isfinite(hi)):
+        raise ValueError(f"log_stops needs 0 < lo < hi < inf, got lo={lo}, hi={hi}")
+    first, last = int(np.floor(np.log10(lo))), int(np.ceil(np.log10(hi)))
+    values = (float(f"{m}e{k}") for k in range(first, last + 1) for m in LOG_STOPS)
+    return [v for v in values if lo * (1 - 1e-12) <= v <= hi * (1 + 1e-12)]
+
+
+def log_knob(value: float, lo: float, hi: float):
+    """A slider over ``[lo, hi]`` on a log scale whose every position is an exact, readable value.
+
+    A ``FloatLogSlider`` can only sit at ``base ** (min + n * step)``: JupyterLab snaps a
+    default off that grid (the paper's 1.5 becomes 1.585) and sends the snapped value
+    back to the callback. This knob is an ``ipywidgets.SelectionSlider`` over
+    :func:`log_stops` (plus ``value`` if it is not one of them); its readout is the
+    value itself. Setting ``knob.value`` from code needs one of ``knob.options``.
+    """
+    import ipywidgets
+
+    stops = sorted(set(log_stops(lo, hi)) | {float(value)})
+    return ipywidgets.SelectionSlider(options=[(f"{v:g}", v) for v in stops], value=float(value))
 
 
 def metrics_table(rows: Mapping[str, PoseMetrics | Mapping], columns=METRIC_COLUMNS, digits: int = 2) -> str:

@@ -2,8 +2,10 @@
 
 nbval runs the notebooks themselves (pytest's testpaths include notebooks/); these tests
 check how they are stored and written: no stored outputs, learning goals first, at least
-one widget panel built from a ``gmsfm_lite.widgets`` callback, at least one self-check,
-no ``sys.path`` tricks, and every ``gmsfm_lite.widgets`` name they use exists.
+one widget panel built by ``gmsfm_lite.widgets.panel`` from a ``gmsfm_lite.widgets``
+callback (never a bare ``ipywidgets.interactive``, which shows no result in a browser), at
+least one self-check, no ``sys.path`` tricks, and every ``gmsfm_lite.widgets`` name they
+use exists. ``tests/test_browser.py`` runs them in JupyterLab.
 """
 
 from __future__ import annotations
@@ -46,8 +48,13 @@ def trees(nb):
     return [ast.parse(python_source(c.source)) for c in code_cells(nb)]
 
 
+def _call_name(call: ast.Call) -> str | None:
+    f = call.func
+    return f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+
+
 def widgets_names_used(nb) -> tuple[set[str], list[ast.Call], set[str], dict[str, str]]:
-    """Names looked up on gmsfm_lite.widgets (by alias or by from-import), and the interactive(...) calls."""
+    """Names looked up on gmsfm_lite.widgets (by alias or by from-import), and the panel(...) / interactive(...) calls."""
     aliases: set[str] = set()  # local names bound to the module
     imported: dict[str, str] = {}  # local name -> attribute of the module
     used: set[str] = set()
@@ -72,9 +79,7 @@ def widgets_names_used(nb) -> tuple[set[str], list[ast.Call], set[str], dict[str
             if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
                 used.add(node.attr)
             if isinstance(node, ast.Call):
-                f = node.func
-                name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
-                if name == "interactive":
+                if _call_name(node) in ("interactive", "panel"):
                     calls.append(node)
     return used, calls, aliases, imported
 
@@ -113,11 +118,14 @@ def test_notebook_runs_headless_safely(path):
 def test_notebook_panels_use_existing_widgets_callbacks(path):
     nb = read(path)
     used, calls, aliases, imported = widgets_names_used(nb)
-    assert calls, "at least one ipywidgets.interactive(...) panel"
+    assert calls, "at least one gw.panel(...) panel"
     missing = sorted(n for n in used if not hasattr(gmsfm_lite.widgets, n))
     assert not missing, f"{path.name} uses gmsfm_lite.widgets names that do not exist: {missing}"
+    bare = [ast.unparse(c)[:60] for c in calls if _call_name(c) == "interactive"]
+    assert not bare, (f"{path.name}: ipywidgets.interactive shows no result in JupyterLab (no auto_display); "
+                      f"build panels with gmsfm_lite.widgets.panel: {bare}")
     for call in calls:
-        assert call.args, "interactive(callback, ...) needs the callback as first argument"
+        assert call.args, "panel(callback, ...) needs the callback as first argument"
         f = call.args[0]
         if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and f.value.id in aliases:
             name = f.attr
@@ -140,11 +148,12 @@ def test_the_policy_checks_catch_what_they_should(tmp_path):
     nb = nbformat.v4.new_notebook(cells=[
         nbformat.v4.new_code_cell("import sys; sys.path.insert(0, '..')"),
         nbformat.v4.new_code_cell("from gmsfm_lite import widgets as gw\nfrom ipywidgets import interactive\n"
-                                  "interactive(gw.no_such_panel, x=(0, 1))\ninteractive(print, x=(0, 1))"),
+                                  "gw.panel(gw.no_such_panel, x=(0, 1))\ninteractive(print, x=(0, 1))"),
     ])
     nb.cells[1].outputs = [nbformat.v4.new_output("stream", text="stale")]
     used, calls, aliases, _ = widgets_names_used(nb)
     assert "no_such_panel" in used and not hasattr(gmsfm_lite.widgets, "no_such_panel")
     assert len(calls) == 2 and aliases == {"gw"}
+    assert [_call_name(c) for c in calls] == ["panel", "interactive"]  # the bare interactive is what the check refuses
     assert nb.cells[1].outputs
     assert nb.cells[0].cell_type != "markdown"

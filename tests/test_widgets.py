@@ -112,15 +112,58 @@ def test_metrics_table_formats_rows_and_columns(orbit_small):
     assert lines[2].split() == ["other", "1.23", "50.00"]
 
 
-def test_a_headless_interactive_panel_fills_result_and_reruns_on_a_change():
+def test_a_headless_panel_fills_result_records_its_knobs_and_reruns_on_a_change():
     ipywidgets = pytest.importorskip("ipywidgets")
-    panel = ipywidgets.interactive(gw.failure_modes_panel, n_outlier_views=(0, 4), n_views=(6, 10),
-                                   keypoints_per_view=ipywidgets.fixed(150))
+    panel = gw.panel(gw.failure_modes_panel, n_outlier_views=(0, 4), n_views=(6, 10),
+                     keypoints_per_view=ipywidgets.fixed(150))
+    assert isinstance(panel, ipywidgets.interactive) and panel.auto_display  # shows its result in a browser
     assert isinstance(panel.result, gw.PanelResult)  # built headless: the callback ran once
     assert panel.result["n_views"] == 8 + 2
     knobs = {w.description: w for w in panel.kwargs_widgets}
+    # the callback's defaults are the knobs' start values; fixed arguments are not knobs
+    assert panel.result.knobs == {name: w.value for name, w in knobs.items() if not isinstance(w, ipywidgets.fixed)}
+    assert panel.result.knobs["n_outlier_views"] == 2 and "keypoints_per_view" not in panel.result.knobs
     knobs["n_outlier_views"].value = 0
-    assert panel.result["n_views"] == 8
+    assert panel.result["n_views"] == 8 and panel.result.knobs["n_outlier_views"] == 0
+    html = panel.result._repr_html_()
+    assert "<img src='data:image/png;base64," in html and "called with: " in html and "n_outlier_views = 0" in html
+
+
+def test_panel_float_readouts_show_as_many_decimals_as_their_step():
+    ipywidgets = pytest.importorskip("ipywidgets")
+    box = gw.panel(gw.failure_modes_panel, pixel_noise=(0.0, 3.0, 0.1), depth_noise=(0.0, 0.05, 0.005),
+                   n_views=ipywidgets.fixed(6), keypoints_per_view=ipywidgets.fixed(100), n_outlier_views=(0, 4))
+    knobs = {w.description: w for w in box.kwargs_widgets}
+    assert knobs["pixel_noise"].readout_format == ".1f" and knobs["depth_noise"].readout_format == ".3f"
+    assert knobs["n_outlier_views"].readout_format == "d"  # integer sliders untouched
+    assert [gw._decimals(s) for s in (0.005, 0.1, 0.05, 5.0, 1.0, 0.25)] == [3, 1, 2, 0, 0, 2]
+
+
+def test_a_bare_interactive_does_not_display_which_is_why_panel_exists():
+    ipywidgets = pytest.importorskip("ipywidgets")
+    errors = {"paper": {"a": np.array([1.0, 2.0, 50.0])}}
+    bare = ipywidgets.interactive(gw.auc_panel, errors=ipywidgets.fixed(errors), threshold=(1, 30))
+    assert not bare.auto_display and bare.result.knobs == {}  # called directly: nothing recorded
+
+
+def test_log_stops_are_exact_decimals_in_range():
+    assert gw.log_stops(100, 10000) == [100, 150, 200, 300, 500, 700, 1000, 1500, 2000, 3000, 5000, 7000, 10000]
+    stops = gw.log_stops(0.0003, 0.03)
+    assert stops[0] == 0.0003 and stops[-1] == 0.03 and 0.0015 in stops and 0.005 in stops
+    assert all(float(f"{v:g}") == v for v in stops)  # each prints as it is
+    with pytest.raises(ValueError, match="0 < lo < hi"):
+        gw.log_stops(0, 1)
+
+
+@pytest.mark.parametrize("value, lo, hi", [(1.5, 0.1, 30), (1000, 100, 10000), (0.01, 0.0001, 0.3),
+                                           (0.005, 0.0003, 0.03), (0.004, 0.001, 0.1)])
+def test_log_knob_sits_exactly_on_its_default_and_reads_out_its_value(value, lo, hi):
+    pytest.importorskip("ipywidgets")
+    knob = gw.log_knob(value, lo, hi)
+    assert knob.value == value and knob.label == f"{value:g}"  # a FloatLogSlider would sit at 1.585 for 1.5
+    assert all(float(label) == v for label, v in knob.options)
+    values = [v for _, v in knob.options]
+    assert values == sorted(values) and values[0] == min(value, gw.log_stops(lo, hi)[0])
 
 
 # ----------------------------------------------------------------------------- notebooks 04-06

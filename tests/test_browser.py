@@ -1,0 +1,332 @@
+"""Every notebook panel in a real JupyterLab, driven by headless Chromium.
+
+nbval executes the notebooks without a front end, so it cannot see whether a panel
+shows anything at all. This test does what a student does: it starts JupyterLab on
+127.0.0.1 (a free port, a token) over a temporary copy of ``notebooks/``, opens each
+notebook in Debian's Chromium (driven by selenium through the system chromedriver;
+nothing is downloaded), runs all cells, and then, for every panel:
+
+* no error output anywhere in the notebook, and every code cell ran;
+* the panel's output area holds an image and the line "called with: ..." naming the
+  values the callback received (``gmsfm_lite.widgets.panel``);
+* every knob's readout equals that value, and the paper's defaults are what both show;
+* after one slider moves by one keyboard step, the image and the values change, and
+  the readouts still equal what the callback received.
+
+It times each redraw (key press to new image) and saves a screenshot of each panel
+before and after, plus ``report.md`` with the latencies, to ``out/browser/`` (or
+``$GMSFM_BROWSER_OUT``). Run it alone with ``.venv/bin/python -m pytest tests/test_browser.py -s``.
+It skips, saying so, where Chromium, chromedriver, selenium or JupyterLab is missing;
+``.ci/run`` installs the first two (Debian's ``chromium`` and ``chromium-driver``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+OUT = Path(os.environ.get("GMSFM_BROWSER_OUT", REPO / "out" / "browser"))
+
+#: The paper's values (notebooks/README.md): a panel with a knob of this name must start there.
+PAPER_DEFAULTS = {"conf_threshold": 1000.0, "louvain_resolution": 1.0, "spring_k": 0.8,
+                  "separation_threshold": 1.5, "k": 5.0, "l": 10.0, "delta": 0.01, "threshold": 5.0}
+#: The knob each panel moves (by notebook stem and panel index); otherwise its first slider.
+MOVED_KNOB = {("07_real_images", 0): "view_j"}  # moving view_i onto view_j would pick one view twice
+#: Panels that only recompute and redraw (no optimiser runs): their redraw must take at most this.
+REDRAW_ONLY = {"01", "04", "06", "07"}
+REDRAW_LIMIT_S = 2.0
+RUN_ALL_TIMEOUT_S = 420
+REDRAW_TIMEOUT_S = 180
+
+#: An IPython traceback as JupyterLab renders it (errors and stderr share one mime type there).
+TRACEBACK = re.compile(r"^-{20,}\s*\n\s*\w+(Error|Exception|Interrupt|Exit)\b|Traceback \(most recent call last\)",
+                       re.MULTILINE)
+
+_REPORT: list[dict] = []
+
+
+def _missing() -> str | None:
+    if not (Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()):
+        return (f"no Chromium/chromedriver at {CHROMIUM} / {CHROMEDRIVER}: "
+                "apt-get install chromium chromium-driver (.ci/run does)")
+    for module in ("selenium", "jupyterlab"):
+        try:
+            __import__(module)
+        except ImportError:
+            return f"{module} is not installed: pip install -e '.[dev]'"
+    return None
+
+
+pytestmark = pytest.mark.skipif(_missing() is not None, reason=f"browser test skipped: {_missing()}")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _api(base: str, token: str, path: str, method: str = "GET"):
+    request = urllib.request.Request(f"{base}{path}", method=method, headers={"Authorization": f"token {token}"})
+    with urllib.request.urlopen(request, timeout=10) as reply:
+        body = reply.read()
+    return json.loads(body) if body else None
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """A JupyterLab server over a copy of notebooks/: (base URL, token)."""
+    root = tmp_path_factory.mktemp("lab")
+    work = root / "notebooks"
+    shutil.copytree(REPO / "notebooks", work)
+    settings = root / "settings" / "@jupyterlab"
+    # Every cell in the DOM (the default windowing attaches only visible ones), the notebook's kernel started
+    # without asking, and no news fetched from outside.
+    (settings / "notebook-extension").mkdir(parents=True)
+    (settings / "notebook-extension" / "tracker.jupyterlab-settings").write_text(
+        '{"windowingMode": "none", "autoStartDefaultKernel": true}')
+    (settings / "apputils-extension").mkdir(parents=True)
+    (settings / "apputils-extension" / "notification.jupyterlab-settings").write_text(
+        '{"fetchNews": "false", "checkForUpdates": false}')
+    port, token = _free_port(), os.urandom(12).hex()
+    env = dict(os.environ, JUPYTERLAB_SETTINGS_DIR=str(root / "settings"),
+               JUPYTERLAB_WORKSPACES_DIR=str(root / "workspaces"), JUPYTER_RUNTIME_DIR=str(root / "runtime"))
+    log = open(root / "server.log", "w")
+    server = subprocess.Popen(
+        [sys.executable, "-m", "jupyterlab", "--no-browser", "--allow-root", f"--port={port}",
+         "--ServerApp.ip=127.0.0.1", "--ServerApp.port_retries=0", f"--IdentityProvider.token={token}",
+         f"--ServerApp.root_dir={work}"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(120):
+            try:
+                _api(base, token, "/api/status")
+                break
+            except OSError:
+                if server.poll() is not None:
+                    pytest.fail(f"JupyterLab exited: {(root / 'server.log').read_text()[-2000:]}")
+                time.sleep(0.5)
+        else:
+            pytest.fail("JupyterLab did not answer within 60 s")
+        yield base, token
+    finally:
+        server.terminate()
+        try:
+            server.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            server.kill()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    # The flags that keep Chromium off the (closed) network and working as root without a GPU.
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--window-size=1500,1800",
+                 f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}"):
+        options.add_argument(flag)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    yield driver
+    driver.quit()
+
+
+def _wait(condition, timeout: float, what: str, interval: float = 0.05):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = condition()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+STATUS_JS = "return Array.from(document.querySelectorAll('.jp-StatusBar-Item')).map(e => e.textContent).join(' ')"
+
+
+def _run_all(driver) -> None:
+    """Run → Run All Cells, once the kernel is idle; again if no cell has started (a click can land too early)."""
+    from selenium.webdriver.common.by import By
+
+    _wait(lambda: re.search(r"\|\s*Idle", driver.execute_script(STATUS_JS)), 90, "the kernel to be idle", 0.25)
+    for _ in range(3):
+        menu = _wait(lambda: [m for m in driver.find_elements(By.CSS_SELECTOR, ".lm-MenuBar-itemLabel")
+                              if m.text == "Run"], 60, "JupyterLab's menu bar")
+        menu[0].click()
+        item = _wait(lambda: driver.find_elements(By.CSS_SELECTOR, '.lm-Menu-item[data-command="runmenu:run-all"]'),
+                     10, "Run → Run All Cells")
+        item[0].click()
+        try:
+            _wait(lambda: any(re.search(r"[*\d]", p) for p in driver.execute_script(PROMPTS_JS)), 15,
+                  "the first cell to start", 0.25)
+            return
+        except AssertionError:
+            continue
+    raise AssertionError("Run All Cells started no cell (three tries)")
+
+
+PROMPTS_JS = "return Array.from(document.querySelectorAll('.jp-CodeCell .jp-InputPrompt')).map(e => e.textContent)"
+
+#: Each panel: the knobs (label, kind, shown value) and what its output area shows.
+PANELS_JS = r"""
+return Array.from(document.querySelectorAll('.widget-interact')).map(p => {
+  const knobs = [];
+  p.querySelectorAll(':scope > .widget-slider, :scope > .widget-checkbox, :scope > .widget-dropdown').forEach(w => {
+    if (w.classList.contains('widget-checkbox')) {
+      knobs.push([w.querySelector('.widget-label-basic span').textContent, 'checkbox',
+                  w.querySelector('input').checked ? 'True' : 'False']);
+    } else if (w.classList.contains('widget-dropdown')) {
+      const s = w.querySelector('select');
+      knobs.push([w.querySelector('.widget-label').textContent, 'dropdown', s.options[s.selectedIndex].text]);
+    } else {
+      knobs.push([w.querySelector('.widget-label').textContent, 'slider', w.querySelector('.widget-readout').textContent]);
+    }
+  });
+  const out = p.querySelector(':scope > .widget-output');
+  const img = out ? out.querySelector('img') : null;
+  const called = out ? Array.from(out.querySelectorAll('pre')).map(e => e.textContent)
+                         .find(t => t.startsWith('called with: ')) : undefined;
+  return {knobs: knobs, image: img ? img.getAttribute('src') : null, called: called || null,
+          text: out ? out.textContent.slice(0, 3000) : ''};
+});
+"""
+
+
+def _called_with(line: str) -> dict[str, str]:
+    return dict(part.split(" = ", 1) for part in line[len("called with: "):].split(", "))
+
+
+def _same(shown: str, used: str) -> bool:
+    try:
+        a, b = float(shown), float(used)
+    except ValueError:
+        return shown == used
+    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+
+
+def _check_readouts(panel: dict, where: str) -> dict[str, str]:
+    assert panel["called"], f"{where}: no 'called with: ...' line in the panel's output"
+    used = _called_with(panel["called"])
+    shown = {label: value for label, _, value in panel["knobs"]}
+    assert set(shown) == set(used), f"{where}: knobs {sorted(shown)} but the callback received {sorted(used)}"
+    wrong = {k: (shown[k], used[k]) for k in shown if not _same(shown[k], used[k])}
+    assert not wrong, f"{where}: readout differs from the value the callback used (readout, used): {wrong}"
+    return used
+
+
+def _errors(driver) -> list[str]:
+    texts = driver.execute_script(
+        "return Array.from(document.querySelectorAll('.jp-OutputArea-output'))"
+        ".filter(e => e.getAttribute('data-mime-type') === 'application/vnd.jupyter.stderr')"
+        ".map(e => e.textContent)")
+    return [t[:500] for t in texts if TRACEBACK.search(t)]
+
+
+def _shut_down_kernels(base: str, token: str) -> None:
+    for session in _api(base, token, "/api/sessions"):
+        _api(base, token, f"/api/sessions/{session['id']}", method="DELETE")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_every_panel_shows_and_redraws_in_jupyterlab(path, lab, browser):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    base, token = lab
+    OUT.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
+    browser.get(f"{base}/lab/tree/{path.name}?token={token}&reset")
+    try:
+        _wait(lambda: browser.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell"), 90, "the notebook")
+        _run_all(browser)
+
+        def finished():
+            dialogs = browser.find_elements(By.CSS_SELECTOR, ".jp-Dialog")
+            assert not dialogs, f"{path.name}: a dialog blocks the notebook: {dialogs[0].text[:200]!r}"
+            prompts = browser.execute_script(PROMPTS_JS)
+            return prompts and not any("*" in p for p in prompts) and any(re.search(r"\d", p) for p in prompts)
+
+        _wait(finished, RUN_ALL_TIMEOUT_S, f"{path.name} to run", interval=0.5)
+        time.sleep(1.0)  # let the last outputs render
+        run_seconds = time.monotonic() - start
+        errors = _errors(browser)
+        assert not errors, f"{path.name}: error output after Run All:\n" + "\n---\n".join(errors)
+        prompts = browser.execute_script(PROMPTS_JS)
+        not_run = [i for i, p in enumerate(prompts) if not re.search(r"\d", p)]
+        assert not not_run, f"{path.name}: Run All stopped; code cells {not_run} (0-based) never ran"
+
+        boxes = browser.find_elements(By.CSS_SELECTOR, ".widget-interact")
+        panels = browser.execute_script(PANELS_JS)
+        assert panels, f"{path.name}: no widget panel was rendered"
+        for index, (box, panel) in enumerate(zip(boxes, panels)):
+            where = f"{path.stem} panel {index}"
+            assert panel["image"] and panel["image"].startswith("data:image/png"), (
+                f"{where}: the output area holds no image (it shows: {panel['text'][:200]!r})")
+            used = _check_readouts(panel, where)
+            off_paper = {k: used[k] for k in used if k in PAPER_DEFAULTS and not _same(used[k], str(PAPER_DEFAULTS[k]))}
+            assert not off_paper, f"{where}: knobs not at the paper's value {PAPER_DEFAULTS}: {off_paper}"
+            browser.execute_script("arguments[0].scrollIntoView({block: 'start'})", box)
+            box.screenshot(str(OUT / f"{path.stem}_panel{index}_before.png"))
+
+            sliders = [k for k, kind, _ in panel["knobs"] if kind == "slider"]
+            moved = MOVED_KNOB.get((path.stem, index), sliders[0])
+            slider = [w for w in box.find_elements(By.CSS_SELECTOR, ":scope > .widget-slider")
+                      if w.find_element(By.CSS_SELECTOR, ".widget-label").text == moved][0]
+            handle = slider.find_element(By.CSS_SELECTOR, ".noUi-handle")
+            at_end = handle.get_attribute("aria-valuenow") == handle.get_attribute("aria-valuemax")
+            t0 = time.monotonic()
+            handle.send_keys(Keys.ARROW_LEFT if at_end else Keys.ARROW_RIGHT)
+
+            def redrawn():
+                now = browser.execute_script(PANELS_JS)[index]
+                return now if now["image"] and now["image"] != panel["image"] and now["called"] != panel["called"] \
+                    else None
+
+            after = _wait(redrawn, REDRAW_TIMEOUT_S, f"{where} to redraw after moving {moved}")
+            latency = time.monotonic() - t0
+            time.sleep(0.3)  # the readouts settle with the same message; read them once more
+            after = browser.execute_script(PANELS_JS)[index]
+            used_after = _check_readouts(after, f"{where} after moving {moved}")
+            assert not _same(used_after[moved], used[moved]), f"{where}: {moved} did not change"
+            box.screenshot(str(OUT / f"{path.stem}_panel{index}_after.png"))
+            _REPORT.append({"panel": where, "moved": f"{moved} {used[moved]} -> {used_after[moved]}",
+                            "redraw_s": round(latency, 2), "run_all_s": round(run_seconds, 1)})
+            if path.stem[:2] in REDRAW_ONLY:
+                assert latency <= REDRAW_LIMIT_S, (
+                    f"{where}: redraw took {latency:.2f} s (> {REDRAW_LIMIT_S} s) for a panel that only redraws")
+    finally:
+        browser.save_screenshot(str(OUT / f"{path.stem}_page.png"))
+        _shut_down_kernels(base, token)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _write_report(request):
+    yield
+    if not _REPORT:
+        return
+    lines = ["| panel | knob moved | redraw s | Run All s |", "|---|---|---|---|"]
+    lines += [f"| {r['panel']} | {r['moved']} | {r['redraw_s']:.2f} | {r['run_all_s']:.1f} |" for r in _REPORT]
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "report.md").write_text("\n".join(lines) + "\n")
+    with request.config.pluginmanager.get_plugin("capturemanager").global_and_fixture_disabled():
+        print(f"\nbrowser panels ({OUT}):\n" + "\n".join(lines))
