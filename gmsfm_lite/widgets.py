@@ -119,12 +119,13 @@ def panel(callback, **knobs):
 
     box = ipywidgets.interactive(compute_and_record, {"auto_display": True}, **knobs)
     shown = [knob for knob in box.kwargs_widgets if not isinstance(knob, ipywidgets.fixed)]
-    width = max((len(knob.description) for knob in shown), default=0)
+    label_px = 8 * max((len(knob.description) for knob in shown), default=0) + 12
     for knob in shown:
         if isinstance(knob, ipywidgets.FloatSlider):  # ".2f" would show 0.015 as 0.01: as many decimals as the step
             knob.readout_format = f".{_decimals(knob.step)}f"
         if not isinstance(knob, ipywidgets.Checkbox):  # whole names ("keypoints_per_view", not "keypoints..."), aligned
-            knob.style.description_width = f"{0.6 * width + 1:.1f}em"
+            knob.style.description_width = f"{label_px}px"
+            knob.layout.width = f"{label_px + 330}px"  # and the usual track beside them
     return box
 
 
