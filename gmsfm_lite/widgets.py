@@ -287,8 +287,9 @@ def global_alignment_panel(scene, iterations: int = 100, init: str = "spanning-t
     pts = ga.world_points(scene, np.arange(0, scene.n_keypoints, 5)) @ (s * R).T + t
     figures.cameras_against_truth(est, gt, ga.aligned, est_points=pts, ax=ax1, max_points=2500,
                                   title=f"aligned to the truth: RRE {m.rre_mean:.2f}°, AUC@5 {m.auc5:.1f}")
-    table = metrics_table({f"GA {init}": m}) + f"\n\nEq. 1 loss: start {numbers['start_loss']:.4g}, " \
-                                             f"final {numbers['final_loss']:.4g}  ({ga.seconds:.1f} s)"
+    loss = (f"Eq. 1 loss: start {numbers['start_loss']:.4g}, final {numbers['final_loss']:.4g}" if history
+            else "Eq. 1 loss: not computed at 0 iterations (the table is the start alone)")
+    table = metrics_table({f"GA {init}": m}) + f"\n\n{loss}  ({ga.seconds:.1f} s)"
     return PanelResult(numbers=numbers, figure=fig, table=table)
 
 

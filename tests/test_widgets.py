@@ -77,6 +77,7 @@ def test_global_alignment_panel(orbit_small):
     assert 0 <= short["rre_mean"] < 3 and 0 <= short["auc5"] <= 100
     none = gw.global_alignment_panel(scene, iterations=0, corr=corr)
     assert np.isnan(none["final_loss"]) and none["rre_mean"] != short["rre_mean"]
+    assert "nan" not in none.table and "the start alone" in none.table  # says why there is no loss
     ident = gw.global_alignment_panel(scene, iterations=25, init="identity", lr=0.07, corr=corr)
     assert ident["rre_mean"] > short["rre_mean"]
     assert ident["start_loss"] > short["start_loss"]  # the identity start is far from the optimum
