@@ -36,7 +36,8 @@ from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
 from .gvp import GVPConfig, GVPResult, Verification, gvp_from_verification
-from .metrics import PoseMetrics, align_to_ground_truth, auc, pose_metrics, pruning_precision_recall, transform_cameras
+from .metrics import (PoseMetrics, align_to_ground_truth, auc, pair_errors, pose_metrics, pruning_precision_recall,
+                      transform_cameras)
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .synthetic import preset, synthesize
 
@@ -195,7 +196,7 @@ def _numbers_table(numbers: Mapping[str, object], digits: int = 3) -> str:
 
 
 def failure_modes_panel(pixel_noise: float = 0.7, depth_noise: float = 0.01, hallucination: bool = True,
-                        n_outlier_views: int = 2, n_views: int = 8, seed: int = 0,
+                        n_outlier_views: int = 2, n_scene_views: int = 8, seed: int = 0,
                         keypoints_per_view: int = 300) -> PanelResult:
     """Notebook 01: regenerate a small orbit with the chosen noise and failure modes and look at it.
 
@@ -205,16 +206,21 @@ def failure_modes_panel(pixel_noise: float = 0.7, depth_noise: float = 0.01, hal
     paper's 1,000 scaled to this density, ``1000 x keypoints_per_view / 1500``
     (1,000 is calibrated for 1,500 keypoints per view, ``docs/synthetic.md``).
 
-    ``rre_start`` is the mean RRE (degrees, every view) of the spanning-tree
-    Procrustes start of global alignment, with no iteration: a cheap first look at
-    how much the matches mislead an alignment (notebook 02 explains it).
+    The start of global alignment (the spanning tree of Procrustes fits, no iteration;
+    notebook 02) is a cheap first look at how much the matches mislead an alignment. It
+    places only the views its tree reaches (``views_placed``): a sky view without
+    matches into the scene is left out, not placed well. Its mean RRE (degrees) is split
+    by pairs, so that views dropping out never pass for a better alignment:
+    ``rre_start_scene_views`` over pairs of two scene views, ``rre_start_sky_pairs``
+    over the pairs of placed views with a sky view in them (NaN when there is none).
 
-    Numbers: ``n_views``, ``n_pairs``, ``n_matches``, ``hallucinated_fraction``,
-    ``wrong_fraction``, ``threshold``, ``pairs_above``, ``no_overlap_above``,
-    ``outlier_pairs_above`` (pairs with an outlier view above the threshold),
-    ``rre_start``, ``rre_start_scene_views``.
+    Numbers: ``n_views`` (scene + sky views), ``n_scene_views``, ``n_pairs``,
+    ``n_matches``, ``hallucinated_fraction``, ``wrong_fraction``, ``threshold``,
+    ``pairs_above``, ``no_overlap_above``, ``outlier_pairs_above`` (pairs with an
+    outlier view above the threshold), ``views_placed``, ``sky_views_placed``,
+    ``rre_start_scene_views``, ``rre_start_sky_pairs``.
     """
-    cfg = preset("orbit-small", n_views=int(n_views), keypoints_per_view=int(keypoints_per_view),
+    cfg = preset("orbit-small", n_views=int(n_scene_views), keypoints_per_view=int(keypoints_per_view),
                  pixel_noise=float(pixel_noise), depth_noise=float(depth_noise),
                  nonoverlap_matches=bool(hallucination), n_outlier_views=int(n_outlier_views))
     scene, truth = synthesize(cfg, int(seed))
@@ -226,11 +232,13 @@ def failure_modes_panel(pixel_noise: float = 0.7, depth_noise: float = 0.01, hal
     corr = Correspondences.from_scene(scene)
     start = global_alignment(scene, corr, AlignmentConfig(iterations=0))
     gt = scene.gt_cam_from_world
-    m_all = pose_metrics(start.cam_from_world, gt, start.aligned)
     m_scene = pose_metrics(start.cam_from_world, gt, start.aligned, np.flatnonzero(~scene.gt_outlier))
+    errors = pair_errors(start.cam_from_world, gt, start.aligned)
+    sky_pairs = errors.registered & scene.gt_outlier[errors.pairs].any(axis=1)
     wrong = ~truth.match_is_true & ~truth.match_is_hallucinated
     numbers = {
         "n_views": scene.n_views,
+        "n_scene_views": int((~scene.gt_outlier).sum()),
         "n_pairs": scene.n_pairs,
         "n_matches": scene.n_matches,
         "hallucinated_fraction": float(truth.match_is_hallucinated.mean()) if scene.n_matches else 0.0,
@@ -239,8 +247,10 @@ def failure_modes_panel(pixel_noise: float = 0.7, depth_noise: float = 0.01, hal
         "pairs_above": int(above.sum()),
         "no_overlap_above": int((above & (kinds == "no overlap")).sum()),
         "outlier_pairs_above": int((above & np.char.startswith(kinds, "outlier")).sum()),
-        "rre_start": float(m_all.rre_mean),
+        "views_placed": int(start.aligned.sum()),
+        "sky_views_placed": int((start.aligned & scene.gt_outlier).sum()),
         "rre_start_scene_views": float(m_scene.rre_mean),
+        "rre_start_sky_pairs": float(errors.rre[sky_pairs].mean()) if sky_pairs.any() else float("nan"),
     }
     fig, (ax0, ax1) = figures.make_figure((12.0, 5.0), ncols=2)
     figures.cameras_from_above(gt, points=scene.gt_points3d, outlier=scene.gt_outlier, ax=ax0, max_points=2000,

@@ -15,7 +15,7 @@ from gmsfm_lite.correspondences import Correspondences  # noqa: E402
 from gmsfm_lite.metrics import pose_metrics  # noqa: E402
 from gmsfm_lite.synthetic import preset, synthesize  # noqa: E402
 
-SMALL = dict(n_views=6, keypoints_per_view=150)
+SMALL = dict(n_scene_views=6, keypoints_per_view=150)
 
 
 @pytest.fixture(scope="module")
@@ -45,18 +45,19 @@ def test_failure_modes_panel_numbers_follow_the_knobs(capsys):
     assert 0 < with_sky["hallucinated_fraction"] < 1 and 0 <= with_sky["wrong_fraction"] < 0.1
     assert np.isclose(with_sky["threshold"], 1000 * 150 / 1500)
     assert with_sky["pairs_above"] >= with_sky["no_overlap_above"] + with_sky["outlier_pairs_above"]
-    assert with_sky["rre_start"] > with_sky["rre_start_scene_views"]
+    assert with_sky["n_scene_views"] == 6 and with_sky["views_placed"] <= 8
+    assert with_sky["rre_start_sky_pairs"] > with_sky["rre_start_scene_views"]
 
     without = gw.failure_modes_panel(n_outlier_views=0, **SMALL)
-    assert without["n_views"] == 6 and without["outlier_pairs_above"] == 0
-    assert without["rre_start"] < with_sky["rre_start"]
+    assert without["n_views"] == without["n_scene_views"] == 6 and without["outlier_pairs_above"] == 0
+    assert np.isnan(without["rre_start_sky_pairs"]) and without["sky_views_placed"] == 0
 
     no_hallucination = gw.failure_modes_panel(hallucination=False, n_outlier_views=0, **SMALL)
     assert no_hallucination["hallucinated_fraction"] == 0.0
     assert no_hallucination["n_matches"] < without["n_matches"]
 
     noisy = gw.failure_modes_panel(n_outlier_views=0, depth_noise=0.05, **SMALL)
-    assert noisy["rre_start"] != without["rre_start"]
+    assert noisy["rre_start_scene_views"] != without["rre_start_scene_views"]
     other_seed = gw.failure_modes_panel(n_outlier_views=0, seed=1, **SMALL)
     assert other_seed["n_matches"] != without["n_matches"]
     # same knobs, same numbers
@@ -64,7 +65,7 @@ def test_failure_modes_panel_numbers_follow_the_knobs(capsys):
 
 
 def test_failure_modes_panel_threshold_scales_with_the_density():
-    dense = gw.failure_modes_panel(n_outlier_views=0, n_views=6, keypoints_per_view=300)
+    dense = gw.failure_modes_panel(n_outlier_views=0, n_scene_views=6, keypoints_per_view=300)
     assert np.isclose(dense["threshold"], 200.0)
     assert "1000 x 300/1500 = 200" in [t.get_text() for t in dense.figure.axes[1].get_legend().get_texts()][-1]
 
@@ -115,7 +116,7 @@ def test_metrics_table_formats_rows_and_columns(orbit_small):
 
 def test_a_headless_panel_fills_result_records_its_knobs_and_reruns_on_a_change():
     ipywidgets = pytest.importorskip("ipywidgets")
-    panel = gw.panel(gw.failure_modes_panel, n_outlier_views=(0, 4), n_views=(6, 10),
+    panel = gw.panel(gw.failure_modes_panel, n_outlier_views=(0, 4), n_scene_views=(6, 10),
                      keypoints_per_view=ipywidgets.fixed(150))
     assert isinstance(panel, ipywidgets.interactive) and panel.auto_display  # shows its result in a browser
     assert isinstance(panel.result, gw.PanelResult)  # built headless: the callback ran once
@@ -133,7 +134,7 @@ def test_a_headless_panel_fills_result_records_its_knobs_and_reruns_on_a_change(
 def test_panel_float_readouts_show_as_many_decimals_as_their_step():
     ipywidgets = pytest.importorskip("ipywidgets")
     box = gw.panel(gw.failure_modes_panel, pixel_noise=(0.0, 3.0, 0.1), depth_noise=(0.0, 0.05, 0.005),
-                   n_views=ipywidgets.fixed(6), keypoints_per_view=ipywidgets.fixed(100), n_outlier_views=(0, 4))
+                   n_scene_views=ipywidgets.fixed(6), keypoints_per_view=ipywidgets.fixed(100), n_outlier_views=(0, 4))
     knobs = {w.description: w for w in box.kwargs_widgets}
     assert knobs["pixel_noise"].readout_format == ".1f" and knobs["depth_noise"].readout_format == ".3f"
     assert knobs["n_outlier_views"].readout_format == "d"  # integer sliders untouched
