@@ -465,7 +465,8 @@ def reprojection_arrows(panels: Mapping[str, tuple[np.ndarray, np.ndarray]], ima
     Each arrow starts at an observed keypoint ``x_n`` and points to the projection
     ``π_n(X_m)`` of its match's world point, ``gain`` times longer than the residual so
     pixel-sized errors show. Residuals longer than ``clip_px`` (wrong matches) are
-    drawn as short red ticks of length ``clip_px`` so they do not cover the image.
+    drawn as short red ticks in their direction, each 2 % of the image's longer side
+    whatever its length, so they do not cover the image.
     Panels with the same number of residuals (the same matches before and after an
     optimisation) show the same subsample of keypoints.
 
@@ -484,14 +485,15 @@ def reprojection_arrows(panels: Mapping[str, tuple[np.ndarray, np.ndarray]], ima
         show = _subsample(len(obs), max_arrows, seed)
         o, r, nr = obs[show], res[show], norm[show]
         big = nr > clip_px
-        r = np.where(big[:, None], r / np.maximum(nr, 1e-9)[:, None] * clip_px, r)
+        tick = 0.02 * max(w, h)
+        r = np.where(big[:, None], r / np.maximum(nr, 1e-9)[:, None] * tick, r)
         ax.add_patch(Rectangle((-0.5, -0.5), w, h, fill=False, edgecolor="black"))
         ax.scatter(o[:, 0], o[:, 1], s=3, c="black", linewidths=0, gid="observed")
         q = ax.quiver(o[~big, 0], o[~big, 1], r[~big, 0] * gain, r[~big, 1] * gain, np.minimum(nr[~big], clip_px),
                       cmap="viridis", norm=None, angles="xy", scale_units="xy", scale=1.0, width=0.004,
                       gid="residuals")
         q.set_clim(0, 5)
-        ax.quiver(o[big, 0], o[big, 1], r[big, 0] * gain / 3, r[big, 1] * gain / 3, color="red", angles="xy",
+        ax.quiver(o[big, 0], o[big, 1], r[big, 0], r[big, 1], color="red", angles="xy",
                   scale_units="xy", scale=1.0, width=0.0025, gid="large-residuals")
         med = float(np.median(norm)) if len(norm) else float("nan")
         ax.set_title(f"{name}\nmedian {med:.2f} px, mean {float(np.mean(norm)) if len(norm) else float('nan'):.2f} px, "

@@ -325,8 +325,10 @@ def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int =
     """
     corr = Correspondences.from_scene(scene) if corr is None else corr
     cfg = BAConfig(iterations=int(iterations), lr=float(lr), shared_focal=bool(shared_focal))
-    _, K_start, _ = start_from_alignment(scene, alignment)
-    f_start = K_start[:, 0, 0]
+    cam_start, K_start, depth_start = start_from_alignment(scene, alignment)
+    # BA's own start: with shared_focal, one focal for all views (their pointmap focals' geometric mean)
+    f_start = BundleAdjuster(scene, corr, cam_start, K_start, depth_start, np.flatnonzero(alignment.aligned),
+                             cfg).intrinsics()[:, 0, 0]
     result, _ = bundle_adjust(scene, corr, alignment, cfg)
     gt = scene.gt_cam_from_world
     views = alignment.aligned
@@ -348,7 +350,8 @@ def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int =
     label = f"lr {lr:g}" + (", shared focal" if shared_focal else "")
     figures.convergence({label: history}, ylabel="e_rep (mean px)", ax=ax0,
                         title=f"bundle adjustment, {iterations} iterations")
-    figures.focal_comparison(f_true, {"pointmap (start)": f_start, "after BA": f_ba}, ax=ax1)
+    figures.focal_comparison(f_true, {("shared start" if shared_focal else "pointmap (start)"): f_start,
+                                      "after BA": f_ba}, ax=ax1)
     table = metrics_table({"GA (start)": m_ga, "GA + BA": m_ba}) + (
         f"\n\ne_rep {numbers['e_rep_start']:.3f} -> {numbers['e_rep_final']:.3f} px; median focal error "
         f"{numbers['focal_error_start']:.2f} % -> {numbers['focal_error_ba']:.2f} %  ({result.seconds:.1f} s)")

@@ -209,6 +209,9 @@ def test_reprojection_arrows_one_panel_each_and_clipped_outliers():
     big_q = by_gid(panels[0], "large-residuals")[0]
     assert small_q.N == 2 and big_q.N == 1
     assert np.allclose(small_q.U, [10.0, 0.0])  # drawn `gain` times longer
+    # the wrong match is a short tick in its direction (2 % of the longer side), shorter than the good arrows
+    assert np.allclose([big_q.U[0], big_q.V[0]], [0.02 * 512, 0.0])
+    assert np.hypot(big_q.U[0], big_q.V[0]) < np.hypot(small_q.U, small_q.V).max() * 2
 
 
 def test_focal_and_depth_figures_report_the_errors():

@@ -13,6 +13,7 @@ from gmsfm_lite import widgets as gw  # noqa: E402
 from gmsfm_lite.alignment import AlignmentConfig, global_alignment  # noqa: E402
 from gmsfm_lite.correspondences import Correspondences  # noqa: E402
 from gmsfm_lite.metrics import pose_metrics  # noqa: E402
+from gmsfm_lite.pointmaps import focals_from_scene as gm_focals  # noqa: E402
 from gmsfm_lite.synthetic import preset, synthesize  # noqa: E402
 
 SMALL = dict(n_scene_views=6, keypoints_per_view=150)
@@ -100,6 +101,10 @@ def test_bundle_adjustment_panel(orbit_small):
     assert np.isclose(none["focal_error_ba"], none["focal_error_start"], rtol=1e-3)
     shared = gw.bundle_adjustment_panel(scene, ga, iterations=25, shared_focal=True, corr=corr)
     assert shared["focal_spread"] < 1e-3
+    # its start is BA's shared start (the pointmap focals' geometric mean), not the per-view focals
+    f0 = np.exp(np.mean(np.log(gm_focals(scene)[ga.aligned])))
+    f_true = scene.gt_K[ga.aligned, 0, 0]
+    assert np.isclose(shared["focal_error_start"], 100 * np.median(np.abs(f0 / f_true - 1)), rtol=1e-4)
     faster = gw.bundle_adjustment_panel(scene, ga, iterations=25, lr=0.02, corr=corr)
     assert faster["e_rep_final"] != result["e_rep_final"]
 
