@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
-import argparse
+import os
 import sys
+import warnings
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
-from .errors import GmsfmError
+from .cli_args import Parser, device, number, stderr_line
+from .errors import GmsfmError, GmsfmWarning
 
 
 def _cmd_synth(args) -> int:
+    from .export import check_output_dir, check_output_file
     from .scene import write_scene
     from .synthetic import PRESETS, preset, synthesize, write_saved_scenes
 
@@ -19,11 +24,14 @@ def _cmd_synth(args) -> int:
             print(f"{name:<{width}}  {text}")
         return 0
     if args.saved:
+        # the manifest marks a folder of saved scenes as this tool's own
+        check_output_dir(args.saved, args.overwrite, marker="manifest.json")
         for entry in write_saved_scenes(args.saved):
             print(f"wrote {args.saved}/{entry['file']}: {entry['views']} views, {entry['matches']} matches")
         return 0
     if not args.preset or not args.out:
         raise GmsfmError("synth needs --preset NAME and --out FILE.npz (or --list, or --saved DIR)")
+    check_output_file(args.out, args.overwrite)
     overrides = {}
     if args.views is not None:
         overrides["n_views"] = args.views
@@ -37,17 +45,16 @@ def _cmd_synth(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .export import write_outputs
+    from .export import check_output_dir, write_outputs
     from .pipeline import run
     from .scene import read_scene
 
-    from .export import check_output_dir
-
-    check_output_dir(args.out, args.overwrite)
+    check_output_dir(args.out, args.overwrite, inputs=[args.scene])
     scene = read_scene(args.scene)
     config = _pipeline_config(args)
     result = run(scene, method=args.method, config=config, device=args.device, progress=not args.quiet)
-    write_outputs(result, scene, args.out, overwrite=args.overwrite)
+    write_outputs(result, scene, args.out, overwrite=args.overwrite, extra_report={"warnings": args.warnings},
+                  inputs=[args.scene])
     print(f"{args.method}: registered {result.reconstruction.n_registered}/{scene.n_views} views, "
           f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s -> {args.out}")
     _print_metrics(result.metrics)
@@ -123,6 +130,10 @@ def _cmd_compare(args) -> int:
 
 def _cmd_eth3d(args) -> int:
     from .compare import eth3d, table
+    from .export import check_output_dir
+
+    if args.out:
+        check_output_dir(args.out, args.overwrite, inputs=[args.root])
 
     report = eth3d(args.root, args.scenes, max_side=args.max_side, out_dir=args.out, methods=args.methods,
                    colmap=not args.no_colmap, intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
@@ -141,9 +152,10 @@ def _add_compare_options(p) -> None:
     p.add_argument("--no-colmap", action="store_true", help="skip the COLMAP baseline")
     p.add_argument("--intrinsics", choices=["gt", "guess"], default="gt",
                    help="gt: front end and COLMAP use the true intrinsics; guess: 1.2 x image size / COLMAP self-calibrates")
-    p.add_argument("--max-side", type=int, default=640, help="working resolution, longest side in px (default 640)")
+    p.add_argument("--max-side", type=number(int, 32), default=640,
+                   help="working resolution, longest side in px (default 640)")
     p.add_argument("--workdir", default=None, help="COLMAP scratch folder (default ./.colmap-work)")
-    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--device", type=device, default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -164,8 +176,8 @@ def _cmd_demo(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gmsfm-lite", description=(
+def build_parser() -> Parser:
+    parser = Parser(prog="gmsfm-lite", description=(
         "G-MASt3R-SfM for teaching: synthetic MASt3R-like scenes, graph-based view pruning (GVP), "
         "multi-stage optimisation (MSO) and the paper's evaluation."))
     sub = parser.add_subparsers(dest="command", required=True)
@@ -176,11 +188,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("synth", help="generate a synthetic MASt3R-like scene file")
     p.add_argument("--list", action="store_true", help="list the presets and exit")
     p.add_argument("--preset", help="preset name (see --list)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same scene)")
-    p.add_argument("--views", type=int, help="override the number of scene views (6-100)")
-    p.add_argument("--outliers", type=int, help="override the number of planted outlier views")
+    p.add_argument("--seed", type=number(int, 0), default=0, help="random seed >= 0 (same seed, same scene)")
+    p.add_argument("--views", type=number(int, 6, 100), help="override the number of scene views (6-100)")
+    p.add_argument("--outliers", type=number(int, 0, 10), help="override the number of planted outlier views (0-10)")
     p.add_argument("--out", help="output scene file (.npz)")
     p.add_argument("--saved", metavar="DIR", help="rewrite the saved scenes and manifest in DIR")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing scene file (or saved scenes)")
     p.set_defaults(func=_cmd_synth)
 
     from .pipeline import METHODS
@@ -190,13 +203,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="g-mast3r-sfm", choices=sorted(METHODS))
     p.add_argument("--out", required=True, help="output directory (colmap/, points.ply, report.json)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
-    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
-    p.add_argument("--ga-iterations", type=int, help="global alignment iterations (default 500)")
-    p.add_argument("--ba-iterations", type=int,
+    p.add_argument("--device", type=device, default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--ga-iterations", type=number(int, 0), help="global alignment iterations (default 500)")
+    p.add_argument("--ba-iterations", type=number(int, 0),
                    help="bundle adjustment iterations, MSO's i_max for the staged methods (default 500)")
-    p.add_argument("--conf-threshold", type=float,
-                   help="GVP: edge where the verified matches' confidences sum above this (default 1000, MASt3R units)")
-    p.add_argument("--separation-threshold", type=float, help="GVP: prune communities scoring above this (default 1.5)")
+    p.add_argument("--conf-threshold", type=number(float, 0, low_open=True),
+                   help="GVP: edge where the verified matches' confidences sum above this (> 0; default 1000, "
+                        "MASt3R units)")
+    p.add_argument("--separation-threshold", type=number(float, 0, low_open=True),
+                   help="GVP: prune communities scoring above this (> 0; default 1.5)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_run)
 
@@ -204,15 +219,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory (ablation.md, ablation.json, fig5_mso_vs_ba.png)")
     p.add_argument("--quick", action="store_true", help="2 scenes instead of 10 (for CI)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
-    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--device", type=device, default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_ablation)
 
     p = sub.add_parser("compare", help="our methods vs COLMAP on a real dataset with ground truth")
     p.add_argument("dataset", help="Middlebury folder/par file, ETH3D scene, COLMAP dataset folder")
-    p.add_argument("--max-images", type=int, default=50, help="more images: every second one (paper protocol)")
+    p.add_argument("--max-images", type=number(int, 1), default=50,
+                   help="more images: every second one (paper protocol)")
     p.add_argument("--mix-in", help="another dataset whose views are mixed in as planted outliers")
-    p.add_argument("--mix-count", type=int, default=3, help="how many views to mix in (default 3)")
+    p.add_argument("--mix-count", type=number(int, 1), default=3, help="how many views to mix in (default 3)")
     _add_compare_options(p)
     p.set_defaults(func=_cmd_compare)
 
@@ -220,26 +236,76 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--root", required=True, help="folder holding ETH3D scenes (SCENE/images/dslr_images_undistorted, ...)")
     p.add_argument("--scenes", nargs="+", help="scene names (default: every scene found)")
     p.add_argument("--out", help="write eth3d.md and eth3d.json here")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
     _add_compare_options(p)
     p.set_defaults(func=_cmd_eth3d)
 
     p = sub.add_parser("demo", help="the quick-start demo: the methods on saved synthetic scenes")
     p.add_argument("--scenes", nargs="+", default=["orbit-clean", "orbit-outliers"], help="saved synthetic scenes")
     p.add_argument("--methods", nargs="+", default=["mast3r-sfm", "g-mast3r-sfm"], choices=sorted(METHODS))
-    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--device", type=device, default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_demo)
     return parser
 
 
+@contextmanager
+def _warnings_to_stderr() -> Iterator[list[str]]:
+    """Print each GmsfmWarning once as a ``gmsfm-lite: warning: ...`` line; yield the list of them (for report.json)."""
+    notes: list[str] = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", GmsfmWarning)  # de-duplicated by text below, not by code line
+        show = warnings.showwarning
+
+        def show_gmsfm(message, category, filename, lineno, file=None, line=None):
+            if not issubclass(category, GmsfmWarning):
+                return show(message, category, filename, lineno, file, line)
+            if str(message) not in notes:
+                notes.append(str(message))
+                stderr_line("warning", message)
+
+        warnings.showwarning = show_gmsfm
+        yield notes
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run one command. Exit codes: 0 done, 2 bad input (one line on stderr), 130 interrupted, 1 a bug.
+
+    Bad input of any kind ends in one line naming the problem: GmsfmError (the
+    package's own checks) and OSError on a named path exit with 2. Anything else
+    is a bug of this package, not of the input: one line asking for a report, the
+    traceback only with GMSFM_LITE_TRACEBACK=1, exit 1 (so scripts can tell the two apart).
+    """
     try:
-        return args.func(args)
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as exc:  # --help, or a bad option that the parser has reported in one line
+            return int(exc.code or 0)
+        with _warnings_to_stderr() as notes:
+            args.warnings = notes
+            return args.func(args)
     except GmsfmError as exc:
-        print(f"gmsfm-lite: error: {exc}", file=sys.stderr)
+        stderr_line("error", exc)
         return 2
+    except KeyboardInterrupt:
+        stderr_line("error", "interrupted (Ctrl-C); no half-written output was left")
+        return 130
+    except OSError as exc:
+        if exc.filename is None:  # not about a path the user named
+            return _internal_error(exc)
+        paths = f"{exc.filename} -> {exc.filename2}" if exc.filename2 else exc.filename
+        stderr_line("error", f"{paths}: {exc.strerror or exc}")
+        return 2
+    except Exception as exc:
+        return _internal_error(exc)
+
+
+def _internal_error(exc: Exception) -> int:
+    if os.environ.get("GMSFM_LITE_TRACEBACK"):
+        raise exc
+    stderr_line("internal error", f"{type(exc).__name__}: {exc} -- this is a bug of gmsfm-lite, please report it "
+                                  "(GMSFM_LITE_TRACEBACK=1 shows the traceback)")
+    return 1
 
 
 if __name__ == "__main__":

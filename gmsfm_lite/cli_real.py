@@ -17,42 +17,29 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .errors import ConfigError, OutputExistsError
+from .cli_args import number
+from .errors import ConfigError
 
 
 def _intrinsics_arg(text: str):
+    """``--intrinsics``: 'guess', 'gt' or a focal length in pixels (finite, > 0)."""
     if text in ("guess", "gt"):
         return text
     try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'guess', 'gt' or a focal length in pixels, got {text!r}")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"a focal length must be > 0, got {text}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
+        return number(float, 0, low_open=True)(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"'guess', 'gt' or a focal length in pixels: {exc}") from None
 
 
 def _cmd_predict(args) -> int:
     import dataclasses
 
     from .datasets import load_dataset
+    from .export import check_output_file
     from .scene import write_scene
 
     out = Path(args.out)
-    if out.suffix != ".npz":
-        raise ConfigError(f"--out must name a .npz scene file, got {out}")
-    if out.exists() and not args.overwrite:
-        raise OutputExistsError(f"{out} exists; pass --overwrite to replace it")
+    check_output_file(out, args.overwrite)
     if args.frontend == "mast3r":
         from .frontends.mast3r_adapter import load_mast3r_folder
 
@@ -101,18 +88,18 @@ def add_commands(subparsers) -> None:
                         "mast3r: convert a saved MASt3R run")
     p.add_argument("--out", required=True, help="output scene file (.npz)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    p.add_argument("--max-side", type=_positive_int, default=640,
+    p.add_argument("--max-side", type=number(int, 32), default=640,
                    help="working resolution: longest image side in pixels (default 640)")
-    p.add_argument("--max-keypoints", type=_positive_int, default=2048, help="SIFT keypoints per view (default 2048)")
+    p.add_argument("--max-keypoints", type=number(int, 8), default=2048, help="SIFT keypoints per view (default 2048)")
     p.add_argument("--intrinsics", type=_intrinsics_arg, default="guess",
                    help="what the pointmaps assume: 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x "
                         "longest side; default), "
                         "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
-    p.add_argument("--max-images", type=_positive_int, default=50,
+    p.add_argument("--max-images", type=number(int, 1), default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")
     p.add_argument("--mix-in", metavar="OTHER_DATASET",
                    help="append views of another dataset, flagged as planted outliers (gt_outlier)")
-    p.add_argument("--mix-count", type=_positive_int, default=3, help="how many views to mix in (default 3)")
+    p.add_argument("--mix-count", type=number(int, 1), default=3, help="how many views to mix in (default 3)")
     p.add_argument("--gt-dataset", metavar="DATASET",
                    help="with --frontend mast3r: dataset of the same images whose ground truth to attach")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

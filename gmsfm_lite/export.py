@@ -3,6 +3,13 @@
 ``write_outputs`` builds the whole folder under a temporary name beside the target
 and renames it into place only when everything is written, so a crash never
 leaves a half-written model where a reader would look.
+
+The user's files are never replaced by accident: :func:`check_output_dir` and
+:func:`check_output_file` run before any work and refuse an output whose parent
+is a file or not writable, a folder that is not empty (without ``overwrite``), and,
+even with ``overwrite``, a file where a folder goes, a folder that holds an input,
+the current folder or one above it, and a folder without the marker file
+:data:`MARKER` that every output folder written here carries.
 """
 
 from __future__ import annotations
@@ -11,36 +18,102 @@ import json
 import math
 import os
 import shutil
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from .colmap_io import write_colmap
-from .errors import OutputExistsError
+from .errors import ConfigError, OutputExistsError, OutputPathError
+
+#: written into every output folder; ``overwrite`` replaces only folders that hold it
+MARKER = ".gmsfm-lite-output"
 
 
-def check_output_dir(path, overwrite: bool = False) -> None:
-    """Raise OutputExistsError if ``path`` exists and is not an empty folder (unless ``overwrite``)."""
+def check_writable_parent(path) -> None:
+    """Raise OutputPathError unless ``path`` can be created: the nearest existing folder above it is writable."""
+    parent = Path(os.path.abspath(path)).parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputPathError(f"cannot create {path}: {parent} is a file, not a folder")
+    try:  # a real write: os.access misjudges read-only mounts, network file systems and ACLs
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".gmsfm-lite-probe-")
+    except OSError as exc:
+        raise OutputPathError(f"cannot write {path}: no write access to {parent} ({exc.strerror})") from exc
+    os.close(fd)
+    os.unlink(probe)
+
+
+def check_output_dir(path, overwrite: bool = False, inputs=(), marker: str = MARKER) -> None:
+    """Refuse, before any work, an output folder that cannot or must not be written.
+
+    Raises OutputExistsError for a non-empty folder without ``overwrite``, and
+    OutputPathError for a path that is a file, the current folder or above it, a
+    parent that is a file or not writable, and (with ``overwrite``) a folder that
+    holds one of ``inputs`` or lacks the file ``marker``.
+    """
     path = Path(path)
-    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not overwrite:
+    target = path.resolve()
+    cwd = Path.cwd().resolve()
+    if target == cwd or target in cwd.parents:
+        raise OutputPathError(f"output directory {path} is the current folder or one above it; name a new folder")
+    check_writable_parent(path)
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise OutputPathError(f"output directory {path} is a file; name a folder (--overwrite never replaces a file)")
+    if not any(path.iterdir()):
+        return
+    if not overwrite:
         raise OutputExistsError(f"output directory {path} exists and is not empty; pass --overwrite to replace it")
+    for item in inputs:
+        if target in Path(item).resolve().parents:
+            raise OutputPathError(f"output directory {path} holds the input {item}; --overwrite would delete it")
+    if not (path / marker).is_file():
+        raise OutputPathError(f"output directory {path} was not written by gmsfm-lite (it has no {marker}); "
+                              "--overwrite replaces only gmsfm-lite's own output, so remove it yourself or "
+                              "name another folder")
+
+
+def check_output_file(path, overwrite: bool = False, suffix: str = ".npz") -> None:
+    """Refuse, before any work, a scene file that cannot or must not be written.
+
+    ``path`` must end in ``suffix`` and must not be a folder; an existing file is
+    replaced only with ``overwrite`` and only if it is a gmsfm-lite scene file.
+    """
+    from .scene import is_scene_file
+
+    path = Path(path)
+    if path.suffix != suffix:
+        raise ConfigError(f"--out must name a {suffix} scene file, got {path}")
+    check_writable_parent(path)
+    if path.is_dir():
+        raise OutputPathError(f"output file {path} is a folder")
+    if path.exists() or path.is_symlink():
+        if not overwrite:
+            raise OutputExistsError(f"{path} exists; pass --overwrite to replace it")
+        if not is_scene_file(path):
+            raise OutputPathError(f"{path} is not a gmsfm-lite scene file; --overwrite replaces only those, "
+                                  "so remove it yourself or name another file")
 
 
 @contextmanager
-def atomic_output_dir(path, overwrite: bool = False):
-    """Yield a temporary folder that becomes ``path`` when the block finishes without error.
+def atomic_output_dir(path, overwrite: bool = False, inputs=()):
+    """Yield a temporary folder (with :data:`MARKER` in it) that becomes ``path`` when the block finishes.
 
-    Raises OutputExistsError if ``path`` exists and is not empty, unless ``overwrite``.
+    Runs :func:`check_output_dir` first (with ``overwrite`` and ``inputs``).
     """
     path = Path(path)
-    check_output_dir(path, overwrite)
+    check_output_dir(path, overwrite, inputs)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
     try:
+        (tmp / MARKER).write_text("written by gmsfm-lite; --overwrite may replace this folder\n")
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -51,7 +124,7 @@ def atomic_output_dir(path, overwrite: bool = False):
         os.replace(path, old)
     os.replace(tmp, path)
     if old is not None:
-        shutil.rmtree(old, ignore_errors=True) if old.is_dir() else old.unlink()
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def to_jsonable(value):
@@ -80,12 +153,16 @@ def write_ply(points: np.ndarray, path, colors: np.ndarray | None = None) -> Non
     cloud.export(str(path), file_type="ply")
 
 
-def write_outputs(result, scene, out_dir, overwrite: bool = False, extra_report: dict | None = None) -> Path:
-    """``out_dir/colmap/`` (text, or binary for names with white space), ``points.ply``, ``report.json``."""
+def write_outputs(result, scene, out_dir, overwrite: bool = False, extra_report: dict | None = None,
+                  inputs=()) -> Path:
+    """``out_dir/colmap/`` (text, or binary for names with white space), ``points.ply``, ``report.json``.
+
+    ``inputs``: files the run read, which ``overwrite`` must not delete.
+    """
     from .report import run_report
 
     out_dir = Path(out_dir)
-    with atomic_output_dir(out_dir, overwrite) as tmp:
+    with atomic_output_dir(out_dir, overwrite, inputs) as tmp:
         colmap_format = write_colmap(result.reconstruction, scene, tmp / "colmap")
         write_ply(result.reconstruction.points3d, tmp / "points.ply")
         report = run_report(result, scene)

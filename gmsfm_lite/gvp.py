@@ -49,6 +49,7 @@ Decisions the paper leaves open (each is a parameter; docs/gvp.md has the measur
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -84,9 +85,9 @@ class GVPConfig:
     def __post_init__(self):
         if self.score_scale not in SCORE_SCALES:
             raise ConfigError(f"score_scale must be one of {SCORE_SCALES}, got {self.score_scale!r}")
-        for name in ("conf_threshold", "louvain_resolution", "spring_k", "ransac_threshold"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("conf_threshold", "louvain_resolution", "spring_k", "separation_threshold", "ransac_threshold"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):  # NaN fails every comparison
+                raise ConfigError(f"{name} must be finite and > 0, got {getattr(self, name)}")
         if self.transfer_threshold is not None and self.transfer_threshold <= 0:
             raise ConfigError(f"transfer_threshold must be > 0 or None, got {self.transfer_threshold}")
         if self.min_matches < 8:

@@ -35,10 +35,18 @@ def cosine_lr(base: float, i: int, total: int, warmup: int = 0) -> float:
 
 
 def resolve_device(device: str | torch.device | None) -> torch.device:
-    """``None``/"cpu" -> CPU; "cuda" must be available, with a clear error otherwise."""
-    dev = torch.device(device or "cpu")
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("device 'cuda' was asked for but torch sees no CUDA GPU; use --device cpu")
+    """``None``/"cpu" -> CPU; "cuda" or "cuda:N" must exist. Anything else raises ConfigError naming it."""
+    try:
+        dev = torch.device(device or "cpu")
+    except (RuntimeError, TypeError, ValueError):
+        raise ConfigError(f"{device!r} is not a torch device; use cpu, cuda or cuda:N") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device {device!r} was asked for but torch sees no CUDA GPU; use --device cpu")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ConfigError(f"device {device!r}: torch sees only {torch.cuda.device_count()} CUDA GPU(s)")
+    elif dev.type != "cpu":  # the optimisers are written and tested for these two only
+        raise ConfigError(f"device {device!r} is not supported; use cpu, cuda or cuda:N")
     return dev
 
 

@@ -26,6 +26,7 @@ MASt3R outputs directly, we filter for geometrically consistent correspondences"
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +34,8 @@ import numpy as np
 from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
-from .errors import ConfigError, ReconstructionError
+from .errors import ConfigError, GmsfmWarning, ReconstructionError
+from .optim import resolve_device
 from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .metrics import evaluate
@@ -159,9 +161,13 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
     spec = METHODS[method]
+    device = resolve_device(device)  # a bad device string fails here, not after GVP
     if scene.n_matches == 0:
         raise ReconstructionError(f"the scene has {scene.n_views} view(s) and no match between any two: "
                                   "nothing to reconstruct")
+    if not scene.match_conf.any():  # every step weighs matches by confidence: zero weight is no match
+        raise ReconstructionError(f"every match confidence in the scene is 0 (match_conf, {scene.n_matches} "
+                                  "matches): the optimisers weigh matches by confidence, so nothing can be aligned")
     t_start = time.perf_counter()
     gvp_result, corr, pruned, gvp_seconds = prepare(scene, spec, config, progress)
     timings = {"gvp": gvp_seconds} if spec.gvp else {}
@@ -173,6 +179,7 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     timings["mso" if spec.optimizer == "mso" else "bundle_adjustment"] = time.perf_counter() - t0
     history = {"ga_loss": alignment.loss_history, **history}
     recon = finish(scene, alignment, adjuster, pruned)
+    _warn_unregistered(scene, corr, recon)
     timings["total"] = time.perf_counter() - t_start
     return RunResult(method=method, reconstruction=recon, history=history, timings=timings,
                      alignment=alignment, gvp=gvp_result, metrics=evaluate(recon, scene))
@@ -183,3 +190,29 @@ def finish(scene: Scene, alignment: AlignmentResult, adjuster: BundleAdjuster, p
     registered = alignment.aligned & ~pruned
     return build_reconstruction(scene, adjuster.cam_from_world(), adjuster.intrinsics(), registered, pruned,
                                 adjuster.world_points(), adjuster.corr.kp_a, adjuster.corr.kp_b)
+
+
+def _warn_unregistered(scene: Scene, corr: Correspondences, recon: Reconstruction) -> None:
+    """A GmsfmWarning naming the views that are neither registered nor pruned, and why.
+
+    Global alignment reconstructs only the views connected to its anchor through
+    matched pairs; the others are counted here in groups (connected components of the
+    pairs with matches among the views GVP kept).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    left = np.flatnonzero(~recon.registered & ~recon.pruned)
+    if not len(left):
+        return
+    kept = ~recon.pruned
+    i, j = scene.pair_index[corr.pair_weights(scene.n_pairs) > 0].T
+    use = kept[i] & kept[j]
+    graph = coo_matrix((np.ones(use.sum()), (i[use], j[use])), shape=(scene.n_views, scene.n_views))
+    _, label = connected_components(graph, directed=False)
+    groups = len(np.unique(label[kept]))
+    names = ", ".join(str(n) for n in scene.view_names[left[:8]]) + (", ..." if len(left) > 8 else "")
+    why = (f"the graph of matched pairs falls apart into {groups} disconnected groups and only the anchor's "
+           f"group ({recon.n_registered} views) was reconstructed" if groups > 1 else "they could not be aligned")
+    warnings.warn(f"{len(left)} of {scene.n_views} views left unregistered ({names}): {why}", GmsfmWarning,
+                  stacklevel=3)

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -247,16 +246,16 @@ def write_scene(scene: Scene, path: str | os.PathLike) -> Path:
 
 
 def read_scene(path: str | os.PathLike) -> Scene:
-    """Read and validate a scene file. Raises SceneFormatError naming the bad key."""
+    """Read and validate a scene file. Raises SceneFormatError naming the file and the bad key."""
     path = Path(path)
     if not path.is_file():
-        raise SceneFormatError(None, f"{path} does not exist or is not a file")
+        raise SceneFormatError(None, "does not exist or is not a file", path)
     try:
         archive = np.load(path, allow_pickle=False)
     except Exception as exc:  # numpy raises several types for a damaged archive
-        raise SceneFormatError(None, f"cannot open {path} as a .npz archive (truncated or corrupt?): {exc}") from exc
+        raise SceneFormatError(None, f"cannot be opened as a .npz archive (truncated or corrupt?): {exc}", path) from exc
     if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise SceneFormatError(None, f"{path} holds a single array, not a .npz archive of named arrays")
+        raise SceneFormatError(None, "holds a single array, not a .npz archive of named arrays", path)
     arrays: dict[str, np.ndarray] = {}
     with archive:
         for key in archive.files:
@@ -264,11 +263,24 @@ def read_scene(path: str | os.PathLike) -> Scene:
                 arrays[key] = archive[key]
             except ValueError as exc:
                 if "pickle" in str(exc).lower():
-                    raise SceneFormatError(key, "holds Python objects (needs pickle); the format allows only plain arrays") from exc
-                raise SceneFormatError(key, f"cannot be read: {exc}") from exc
-            except (zipfile.BadZipFile, EOFError, OSError) as exc:
-                raise SceneFormatError(key, f"cannot be read (truncated or corrupt data): {exc}") from exc
-    return scene_from_arrays(arrays)
+                    raise SceneFormatError(key, "holds Python objects (needs pickle); the format allows only "
+                                                "plain arrays", path) from exc
+                raise SceneFormatError(key, f"cannot be read: {exc}", path) from exc
+            except Exception as exc:  # zipfile, zlib, EOFError, OSError...: damaged bytes raise many types
+                raise SceneFormatError(key, f"cannot be read (truncated or corrupt data): {exc}", path) from exc
+    try:
+        return scene_from_arrays(arrays)
+    except SceneFormatError as exc:
+        raise SceneFormatError(exc.key, exc.problem, path) from exc
+
+
+def is_scene_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a .npz archive whose ``format`` key says gmsfm-scene (the data is not checked)."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            return "format" in archive.files and str(archive["format"]) == FORMAT_NAME
+    except Exception:  # unreadable, a single array, not an archive: not a scene file of this package
+        return False
 
 
 def scene_from_arrays(arrays: Mapping[str, Any]) -> Scene:

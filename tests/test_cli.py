@@ -48,5 +48,5 @@ def test_bad_threshold_is_one_clear_line(tmp_path, capsys):
     scene_file = tmp_path / "s.npz"
     assert main(["synth", "--preset", "orbit-small", "--views", "6", "--out", str(scene_file)]) == 0
     assert main(["run", str(scene_file), "--out", str(tmp_path / "o"), "--conf-threshold", "-1", "--quiet"]) == 2
-    assert "conf_threshold must be > 0" in capsys.readouterr().err
+    assert "argument --conf-threshold: expected a finite number > 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

@@ -1,0 +1,62 @@
+"""Argument checking for the command line: every option is refused before any work starts.
+
+``number`` builds the argparse ``type=`` of every numeric option (finite, in its
+documented range); ``device`` checks a torch device string; ``Parser`` prints
+argparse's complaints as one ``gmsfm-lite: error: argument --flag: ...`` line.
+argparse names the flag itself when a ``type=`` raises ArgumentTypeError.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Callable
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line and exit code 2 (sub-command parsers inherit it)."""
+
+    def error(self, message: str):
+        self.exit(2, f"gmsfm-lite: error: {message} (see {self.prog} --help)\n")
+
+
+def number(kind: type = float, low: float | None = None, high: float | None = None, *,
+           low_open: bool = False) -> Callable[[str], float]:
+    """An argparse ``type=``: a finite ``kind`` (int or float) in ``[low, high]`` (``(low, high]`` if ``low_open``)."""
+    what = "an integer" if kind is int else "a finite number"
+    if low is not None and high is not None:
+        want = f"{what} in {'(' if low_open else '['}{low:g}, {high:g}]"
+    elif low is not None:
+        want = f"{what} {'>' if low_open else '>='} {low:g}"
+    else:
+        want = what if high is None else f"{what} <= {high:g}"
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}") from None
+        too_low = low is not None and (value <= low if low_open else value < low)
+        if not math.isfinite(value) or too_low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text}")
+        return value
+
+    return parse
+
+
+def device(text: str) -> str:
+    """An argparse ``type=`` for ``--device``: a torch device this machine has (cpu, cuda, cuda:N)."""
+    from .errors import ConfigError
+    from .optim import resolve_device
+
+    try:
+        resolve_device(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def stderr_line(kind: str, text: str) -> None:
+    """Print ``gmsfm-lite: KIND: TEXT`` on stderr, as one line."""
+    print(f"gmsfm-lite: {kind}: {' '.join(str(text).split())}", file=sys.stderr)
