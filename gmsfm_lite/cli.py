@@ -5,11 +5,9 @@ from __future__ import annotations
 import os
 import sys
 import warnings
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
-from .cli_args import Parser, device, number, stderr_line
+from .cli_args import Parser, device, number, stderr_line, warnings_to_stderr
 from .errors import GmsfmError, GmsfmWarning
 
 
@@ -50,10 +48,13 @@ def _cmd_run(args) -> int:
     from .scene import read_scene
 
     check_output_dir(args.out, args.overwrite, inputs=[args.scene])
-    scene = read_scene(args.scene)
-    config = _pipeline_config(args)
-    result = run(scene, method=args.method, config=config, device=args.device, progress=not args.quiet)
-    write_outputs(result, scene, args.out, overwrite=args.overwrite, extra_report={"warnings": args.warnings},
+    with warnings_to_stderr() as notes:  # into report.json as well
+        scene = read_scene(args.scene)
+        for note in [] if scene.frontend_warnings is None else scene.frontend_warnings.tolist():
+            warnings.warn(f"front end: {note}", GmsfmWarning)
+        config = _pipeline_config(args)
+        result = run(scene, method=args.method, config=config, device=args.device, progress=not args.quiet)
+    write_outputs(result, scene, args.out, overwrite=args.overwrite, extra_report={"warnings": notes},
                   inputs=[args.scene])
     print(f"{args.method}: registered {result.reconstruction.n_registered}/{scene.n_views} views, "
           f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s -> {args.out}")
@@ -249,25 +250,6 @@ def build_parser() -> Parser:
     return parser
 
 
-@contextmanager
-def _warnings_to_stderr() -> Iterator[list[str]]:
-    """Print each GmsfmWarning once as a ``gmsfm-lite: warning: ...`` line; yield the list of them (for report.json)."""
-    notes: list[str] = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("always", GmsfmWarning)  # de-duplicated by text below, not by code line
-        show = warnings.showwarning
-
-        def show_gmsfm(message, category, filename, lineno, file=None, line=None):
-            if not issubclass(category, GmsfmWarning):
-                return show(message, category, filename, lineno, file, line)
-            if str(message) not in notes:
-                notes.append(str(message))
-                stderr_line("warning", message)
-
-        warnings.showwarning = show_gmsfm
-        yield notes
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run one command. Exit codes: 0 done, 2 bad input (one line on stderr), 130 interrupted, 1 a bug.
 
@@ -281,8 +263,7 @@ def main(argv: list[str] | None = None) -> int:
             args = build_parser().parse_args(argv)
         except SystemExit as exc:  # --help, or a bad option that the parser has reported in one line
             return int(exc.code or 0)
-        with _warnings_to_stderr() as notes:
-            args.warnings = notes
+        with warnings_to_stderr():
             return args.func(args)
     except GmsfmError as exc:
         stderr_line("error", exc)

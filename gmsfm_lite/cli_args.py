@@ -4,6 +4,8 @@
 documented range); ``device`` checks a torch device string; ``Parser`` prints
 argparse's complaints as one ``gmsfm-lite: error: argument --flag: ...`` line.
 argparse names the flag itself when a ``type=`` raises ArgumentTypeError.
+``warnings_to_stderr`` shows the package's warnings as ``gmsfm-lite: warning: ...``
+lines and collects them for ``report.json``.
 """
 
 from __future__ import annotations
@@ -11,7 +13,11 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from typing import Callable
+import warnings
+from contextlib import contextmanager
+from typing import Callable, Iterator
+
+from .errors import GmsfmWarning
 
 
 class Parser(argparse.ArgumentParser):
@@ -60,3 +66,25 @@ def device(text: str) -> str:
 def stderr_line(kind: str, text: str) -> None:
     """Print ``gmsfm-lite: KIND: TEXT`` on stderr, as one line."""
     print(f"gmsfm-lite: {kind}: {' '.join(str(text).split())}", file=sys.stderr)
+
+
+@contextmanager
+def warnings_to_stderr() -> Iterator[list[str]]:
+    """Print each GmsfmWarning once as a ``gmsfm-lite: warning: ...`` line; yield the list of them (for report.json).
+
+    Nested blocks are fine: the innermost one prints and collects.
+    """
+    notes: list[str] = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", GmsfmWarning)  # de-duplicated by text below, not by code line
+        show = warnings.showwarning
+
+        def show_gmsfm(message, category, filename, lineno, file=None, line=None):
+            if not issubclass(category, GmsfmWarning):
+                return show(message, category, filename, lineno, file, line)
+            if str(message) not in notes:
+                notes.append(str(message))
+                stderr_line("warning", message)
+
+        warnings.showwarning = show_gmsfm
+        yield notes

@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .cli_args import number
+import numpy as np
+
+from .cli_args import number, warnings_to_stderr
 from .errors import ConfigError
 
 
@@ -45,9 +47,10 @@ def _cmd_predict(args) -> int:
 
         if args.mix_in:
             raise ConfigError("--mix-in needs the classical front end (a MASt3R run fixes its views)")
-        gt = load_dataset(args.gt_dataset, max_images=None) if args.gt_dataset else None
-        scene = load_mast3r_folder(args.input, imageset=gt, scene_path=out)
-        write_scene(scene, out)
+        with warnings_to_stderr() as notes:  # kept in the scene file as well
+            gt = load_dataset(args.gt_dataset, max_images=None) if args.gt_dataset else None
+            scene = load_mast3r_folder(args.input, imageset=gt, scene_path=out)
+        write_scene(_with_warnings(scene, notes), out)
         print(f"wrote {out} (MASt3R run {args.input})")
         print(scene.summary())
         return 0
@@ -56,21 +59,27 @@ def _cmd_predict(args) -> int:
 
     if args.gt_dataset:
         raise ConfigError("--gt-dataset is for --frontend mast3r; the classical front end reads the dataset itself")
-    images = load_dataset(args.input, max_side=args.max_side, max_images=args.max_images)
-    if args.mix_in:
-        other = load_dataset(args.mix_in, max_side=args.max_side, max_images=args.max_images)
-        images = images.with_foreign_views(other, args.mix_count)
-    cfg = ClassicalConfig()
-    cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints)
-    print(f"{images.source}: {images.n_views} views")
-    result = run_classical(images, cfg, intrinsics=args.intrinsics, scene_path=out, progress=not args.quiet)
-    write_scene(result.scene, out)
+    with warnings_to_stderr() as notes:  # kept in the scene file as well
+        images = load_dataset(args.input, max_side=args.max_side, max_images=args.max_images)
+        if args.mix_in:
+            other = load_dataset(args.mix_in, max_side=args.max_side, max_images=args.max_images)
+            images = images.with_foreign_views(other, args.mix_count)
+        cfg = ClassicalConfig()
+        cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints)
+        print(f"{images.source}: {images.n_views} views")
+        result = run_classical(images, cfg, intrinsics=args.intrinsics, scene_path=out, progress=not args.quiet)
+    write_scene(_with_warnings(result.scene, notes), out)
     t = result.timings
     print(f"wrote {out}: features {t['features']:.1f} s, matching {t['matching']:.1f} s, "
           f"geometry {t['geometry']:.1f} s, total {t['total']:.1f} s")
     print(f"intrinsics the pointmaps assume: {result.intrinsics_source}")
     print(result.scene.summary())
     return 0
+
+
+def _with_warnings(scene, notes: list[str]):
+    """The scene carrying the front end's warnings, so that ``run`` repeats them in its report.json."""
+    return scene.replace(frontend_warnings=np.array(notes, dtype=str)) if notes else scene
 
 
 def add_commands(subparsers) -> None:

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import warnings
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Sequence
@@ -41,7 +42,7 @@ from typing import Sequence
 import numpy as np
 
 from .colmap_io import ColmapCamera, read_colmap
-from .errors import ConfigError, DatasetError
+from .errors import ConfigError, DatasetError, GmsfmWarning
 from .geometry import nearest_rotation, rigid_matrix, rotmat_to_quat_wxyz
 
 # The 13 scenes of ETH3D's high-resolution multi-view *training* set (the ones with
@@ -167,6 +168,10 @@ class ImageSet:
         img = cv2.imread(path, flags)
         if img is None:
             raise DatasetError(f"cannot read image {path}")
+        problem = truncation_of(path)
+        if problem:
+            warnings.warn(f"{path}: {problem} (Pillow); its view keeps only the part that could be decoded",
+                          GmsfmWarning, stacklevel=2)
         h, w = img.shape[:2]
         if (w, h) != tuple(self.original_sizes[view]):
             raise DatasetError(f"image {path} is {w}x{h} but its calibration says "
@@ -325,6 +330,30 @@ def image_size_of(path: str | os.PathLike) -> tuple[int, int]:
     return int(img.shape[1]), int(img.shape[0])
 
 
+def truncation_of(path: str | os.PathLike) -> str | None:
+    """Why an image file ends before its pixel data does (Pillow's words), or None.
+
+    OpenCV decodes a truncated JPEG or PNG without an error (libjpeg prints only
+    "Premature end of JPEG file", without the file's name, and the rest of the image
+    is grey); Pillow refuses it. A JPEG is decoded at 1/8 scale (``draft``), which
+    still reads every byte, so the check costs little. None also when Pillow is
+    missing or does not know the format: OpenCV's reading then decides alone.
+    """
+    try:
+        from PIL import Image
+    except ImportError:
+        return None
+    try:
+        with Image.open(str(path)) as im:
+            im.draft("L", (max(1, im.size[0] // 8), max(1, im.size[1] // 8)))
+            im.load()
+    except OSError as exc:
+        return str(exc) if "truncated" in str(exc) else None
+    except Exception:  # Pillow raises many types for formats it reads differently from OpenCV
+        return None
+    return None
+
+
 def _opencv_distortion(camera: ColmapCamera) -> np.ndarray:
     """(8,) the camera's distortion as OpenCV's standard vector (NaN if it has no such form)."""
     out = np.zeros(8)
@@ -348,7 +377,11 @@ def load_images_folder(folder: str | os.PathLike, max_side: int | None = None) -
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetError(f"image folder {folder} does not exist")
-    files = sorted((p for p in folder.iterdir() if _is_image(p)), key=lambda p: p.name)
+    entries = sorted(folder.iterdir(), key=lambda p: p.name)
+    for p in entries:
+        if p.is_symlink() and not p.exists() and p.suffix.lower() in IMAGE_EXTENSIONS:
+            warnings.warn(f"skipping {p}: a broken link (to {os.readlink(p)})", GmsfmWarning, stacklevel=2)
+    files = [p for p in entries if _is_image(p)]
     if not files:
         raise DatasetError(f"{folder} holds no image files (looked for {', '.join(IMAGE_EXTENSIONS)})")
     sizes = np.array([image_size_of(p) for p in files], dtype=np.int64)

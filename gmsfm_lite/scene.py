@@ -39,7 +39,7 @@ REQUIRED_KEYS = (
     "match_kp",
     "match_conf",
 )
-OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths")
+OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths", "frontend_warnings")
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +65,8 @@ class Scene:
         gt_points3d: (Q, 3) true world points, or None.
         gt_outlier: (N,) bool, views planted as outliers, or None.
         image_paths: (N,) str image files relative to the scene file, or None.
+        frontend_warnings: (W,) str, what the front end warned about (a truncated
+            image, a skipped file), carried into a run's ``report.json``; or None.
     """
 
     view_names: np.ndarray
@@ -82,6 +84,7 @@ class Scene:
     gt_points3d: np.ndarray | None = None
     gt_outlier: np.ndarray | None = None
     image_paths: np.ndarray | None = None
+    frontend_warnings: np.ndarray | None = None
 
     def __post_init__(self):
         arrays = validate_scene_arrays({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
@@ -200,6 +203,7 @@ class Scene:
             gt_points3d=self.gt_points3d,
             gt_outlier=pick(self.gt_outlier),
             image_paths=pick(self.image_paths),
+            frontend_warnings=self.frontend_warnings,
         )
 
     def summary(self) -> str:
@@ -469,4 +473,8 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
         ip = _as_str("image_paths", arrays["image_paths"])
         _check_shape("image_paths", ip, (n,))
         out["image_paths"] = ip
+    if arrays.get("frontend_warnings") is not None:
+        fw = _as_str("frontend_warnings", arrays["frontend_warnings"])
+        _check_shape("frontend_warnings", fw, (None,))
+        out["frontend_warnings"] = fw
     return out

@@ -36,12 +36,13 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..datasets import ImageSet, exif_focal_px, scale_intrinsics
-from ..errors import ConfigError, DatasetError
+from ..errors import ConfigError, DatasetError, GmsfmWarning
 from ..geometry import intrinsics_matrix
 from ..scene import Scene
 
@@ -328,10 +329,13 @@ def two_view_depths(xy_a: np.ndarray, xy_b: np.ndarray, K_a: np.ndarray, K_b: np
     # whose decompositions put the points behind the cameras, so plain RANSAC gets a try
     for method in (cv2.USAC_DEFAULT, cv2.RANSAC):
         cv2.setRNGSeed(int(seed))  # reproducible whichever random generator a method draws from
-        E, mask = cv2.findEssentialMat(pa, pb, np.eye(3), method=method, prob=0.9999, threshold=thr)
-        if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < min_inliers:
+        try:
+            E, mask = cv2.findEssentialMat(pa, pb, np.eye(3), method=method, prob=0.9999, threshold=thr)
+            if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < min_inliers:
+                continue
+            _, R, t, mask = cv2.recoverPose(E[:3], pa, pb, np.eye(3), mask=mask)
+        except cv2.error:  # OpenCV asserts on degenerate input (no parallax: the same image twice)
             continue
-        _, R, t, mask = cv2.recoverPose(E[:3], pa, pb, np.eye(3), mask=mask)
         rows = np.flatnonzero(mask.reshape(-1) > 0)
         if best is None or len(rows) > len(best[0]):
             best = (rows, R, t)
@@ -449,6 +453,23 @@ def _fill_depths(xy: np.ndarray, depth: np.ndarray, support: np.ndarray, image_s
 # ----------------------------------------------------------------------------- the front end
 
 
+def _warn_duplicates(images: ImageSet, feats) -> None:
+    """A GmsfmWarning for each view whose SIFT features equal an earlier view's: the same image twice.
+
+    Such a pair has no parallax, so it gives no depth (OpenCV's essential matrix
+    fails on it); its matches stay, as MASt3R's would, and put both views at one pose.
+    """
+    first: dict[bytes, int] = {}
+    for v, (xy, desc) in enumerate(feats):
+        key = xy.tobytes() + desc.tobytes()
+        if len(xy) and key in first:
+            u = first[key]
+            files = images.paths[u] if images.paths[u] == images.paths[v] else f"{images.paths[u]} and {images.paths[v]}"
+            warnings.warn(f"views {images.names[u]} and {images.names[v]} are the same picture ({files}, identical "
+                          "features): their pair gives no depth", GmsfmWarning, stacklevel=3)
+        first.setdefault(key, v)
+
+
 def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
                   scene_path=None, progress: bool = True) -> ClassicalResult:
     """The classical front end on ``imageset``, with diagnostics (see :func:`predict_scene`)."""
@@ -464,6 +485,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     t0 = time.perf_counter()
     feats = extract_features(images, config.max_keypoints, progress)
     timings["features"] = time.perf_counter() - t0
+    _warn_duplicates(images, feats)
     n_feat = np.array([len(f[0]) for f in feats], dtype=np.int64)
 
     t0 = time.perf_counter()
