@@ -110,9 +110,18 @@ def _cmd_ablation(args) -> int:
     return 0
 
 
+def _check_workdir(args, inputs) -> None:
+    """COLMAP's scratch folder is replaced on every run: refuse one gmsfm-lite did not make, before any work."""
+    from .export import check_output_dir
+
+    if not args.no_colmap:
+        check_output_dir(args.workdir, overwrite=True, inputs=inputs)
+
+
 def _cmd_compare(args) -> int:
     from .compare import compare_dataset, table
 
+    _check_workdir(args, [args.dataset] + ([args.mix_in] if args.mix_in else []))
     rows = compare_dataset(args.dataset, max_side=args.max_side, max_images=args.max_images, mix_in=args.mix_in,
                            mix_count=args.mix_count, methods=args.methods, colmap=not args.no_colmap,
                            intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
@@ -135,6 +144,7 @@ def _cmd_eth3d(args) -> int:
 
     if args.out:
         check_output_dir(args.out, args.overwrite, inputs=[args.root])
+    _check_workdir(args, [args.root])
 
     report = eth3d(args.root, args.scenes, max_side=args.max_side, out_dir=args.out, methods=args.methods,
                    colmap=not args.no_colmap, intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
@@ -155,7 +165,8 @@ def _add_compare_options(p) -> None:
                    help="gt: front end and COLMAP use the true intrinsics; guess: 1.2 x image size / COLMAP self-calibrates")
     p.add_argument("--max-side", type=number(int, 32), default=640,
                    help="working resolution, longest side in px (default 640)")
-    p.add_argument("--workdir", default=None, help="COLMAP scratch folder (default ./.colmap-work)")
+    p.add_argument("--workdir", default=".colmap-work",
+                   help="COLMAP scratch folder, replaced on each run (default ./.colmap-work)")
     p.add_argument("--device", type=device, default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 

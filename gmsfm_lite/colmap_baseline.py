@@ -21,6 +21,7 @@ import numpy as np
 
 from .datasets import ImageSet
 from .errors import ConfigError, GmsfmError
+from .export import check_output_dir, mark_output_dir
 from .reconstruction import Reconstruction
 
 
@@ -44,7 +45,7 @@ def run_colmap(images: ImageSet, workdir, *, intrinsics: str = "auto", max_featu
 
     Args:
         images: the views (already at the working resolution).
-        workdir: scratch folder (replaced).
+        workdir: scratch folder, replaced if gmsfm-lite made it (its marker file), else refused.
         intrinsics: "auto" — one SIMPLE_RADIAL camera that COLMAP calibrates itself;
             "gt" — the image set's true pinhole intrinsics, held fixed.
         max_features: SIFT features per image.
@@ -57,10 +58,12 @@ def run_colmap(images: ImageSet, workdir, *, intrinsics: str = "auto", max_featu
     if intrinsics == "gt" and images.gt_K is None:
         raise ConfigError("intrinsics='gt' needs an image set with ground-truth intrinsics")
     work = Path(workdir)
+    check_output_dir(work, overwrite=True)  # never delete a folder of the user's
     if work.exists():
         shutil.rmtree(work)
     image_dir = work / "images"
     image_dir.mkdir(parents=True)
+    mark_output_dir(work)
     files = []
     for v in range(images.n_views):
         name = f"{v:05d}.png"  # COLMAP keys images by file name: ours are unique and safe

@@ -99,6 +99,11 @@ def check_output_file(path, overwrite: bool = False, suffix: str = ".npz") -> No
                                   "so remove it yourself or name another file")
 
 
+def mark_output_dir(folder) -> None:
+    """Write :data:`MARKER` into ``folder``: gmsfm-lite may replace it later."""
+    (Path(folder) / MARKER).write_text("written by gmsfm-lite; --overwrite may replace this folder\n")
+
+
 @contextmanager
 def atomic_output_dir(path, overwrite: bool = False, inputs=()):
     """Yield a temporary folder (with :data:`MARKER` in it) that becomes ``path`` when the block finishes.
@@ -113,7 +118,7 @@ def atomic_output_dir(path, overwrite: bool = False, inputs=()):
         shutil.rmtree(tmp)
     tmp.mkdir()
     try:
-        (tmp / MARKER).write_text("written by gmsfm-lite; --overwrite may replace this folder\n")
+        mark_output_dir(tmp)
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
