@@ -262,7 +262,8 @@ def build_parser() -> Parser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one command. Exit codes: 0 done, 2 bad input (one line on stderr), 130 interrupted, 1 a bug.
+    """Run one command. Exit codes: 0 done, 2 bad input (one line on stderr), 130 interrupted, 1 a bug,
+    141 stdout closed early.
 
     Bad input of any kind ends in one line naming the problem: GmsfmError (the
     package's own checks) and OSError on a named path exit with 2. Anything else
@@ -275,13 +276,18 @@ def main(argv: list[str] | None = None) -> int:
         except SystemExit as exc:  # --help, or a bad option that the parser has reported in one line
             return int(exc.code or 0)
         with warnings_to_stderr():
-            return args.func(args)
+            code = args.func(args)
+        sys.stdout.flush()  # a closed pipe (| head) shows up here, not in the interpreter's exit
+        return code
     except GmsfmError as exc:
         stderr_line("error", exc)
         return 2
     except KeyboardInterrupt:
         stderr_line("error", "interrupted (Ctrl-C); no half-written output was left")
         return 130
+    except BrokenPipeError:  # the reader of stdout went away: stop quietly, as a tool killed by SIGPIPE does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing left to flush at exit
+        return 141
     except OSError as exc:
         if exc.filename is None:  # not about a path the user named
             return _internal_error(exc)

@@ -39,6 +39,8 @@ REQUIRED_KEYS = (
     "match_kp",
     "match_conf",
 )
+#: upper bound of kp_conf and match_conf, far above MASt3R's (tens to hundreds)
+MAX_CONFIDENCE = 1e12
 OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths", "frontend_warnings")
 
 
@@ -362,6 +364,13 @@ def _check_offsets(key: str, offsets: np.ndarray, n: int, total: int, total_key:
         raise SceneFormatError(key, f"must end at the number of rows of '{total_key}' ({total}), got {offsets[-1]}")
 
 
+def _check_confidences(key: str, conf: np.ndarray) -> None:
+    if (conf < 0).any():
+        raise SceneFormatError(key, "confidences must be >= 0")
+    if (conf > MAX_CONFIDENCE).any():  # sums of squares of such weights overflow in the graph analysis
+        raise SceneFormatError(key, f"confidences must be <= {MAX_CONFIDENCE:g}, got {conf.max():g}")
+
+
 def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | None]:
     """Check every rule of the scene format; return the arrays in canonical dtypes.
 
@@ -395,8 +404,7 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
     _check_shape("kp_pts3d", kp_pts3d, (k, 3))
     kp_conf = _as_float("kp_conf", arrays["kp_conf"])
     _check_shape("kp_conf", kp_conf, (k,))
-    if (kp_conf < 0).any():
-        raise SceneFormatError("kp_conf", "confidences must be >= 0")
+    _check_confidences("kp_conf", kp_conf)
     out.update(kp_xy=kp_xy, kp_offsets=kp_offsets, kp_pts3d=kp_pts3d, kp_conf=kp_conf)
 
     pairs = _as_int("pair_index", arrays["pair_index"])
@@ -435,8 +443,7 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
             )
     match_conf = _as_float("match_conf", arrays["match_conf"])
     _check_shape("match_conf", match_conf, (m,))
-    if (match_conf < 0).any():
-        raise SceneFormatError("match_conf", "confidences must be >= 0")
+    _check_confidences("match_conf", match_conf)
     out.update(match_kp=match_kp, match_offsets=match_offsets, match_conf=match_conf)
 
     out.update({key: None for key in OPTIONAL_KEYS})

@@ -292,3 +292,12 @@ def test_ctrl_c_during_run_is_one_line_exit_130_and_leaves_nothing(scene_file, t
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("gmsfm-lite: error: interrupted"), err
     assert os.listdir(tmp_path) == []
+
+
+def test_closed_stdout_stops_quietly():
+    """``gmsfm-lite ... | head``: the reader goes away; no traceback, exit 141 as for SIGPIPE."""
+    proc = subprocess.Popen([sys.executable, "-m", "gmsfm_lite.cli", "synth", "--list"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # before the process has written anything
+    err = proc.stderr.read()
+    assert proc.wait(timeout=60) == 141 and err == ""

@@ -99,6 +99,7 @@ CORRUPTIONS = [
     ("match_kp", lambda a: a["match_kp"].__setitem__((3, 0), 0), "not a keypoint of view 1"),
     ("match_conf", lambda a: a["match_conf"].__setitem__(4, np.nan), "non-finite"),
     ("match_conf", lambda a: a["match_conf"].__setitem__(4, -0.1), ">= 0"),
+    ("match_conf", lambda a: a["match_conf"].__setitem__(4, 1e300), "<= 1e+12"),
     ("match_conf", lambda a: a.update(match_conf=np.ones(4)), "shape"),
     ("gt_cam_from_world", lambda a: a["gt_cam_from_world"].__setitem__((1, 0, 0), np.nan), "all NaN"),
     ("gt_cam_from_world", lambda a: a["gt_cam_from_world"].__setitem__((1, 0, 0), 2.0), "rotation"),
