@@ -453,12 +453,18 @@ def _fill_depths(xy: np.ndarray, depth: np.ndarray, support: np.ndarray, image_s
 # ----------------------------------------------------------------------------- the front end
 
 
-def _warn_duplicates(images: ImageSet, feats) -> None:
-    """A GmsfmWarning for each view whose SIFT features equal an earlier view's: the same image twice.
+def _warn_featureless_and_duplicates(images: ImageSet, feats) -> None:
+    """GmsfmWarnings for views without SIFT keypoints and for views whose features equal an earlier view's.
 
-    Such a pair has no parallax, so it gives no depth (OpenCV's essential matrix
-    fails on it); its matches stay, as MASt3R's would, and put both views at one pose.
+    The first cannot be matched at all (a blank or tiny image). The second is the
+    same image twice: such a pair has no parallax, so it gives no depth (OpenCV's
+    essential matrix fails on it); its matches stay, as MASt3R's would, and put
+    both views at one pose.
     """
+    empty = [str(images.names[v]) for v, (xy, _) in enumerate(feats) if not len(xy)]
+    if empty:
+        warnings.warn(f"{len(empty)} of {images.n_views} views have no SIFT keypoints ({', '.join(empty[:8])}"
+                      f"{', ...' if len(empty) > 8 else ''}): they cannot be matched", GmsfmWarning, stacklevel=3)
     first: dict[bytes, int] = {}
     for v, (xy, desc) in enumerate(feats):
         key = xy.tobytes() + desc.tobytes()
@@ -485,7 +491,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     t0 = time.perf_counter()
     feats = extract_features(images, config.max_keypoints, progress)
     timings["features"] = time.perf_counter() - t0
-    _warn_duplicates(images, feats)
+    _warn_featureless_and_duplicates(images, feats)
     n_feat = np.array([len(f[0]) for f in feats], dtype=np.int64)
 
     t0 = time.perf_counter()
