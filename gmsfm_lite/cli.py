@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 import warnings
@@ -261,14 +262,19 @@ def build_parser() -> Parser:
     return parser
 
 
+#: OS errors about the storage rather than a path (they often come without a file name)
+_STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command. Exit codes: 0 done, 2 bad input (one line on stderr), 130 interrupted, 1 a bug,
     141 stdout closed early.
 
     Bad input of any kind ends in one line naming the problem: GmsfmError (the
-    package's own checks) and OSError on a named path exit with 2. Anything else
-    is a bug of this package, not of the input: one line asking for a report, the
-    traceback only with GMSFM_LITE_TRACEBACK=1, exit 1 (so scripts can tell the two apart).
+    package's own checks) and OSError on a named path (or a full disk) exit with 2.
+    Anything else is a bug of this package, not of the input: one line asking for a
+    report, the traceback only with GMSFM_LITE_TRACEBACK=1, exit 1 (so scripts can
+    tell the two apart).
     """
     try:
         try:
@@ -289,10 +295,10 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing left to flush at exit
         return 141
     except OSError as exc:
-        if exc.filename is None:  # not about a path the user named
+        if exc.filename is None and exc.errno not in _STORAGE_ERRNOS:  # not about the user's paths or disk
             return _internal_error(exc)
         paths = f"{exc.filename} -> {exc.filename2}" if exc.filename2 else exc.filename
-        stderr_line("error", f"{paths}: {exc.strerror or exc}")
+        stderr_line("error", f"{paths}: {exc.strerror or exc}" if paths else f"{exc.strerror or exc}")
         return 2
     except Exception as exc:
         return _internal_error(exc)

@@ -106,6 +106,27 @@ def test_bad_option_is_one_line_naming_the_flag(tmp_path, capsys, argv, flag):
     assert not out.exists()
 
 
+def test_os_errors_are_input_errors_and_bugs_say_so(scene_file, tmp_path, capsys, monkeypatch):
+    """The top-level handler: an OS error on a path or a full disk exits 2, anything else 1 with a report request."""
+    import errno
+
+    import gmsfm_lite.scene
+
+    argv = ["run", str(scene_file), "--out", str(tmp_path / "o")] + FAST
+    for exc, code, words in [(PermissionError(errno.EACCES, "Permission denied", str(scene_file)), 2,
+                              [str(scene_file), "Permission denied"]),
+                             (OSError(errno.ENOSPC, "No space left on device"), 2, ["No space left"]),
+                             (TypeError("unsupported operand"), 1, ["internal error: TypeError", "please report"])]:
+        def fail(path, exc=exc):
+            raise exc
+
+        monkeypatch.setattr(gmsfm_lite.scene, "read_scene", fail)
+        assert main(argv) == code
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and "Traceback" not in err and all(w in err for w in words), err
+    assert not (tmp_path / "o").exists()
+
+
 # ----------------------------------------------------------------------------- input files
 
 
