@@ -17,50 +17,40 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .errors import ConfigError, OutputExistsError
+import numpy as np
+
+from .cli_args import number, warnings_to_stderr
+from .errors import ConfigError
 
 
 def _intrinsics_arg(text: str):
+    """``--intrinsics``: 'guess', 'gt' or a focal length in pixels (finite, > 0)."""
     if text in ("guess", "gt"):
         return text
     try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'guess', 'gt' or a focal length in pixels, got {text!r}")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"a focal length must be > 0, got {text}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
+        return number(float, 0, low_open=True)(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"'guess', 'gt' or a focal length in pixels: {exc}") from None
 
 
 def _cmd_predict(args) -> int:
     import dataclasses
 
     from .datasets import load_dataset
+    from .export import check_output_file
     from .scene import write_scene
 
     out = Path(args.out)
-    if out.suffix != ".npz":
-        raise ConfigError(f"--out must name a .npz scene file, got {out}")
-    if out.exists() and not args.overwrite:
-        raise OutputExistsError(f"{out} exists; pass --overwrite to replace it")
+    check_output_file(out, args.overwrite)
     if args.frontend == "mast3r":
         from .frontends.mast3r_adapter import load_mast3r_folder
 
         if args.mix_in:
             raise ConfigError("--mix-in needs the classical front end (a MASt3R run fixes its views)")
-        gt = load_dataset(args.gt_dataset, max_images=None) if args.gt_dataset else None
-        scene = load_mast3r_folder(args.input, imageset=gt, scene_path=out)
-        write_scene(scene, out)
+        with warnings_to_stderr() as notes:  # kept in the scene file as well
+            gt = load_dataset(args.gt_dataset, max_images=None) if args.gt_dataset else None
+            scene = load_mast3r_folder(args.input, imageset=gt, scene_path=out)
+        write_scene(_with_warnings(scene, notes), out)
         print(f"wrote {out} (MASt3R run {args.input})")
         print(scene.summary())
         return 0
@@ -69,21 +59,27 @@ def _cmd_predict(args) -> int:
 
     if args.gt_dataset:
         raise ConfigError("--gt-dataset is for --frontend mast3r; the classical front end reads the dataset itself")
-    images = load_dataset(args.input, max_side=args.max_side, max_images=args.max_images)
-    if args.mix_in:
-        other = load_dataset(args.mix_in, max_side=args.max_side, max_images=args.max_images)
-        images = images.with_foreign_views(other, args.mix_count)
-    cfg = ClassicalConfig()
-    cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints)
-    print(f"{images.source}: {images.n_views} views")
-    result = run_classical(images, cfg, intrinsics=args.intrinsics, scene_path=out, progress=not args.quiet)
-    write_scene(result.scene, out)
+    with warnings_to_stderr() as notes:  # kept in the scene file as well
+        images = load_dataset(args.input, max_side=args.max_side, max_images=args.max_images)
+        if args.mix_in:
+            other = load_dataset(args.mix_in, max_side=args.max_side, max_images=args.max_images)
+            images = images.with_foreign_views(other, args.mix_count)
+        cfg = ClassicalConfig()
+        cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints)
+        print(f"{images.source}: {images.n_views} views")
+        result = run_classical(images, cfg, intrinsics=args.intrinsics, scene_path=out, progress=not args.quiet)
+    write_scene(_with_warnings(result.scene, notes), out)
     t = result.timings
     print(f"wrote {out}: features {t['features']:.1f} s, matching {t['matching']:.1f} s, "
           f"geometry {t['geometry']:.1f} s, total {t['total']:.1f} s")
     print(f"intrinsics the pointmaps assume: {result.intrinsics_source}")
     print(result.scene.summary())
     return 0
+
+
+def _with_warnings(scene, notes: list[str]):
+    """The scene carrying the front end's warnings, so that ``run`` repeats them in its report.json."""
+    return scene.replace(frontend_warnings=np.array(notes, dtype=str)) if notes else scene
 
 
 def add_commands(subparsers) -> None:
@@ -101,18 +97,18 @@ def add_commands(subparsers) -> None:
                         "mast3r: convert a saved MASt3R run")
     p.add_argument("--out", required=True, help="output scene file (.npz)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    p.add_argument("--max-side", type=_positive_int, default=640,
+    p.add_argument("--max-side", type=number(int, 32), default=640,
                    help="working resolution: longest image side in pixels (default 640)")
-    p.add_argument("--max-keypoints", type=_positive_int, default=2048, help="SIFT keypoints per view (default 2048)")
+    p.add_argument("--max-keypoints", type=number(int, 8), default=2048, help="SIFT keypoints per view (default 2048)")
     p.add_argument("--intrinsics", type=_intrinsics_arg, default="guess",
                    help="what the pointmaps assume: 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x "
                         "longest side; default), "
                         "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
-    p.add_argument("--max-images", type=_positive_int, default=50,
+    p.add_argument("--max-images", type=number(int, 1), default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")
     p.add_argument("--mix-in", metavar="OTHER_DATASET",
                    help="append views of another dataset, flagged as planted outliers (gt_outlier)")
-    p.add_argument("--mix-count", type=_positive_int, default=3, help="how many views to mix in (default 3)")
+    p.add_argument("--mix-count", type=number(int, 1), default=3, help="how many views to mix in (default 3)")
     p.add_argument("--gt-dataset", metavar="DATASET",
                    help="with --frontend mast3r: dataset of the same images whose ground truth to attach")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -40,7 +39,9 @@ REQUIRED_KEYS = (
     "match_kp",
     "match_conf",
 )
-OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths")
+#: upper bound of kp_conf and match_conf, far above MASt3R's (tens to hundreds)
+MAX_CONFIDENCE = 1e12
+OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths", "frontend_warnings")
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +67,8 @@ class Scene:
         gt_points3d: (Q, 3) true world points, or None.
         gt_outlier: (N,) bool, views planted as outliers, or None.
         image_paths: (N,) str image files relative to the scene file, or None.
+        frontend_warnings: (W,) str, what the front end warned about (a truncated
+            image, a skipped file), carried into a run's ``report.json``; or None.
     """
 
     view_names: np.ndarray
@@ -83,6 +86,7 @@ class Scene:
     gt_points3d: np.ndarray | None = None
     gt_outlier: np.ndarray | None = None
     image_paths: np.ndarray | None = None
+    frontend_warnings: np.ndarray | None = None
 
     def __post_init__(self):
         arrays = validate_scene_arrays({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
@@ -201,6 +205,7 @@ class Scene:
             gt_points3d=self.gt_points3d,
             gt_outlier=pick(self.gt_outlier),
             image_paths=pick(self.image_paths),
+            frontend_warnings=self.frontend_warnings,
         )
 
     def summary(self) -> str:
@@ -247,16 +252,16 @@ def write_scene(scene: Scene, path: str | os.PathLike) -> Path:
 
 
 def read_scene(path: str | os.PathLike) -> Scene:
-    """Read and validate a scene file. Raises SceneFormatError naming the bad key."""
+    """Read and validate a scene file. Raises SceneFormatError naming the file and the bad key."""
     path = Path(path)
     if not path.is_file():
-        raise SceneFormatError(None, f"{path} does not exist or is not a file")
+        raise SceneFormatError(None, "does not exist or is not a file", path)
     try:
         archive = np.load(path, allow_pickle=False)
     except Exception as exc:  # numpy raises several types for a damaged archive
-        raise SceneFormatError(None, f"cannot open {path} as a .npz archive (truncated or corrupt?): {exc}") from exc
+        raise SceneFormatError(None, f"cannot be opened as a .npz archive (truncated or corrupt?): {exc}", path) from exc
     if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise SceneFormatError(None, f"{path} holds a single array, not a .npz archive of named arrays")
+        raise SceneFormatError(None, "holds a single array, not a .npz archive of named arrays", path)
     arrays: dict[str, np.ndarray] = {}
     with archive:
         for key in archive.files:
@@ -264,11 +269,24 @@ def read_scene(path: str | os.PathLike) -> Scene:
                 arrays[key] = archive[key]
             except ValueError as exc:
                 if "pickle" in str(exc).lower():
-                    raise SceneFormatError(key, "holds Python objects (needs pickle); the format allows only plain arrays") from exc
-                raise SceneFormatError(key, f"cannot be read: {exc}") from exc
-            except (zipfile.BadZipFile, EOFError, OSError) as exc:
-                raise SceneFormatError(key, f"cannot be read (truncated or corrupt data): {exc}") from exc
-    return scene_from_arrays(arrays)
+                    raise SceneFormatError(key, "holds Python objects (needs pickle); the format allows only "
+                                                "plain arrays", path) from exc
+                raise SceneFormatError(key, f"cannot be read: {exc}", path) from exc
+            except Exception as exc:  # zipfile, zlib, EOFError, OSError...: damaged bytes raise many types
+                raise SceneFormatError(key, f"cannot be read (truncated or corrupt data): {exc}", path) from exc
+    try:
+        return scene_from_arrays(arrays)
+    except SceneFormatError as exc:
+        raise SceneFormatError(exc.key, exc.problem, path) from exc
+
+
+def is_scene_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a .npz archive whose ``format`` key says gmsfm-scene (the data is not checked)."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            return "format" in archive.files and str(archive["format"]) == FORMAT_NAME
+    except Exception:  # unreadable, a single array, not an archive: not a scene file of this package
+        return False
 
 
 def scene_from_arrays(arrays: Mapping[str, Any]) -> Scene:
@@ -346,6 +364,13 @@ def _check_offsets(key: str, offsets: np.ndarray, n: int, total: int, total_key:
         raise SceneFormatError(key, f"must end at the number of rows of '{total_key}' ({total}), got {offsets[-1]}")
 
 
+def _check_confidences(key: str, conf: np.ndarray) -> None:
+    if (conf < 0).any():
+        raise SceneFormatError(key, "confidences must be >= 0")
+    if (conf > MAX_CONFIDENCE).any():  # sums of squares of such weights overflow in the graph analysis
+        raise SceneFormatError(key, f"confidences must be <= {MAX_CONFIDENCE:g}, got {conf.max():g}")
+
+
 def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | None]:
     """Check every rule of the scene format; return the arrays in canonical dtypes.
 
@@ -379,8 +404,7 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
     _check_shape("kp_pts3d", kp_pts3d, (k, 3))
     kp_conf = _as_float("kp_conf", arrays["kp_conf"])
     _check_shape("kp_conf", kp_conf, (k,))
-    if (kp_conf < 0).any():
-        raise SceneFormatError("kp_conf", "confidences must be >= 0")
+    _check_confidences("kp_conf", kp_conf)
     out.update(kp_xy=kp_xy, kp_offsets=kp_offsets, kp_pts3d=kp_pts3d, kp_conf=kp_conf)
 
     pairs = _as_int("pair_index", arrays["pair_index"])
@@ -419,8 +443,7 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
             )
     match_conf = _as_float("match_conf", arrays["match_conf"])
     _check_shape("match_conf", match_conf, (m,))
-    if (match_conf < 0).any():
-        raise SceneFormatError("match_conf", "confidences must be >= 0")
+    _check_confidences("match_conf", match_conf)
     out.update(match_kp=match_kp, match_offsets=match_offsets, match_conf=match_conf)
 
     out.update({key: None for key in OPTIONAL_KEYS})
@@ -457,4 +480,8 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
         ip = _as_str("image_paths", arrays["image_paths"])
         _check_shape("image_paths", ip, (n,))
         out["image_paths"] = ip
+    if arrays.get("frontend_warnings") is not None:
+        fw = _as_str("frontend_warnings", arrays["frontend_warnings"])
+        _check_shape("frontend_warnings", fw, (None,))
+        out["frontend_warnings"] = fw
     return out
