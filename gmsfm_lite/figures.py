@@ -575,6 +575,10 @@ def scene_graph(gvp_result, *, labels: Sequence[str] | None = None, planted: np.
         ax.add_collection(LineCollection(segs, linewidths=widths, colors="0.6", alpha=0.7, zorder=1, gid="edges"))
     palette = ["#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#F0E442", "#D55E00", "#000000"]
     pruned = set(gvp_result.pruned_communities)
+    extent = float(np.ptp(pos, axis=0).max()) if len(pos) else 1.0
+    # a community whose nodes sit on top of each other gets its view names in its label, not on the nodes
+    huddled = {c for c, views in enumerate(gvp_result.communities)
+               if len(views) > 1 and np.ptp(pos[views], axis=0).max() < 0.04 * extent}
     for c, views in enumerate(gvp_result.communities):
         colour = palette[c % len(palette)]
         p = pos[views]
@@ -589,21 +593,27 @@ def scene_graph(gvp_result, *, labels: Sequence[str] | None = None, planted: np.
         away = p - pos.mean(0)
         far = int(np.argmax(np.linalg.norm(away, axis=1)))
         d = away[far] / max(float(np.linalg.norm(away[far])), 1e-12)
-        ax.annotate(f"C{c}: s={gvp_result.scores[c]:.2f}" + (" pruned" if c in pruned else ""), p[far],
-                    xytext=(14 * d[0], 14 * d[1]), textcoords="offset points", fontsize=8, color=colour, zorder=5,
-                    ha="left" if d[0] >= 0 else "right", va="bottom" if d[1] >= 0 else "top", fontweight="bold")
+        text = f"C{c}: s={gvp_result.scores[c]:.2f}" + (" pruned" if c in pruned else "")
+        if labels is not None and c in huddled:
+            text += "\n(" + " ".join(str(labels[v]) for v in views) + ")"
+        # above or below the node, centred on it: a label never runs sideways out of the frame
+        ax.annotate(text, p[far], xytext=(0, 12 if d[1] >= 0 else -12), textcoords="offset points", fontsize=8,
+                    color=colour, zorder=5, ha="center", va="bottom" if d[1] >= 0 else "top", fontweight="bold",
+                    gid="community-label")
     if planted is not None and np.any(planted):
         p = pos[np.asarray(planted, bool)]
         ax.scatter(p[:, 0], p[:, 1], s=320, facecolors="none", edgecolors=COLORS["outlier"], linestyle="--",
                    linewidths=1.2, zorder=2, gid="planted", label="planted outlier")
-        ax.legend(fontsize=8, loc="lower right")
+        # below the frame, where it hides no node and no label
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0), frameon=False)
     if labels is not None:
         pruned_views = {v for c in pruned for v in gvp_result.communities[c]}
-        for v, name in enumerate(labels):
-            ax.annotate(str(name), pos[v], fontsize=6, ha="center", va="center", zorder=6,
+        shown = [v for c, views in enumerate(gvp_result.communities) if c not in huddled for v in views]
+        for v in shown:
+            ax.annotate(str(labels[v]), pos[v], fontsize=6, ha="center", va="center", zorder=6,
                         color="0.15" if v in pruned_views else "white")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.margins(0.25, 0.2)  # room for the community labels
+    ax.margins(0.3, 0.25)  # room for the community labels
     ax.autoscale_view()
     ax.set_xticks([])
     ax.set_yticks([])

@@ -378,7 +378,9 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
     ``scale``, ``max_score``, ``max_scene_score`` (highest score of a community without a
     planted view), ``min_planted_score`` (lowest score of a community holding one; NaN
     when none does), ``precision``, ``recall`` (pruned views against the planted ones;
-    NaN without ground truth), ``seconds``.
+    NaN without ground truth; precision is 1 by convention when nothing is pruned, which
+    the table says instead), ``n_spared_communities`` (scored above the threshold but
+    kept, because GVP never prunes every community), ``seconds``.
     """
     t0 = time.perf_counter()
     config = GVPConfig(conf_threshold=float(conf_threshold), louvain_resolution=float(louvain_resolution),
@@ -410,16 +412,26 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
     name = "Scale = median edge" if score_scale == "edge" else "Scale = diagonal"
     figures.separation_scores({name: result.scores}, result.communities, threshold=config.separation_threshold,
                               planted=planted, bound=1 / np.log(2) if score_scale == "diagonal" else None, ax=ax1)
+    # above the threshold but kept: GVP never prunes every community and keeps the largest (gvp.prune)
+    spared = [c for c, score in enumerate(result.scores)
+              if score > config.separation_threshold and c not in result.pruned_communities]
+    numbers["n_spared_communities"] = len(spared)
+    # with nothing pruned, precision is 1 only by convention: say so rather than print it
+    quality = (f"precision {precision:.2f}, recall {recall:.2f}" if result.pruned.any()
+               else f"precision - (nothing pruned), recall {recall:.2f}")
     lines = [f"edges {numbers['n_edges']} (inlier confidence > {conf_threshold:g}), "
              f"{numbers['n_communities']} communities, Scale = {result.scale:.4g} ({score_scale})",
              f"pruned: {numbers['n_pruned_views']} views in {numbers['n_pruned_communities']} communities; "
-             f"precision {precision:.2f}, recall {recall:.2f}  ({seconds:.2f} s)", "",
+             f"{quality}  ({seconds:.2f} s)", "",
              "community  size  score    pruned  planted  views"]
     for c, views in enumerate(result.communities):
         n_planted = int(planted[views].sum()) if planted is not None else 0
-        lines.append(f"C{c:<8d}  {len(views):4d}  {result.scores[c]:7.3f}  "
-                     f"{'yes' if c in result.pruned_communities else '':6s}  {n_planted:7d}  "
+        state = "yes" if c in result.pruned_communities else ("kept*" if c in spared else "")
+        lines.append(f"C{c:<8d}  {len(views):4d}  {result.scores[c]:7.3f}  {state:6s}  {n_planted:7d}  "
                      + " ".join(str(v) for v in views))
+    if spared:
+        lines += ["", "* above the threshold, but every community was: GVP never prunes them all and keeps "
+                      "the largest (gvp.prune)"]
     return PanelResult(numbers=numbers, figure=fig, table="\n".join(lines))
 
 

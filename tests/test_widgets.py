@@ -62,7 +62,7 @@ def test_failure_modes_panel_numbers_follow_the_knobs(capsys):
     other_seed = gw.failure_modes_panel(n_outlier_views=0, seed=1, **SMALL)
     assert other_seed["n_matches"] != without["n_matches"]
     # same knobs, same numbers
-    assert gw.failure_modes_panel(n_outlier_views=0, **SMALL).numbers == without.numbers
+    np.testing.assert_equal(gw.failure_modes_panel(n_outlier_views=0, **SMALL).numbers, without.numbers)  # NaN == NaN here
 
 
 def test_failure_modes_panel_threshold_scales_with_the_density():
@@ -220,10 +220,16 @@ def test_gvp_panel_numbers_follow_the_knobs(small_outliers, capsys):
     literal = gw.gvp_panel(scene, result.verification, score_scale="diagonal")
     assert literal["n_pruned_views"] == 0 and literal["max_score"] <= 1 / np.log(2)
     assert literal["recall"] == 0.0 and literal["precision"] == 1.0
+    assert "precision - (nothing pruned)" in literal.table and "precision 1.00" not in literal.table
+    assert literal["n_spared_communities"] == 0 and default["n_spared_communities"] == 0
     calibrated = gw.gvp_panel(scene, result.verification, score_scale="diagonal", separation_threshold=0.2)
     assert calibrated["recall"] == 1.0
     strict = gw.gvp_panel(scene, result.verification, conf_threshold=1e9)
     assert strict["n_edges"] == 0 and strict["n_communities"] == scene.n_views
+    # at 3,000 the arc breaks up and every community scores above 1.5: GVP keeps the largest, and says so
+    broken = gw.gvp_panel(scene, result.verification, conf_threshold=3000)
+    assert broken["n_spared_communities"] == 1 and broken["n_pruned_communities"] == broken["n_communities"] - 1
+    assert "kept*" in broken.table and "never prunes them all" in broken.table
     finer = gw.gvp_panel(scene, result.verification, louvain_resolution=3.0)
     assert finer["n_communities"] >= default["n_communities"]
     assert gw.gvp_panel(scene, result.verification).numbers.keys() == default.numbers.keys()
