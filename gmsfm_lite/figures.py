@@ -573,14 +573,13 @@ def scene_graph(gvp_result, *, labels: Sequence[str] | None = None, planted: np.
         widths = 0.5 + 3.5 * (w - w.min()) / max(w.max() - w.min(), 1e-9)
         segs = np.array([[pos[u], pos[v]] for u, v, _ in edges])
         ax.add_collection(LineCollection(segs, linewidths=widths, colors="0.6", alpha=0.7, zorder=1, gid="edges"))
-    palette = ["#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#F0E442", "#D55E00", "#000000"]
     pruned = set(gvp_result.pruned_communities)
     extent = float(np.ptp(pos, axis=0).max()) if len(pos) else 1.0
     # a community whose nodes sit on top of each other gets its view names in its label, not on the nodes
     huddled = {c for c, views in enumerate(gvp_result.communities)
                if len(views) > 1 and np.ptp(pos[views], axis=0).max() < 0.04 * extent}
     for c, views in enumerate(gvp_result.communities):
-        colour = palette[c % len(palette)]
+        colour = GROUP_PALETTE[c % len(GROUP_PALETTE)]
         p = pos[views]
         if c in pruned:
             ax.scatter(p[:, 0], p[:, 1], s=120, facecolors="white", edgecolors=colour, linewidths=2, zorder=3,
@@ -902,7 +901,8 @@ def separation_scores(scores: Mapping[str, np.ndarray], communities: Sequence[Se
 def graph_groups(graph, positions: np.ndarray, groups: Sequence[Sequence[int]], *,
                  active: Sequence[Sequence[int]] | None = None, fixed: Sequence[int] = (), labels: bool = True,
                  active_label: str = "edges in the sub-problem", ungrouped: bool = True, title: str | None = None,
-                 legend: bool = True, ax=None, figsize: tuple[float, float] = (5.5, 5.0)) -> Figure:
+                 legend: bool = True, group_ids: Sequence[int] | None = None, ax=None,
+                 figsize: tuple[float, float] = (5.5, 5.0)) -> Figure:
     """A scene graph in its layout with the views coloured by group (communities, Random groups, ...).
 
     Views in no group (e.g. pruned) are small grey crosses. With ``active`` (the blocks
@@ -917,6 +917,9 @@ def graph_groups(graph, positions: np.ndarray, groups: Sequence[Sequence[int]], 
         active: lists of views (blocks), or None for "everything active".
         active_label: legend text of the dark edges.
         ungrouped: draw the views in no group (False: leave them and their edges out, zooming on the rest).
+        group_ids: the colour index of each group (default 0, 1, ...): pass a GVP result's
+            community indices (``GVPResult.kept_community_ids()``) so that a community keeps the
+            colour :func:`scene_graph` gives it.
     """
     fig, ax = _axes(ax, figsize)
     pos = np.asarray(positions, float)
@@ -948,7 +951,7 @@ def graph_groups(graph, positions: np.ndarray, groups: Sequence[Sequence[int]], 
         sel = (group_of == g)
         if not sel.any():
             continue
-        colour = GROUP_PALETTE[g % len(GROUP_PALETTE)]
+        colour = GROUP_PALETTE[(g if group_ids is None else group_ids[g]) % len(GROUP_PALETTE)]
         for mask, alpha, gid in ((sel & in_scope, 1.0, "views"), (sel & ~in_scope, 0.2, "faded-views")):
             if mask.any():
                 ax.scatter(pos[mask, 0], pos[mask, 1], s=150, color=colour, alpha=alpha, edgecolors="white",
@@ -983,7 +986,8 @@ def graph_groups(graph, positions: np.ndarray, groups: Sequence[Sequence[int]], 
 
 
 def mso_stages(graph, positions: np.ndarray, groups: Sequence[Sequence[int]], plan: Mapping[str, Sequence], *,
-               ncols: int = 3, figsize: tuple[float, float] | None = None) -> Figure:
+               group_ids: Sequence[int] | None = None, ncols: int = 3,
+               figsize: tuple[float, float] | None = None) -> Figure:
     """One :func:`graph_groups` panel per MSO sub-problem, as in the paper's Fig. 2 (the MSO flow).
 
     Panels in order: the groups, then Local, each Neighbor, Global.
@@ -994,19 +998,20 @@ def mso_stages(graph, positions: np.ndarray, groups: Sequence[Sequence[int]], pl
 
     Args:
         plan: ``mso.plan_stages`` output: ``{"local": [SubProblem], "neighbor": [...], "global": [...]}``.
+        group_ids: colour index of each group, as for :func:`graph_groups`.
     """
     subs = [s for stage in ("local", "neighbor", "global") for s in plan.get(stage, [])]
     k = 1 + len(subs)
     nrows = int(np.ceil(k / ncols))
     fig, axes = make_figure(figsize or (4.6 * ncols, 4.4 * nrows), nrows=nrows, ncols=ncols)
     axes = np.atleast_1d(axes).ravel()
-    graph_groups(graph, positions, groups, ax=axes[0], ungrouped=False,
-                 title=f"{len(groups)} groups (views in none not drawn)")
+    graph_groups(graph, positions, groups, ax=axes[0], ungrouped=False, group_ids=group_ids,
+                 title=f"the {len(groups)} groups (views in no group left out)")
     for ax, sub in zip(axes[1:], subs):
         name = sub.stage.capitalize() + (f" of group {sub.group}" if sub.group >= 0 else "")
         blocks = "one block per group" if len(sub.blocks) > 1 else f"{len(sub.views)} views"
         graph_groups(graph, positions, groups, active=sub.blocks, fixed=sub.fixed, ax=ax, title=f"{name}: {blocks}",
-                     ungrouped=False, legend=ax is axes[1])
+                     ungrouped=False, legend=ax is axes[1], group_ids=group_ids)
     for ax in axes[k:]:
         ax.set_visible(False)
     return fig

@@ -384,7 +384,11 @@ class GVPResult:
 
     def kept_communities(self) -> list[list[int]]:
         """The communities that were not pruned (MSO's Local groups)."""
-        return [c for k, c in enumerate(self.communities) if k not in self.pruned_communities]
+        return [self.communities[k] for k in self.kept_community_ids()]
+
+    def kept_community_ids(self) -> list[int]:
+        """The indices in ``communities`` of :meth:`kept_communities` (e.g. to colour them as Fig. 4 does)."""
+        return [k for k in range(len(self.communities)) if k not in self.pruned_communities]
 
     def adjacent_communities(self) -> dict[int, set[int]]:
         """``Adj(C_i)``: for each community, the other communities joined to it by an edge."""

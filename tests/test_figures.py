@@ -432,6 +432,23 @@ def test_scene_graph_marks_pruned_and_planted_views(small, small_gvp):
     assert len(offsets(ax, "planted")) == int(scene.gt_outlier.sum())
     texts = [t.get_text() for t in ax.texts]
     assert sum(t.startswith("C") and ": s=" in t for t in texts) == len(small_gvp.communities)
+    # a huddled community (its views on top of each other) names its views in its label, not on the nodes
+    labels = [t for t in ax.texts if t.get_gid() == "community-label"]
+    for c, text in zip(range(len(small_gvp.communities)), labels):
+        spread = np.ptp(small_gvp.positions[small_gvp.communities[c]], axis=0).max()
+        named = "(" in text.get_text()
+        assert named == (len(small_gvp.communities[c]) > 1 and spread < 0.04 * np.ptp(small_gvp.positions, axis=0).max())
+        assert text.get_horizontalalignment() == "center"  # centred on its node: it cannot run out sideways
+
+
+def test_graph_groups_colours_follow_the_community_ids(small, small_gvp):
+    """notebook 05's groups keep the colours Fig. 4 gave their communities."""
+    ids = small_gvp.kept_community_ids()
+    assert [small_gvp.communities[k] for k in ids] == small_gvp.kept_communities()
+    fig = gf.graph_groups(small_gvp.graph, small_gvp.positions, small_gvp.kept_communities(), group_ids=ids)
+    colours = [tuple(c.get_facecolor()[0][:3]) for c in by_gid(fig.axes[0], "views")]
+    expected = [matplotlib.colors.to_rgb(gf.GROUP_PALETTE[k % len(gf.GROUP_PALETTE)]) for k in ids]
+    assert np.allclose(colours, expected)
 
 
 def test_mso_trace_shades_every_stage_run_and_marks_run_starts():
