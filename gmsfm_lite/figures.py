@@ -801,9 +801,12 @@ def transfer_check(observed: np.ndarray, transferred: np.ndarray, image_size, *,
 
 
 def pair_weights(raw: np.ndarray, verified: np.ndarray, *, kinds: np.ndarray | None = None, threshold: float = 1000.0,
-                 floor: float = 10.0, title: str | None = None, ax=None,
+                 floor: float = 10.0, front_end: str | None = None, title: str | None = None, ax=None,
                  figsize: tuple[float, float] = (6.5, 5.5)) -> Figure:
     """Each pair's summed match confidence before (x) and after (y) verification, log-log, by pair kind.
+
+    ``front_end`` names where the matches came from on the x axis (e.g. "MASt3R emulator",
+    "classical front end").
 
     The dashed lines are the edge threshold on either axis: a pair above the
     horizontal one is an edge of the scene graph. Verification can only remove
@@ -829,7 +832,7 @@ def pair_weights(raw: np.ndarray, verified: np.ndarray, *, kinds: np.ndarray | N
     ax.set_yscale("log")
     ax.set_xlim(floor * 0.8, hi)
     ax.set_ylim(floor * 0.8, hi)
-    ax.set_xlabel("sum of confidences, all matches (MASt3R)")
+    ax.set_xlabel("sum of confidences, all matches" + (f" ({front_end})" if front_end else ""))
     ax.set_ylabel("sum of confidences, verified inliers")
     ax.grid(True, which="major", alpha=0.3)
     ax.legend(fontsize=7.5, loc="upper left")

@@ -326,6 +326,9 @@ def test_pair_weights_counts_pairs_above_the_threshold_per_kind():
     kinds = np.array(["no overlap", "overlap", "overlap", "outlier-outlier"])
     fig = gf.pair_weights(raw, ver, kinds=kinds, threshold=1000, floor=10)
     (ax,) = fig.axes
+    assert ax.get_xlabel() == "sum of confidences, all matches"  # no front end named unless told
+    named = gf.pair_weights(raw, ver, front_end="classical front end").axes[0]
+    assert named.get_xlabel().endswith("(classical front end)")
     assert np.allclose(offsets(ax, "pairs-no overlap"), [[500.0, 10.0]])  # a zero sum drawn at the floor
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert labels[0] == "overlap: 2 pairs, 2 -> 1 above"
