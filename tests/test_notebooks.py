@@ -157,3 +157,65 @@ def test_the_policy_checks_catch_what_they_should(tmp_path):
     assert [_call_name(c) for c in calls] == ["panel", "interactive"]  # the bare interactive is what the check refuses
     assert nb.cells[1].outputs
     assert nb.cells[0].cell_type != "markdown"
+
+
+# ----------------------------------------------------------------------------- numbers in prose
+
+#: Numbers with a unit that markdown may state because no cell measures them: paper quotes, parameters
+#: and budgets, definitions. A measured value belongs in a cell's output, never typed into the text.
+PROSE_NUMBERS_ALLOWED = {
+    "45 s": "every notebook's time budget",
+    "2 px": "GVP's F-RANSAC threshold / the front end's triangulation tolerance (parameters)",
+    "1 px": "the front end's E-RANSAC threshold (parameter)",
+    "5 %": "GVP's transfer tolerance (parameter)",
+    "0.5 px": "COLMAP's corner-origin pixel convention",
+    "15 px": "the clip of figures.reprojection_arrows (a drawing parameter)",
+    "10×": "the arrows' gain (a drawing parameter)",
+    "0.2 ×": "the focal's learning-rate factor (parameter)",
+    "1.2 ×": "the front end's focal guess (parameter)",
+    "3 px": "a knob value an exercise asks for",
+    "360°": "a full orbit",
+    "1°": "AUC's 1° bins; the front end's smallest triangulation angle (parameter)",
+    "5°": "AUC@5's threshold (the paper's)",
+    "45°": "a common default field of view; the pair-kind boundary of notebook 07 (parameters)",
+    "99 %": "what e^j < 0.01 would mean (the paper's δ restated)",
+    "1 %": "the paper's δ = 0.01 restated",
+    "100 %": "the SfM rate's maximum",
+    "97 %": "the paper's Table 1 SfM rate",
+    "0.474°": "the paper's Table 2 (Ours, GVP)",
+    "0.479°": "the paper's Table 2 (Random, GVP)",
+    "0.005°": "the gap between the paper's two Table 2 rows",
+    "480 px": "notebook 07's working size (parameter)",
+    "640 px": "the CLI's working size (parameter)",
+}
+_UNIT = r"(?:°|%|px\b|ms\b|s\b|min\b|×(?!\s?\d))"  # "1296 × 1936" is a size, "4.7×" a factor
+_PROSE_NUMBER = re.compile(r"(?:\b(?:about|around|roughly)\s+|[≈~]\s*)\d[\d,]*(?:\.\d+)?(?:\s?" + _UNIT + ")?"
+                           r"|(?<![\w.])\d[\d,]*(?:\.\d+)?(?:\s?[–-]\s?\d[\d,]*(?:\.\d+)?)?\s?" + _UNIT)
+
+
+def prose_numbers(markdown: str) -> list[str]:
+    """Measured-looking numbers in markdown, outside math (``$...$``), code spans and link targets.
+
+    A number counts when it has a unit (°, %, px, s, ms, min, a factor ×) or follows "about", "~" or "≈".
+    """
+    text = re.sub(r"\$\$.*?\$\$", " ", markdown, flags=re.S)
+    text = re.sub(r"\$[^$]*\$", " ", text)
+    text = re.sub(r"```.*?```", " ", text, flags=re.S)
+    text = re.sub(r"`[^`]*`", " ", text)
+    text = re.sub(r"\]\([^)]*\)", "]", text)
+    return [" ".join(m.group(0).split()) for m in _PROSE_NUMBER.finditer(text)]
+
+
+def test_prose_numbers_finds_what_it_should():
+    found = prose_numbers("RRE about 0.78 and 66.0°, 3 px, 4.7×, ~3.8 px, 55–76 s; not $e = 0.5$, `lr 0.01`, 1296 × 1936, "
+                          "Sec. 3.2, 1,000")
+    assert found == ["about 0.78", "66.0°", "3 px", "4.7×", "~3.8 px", "55–76 s"]
+
+
+@pytest.mark.parametrize("path", PATHS, ids=[p.name for p in PATHS])
+def test_no_hand_typed_measurement_in_the_prose(path):
+    """Every number the text relies on is printed by a cell; markdown keeps only quotes, parameters, budgets."""
+    typed = [(i, n) for i, c in enumerate(read(path).cells, 1) if c.cell_type == "markdown"
+             for n in prose_numbers(c.source) if n not in PROSE_NUMBERS_ALLOWED]
+    assert not typed, (f"{path.name}: numbers typed into markdown (cell, number): {typed}. Print them from a cell, "
+                       f"or, for a paper quote or a parameter, add them to PROSE_NUMBERS_ALLOWED with the reason")
