@@ -21,6 +21,10 @@ Two starts: ``"spanning-tree"`` chains weighted Procrustes (Umeyama with scale)
 along a maximum spanning tree of the pair weights — the classical start DUSt3R's
 dense alignment uses; ``"identity"`` puts every camera at the origin, as the
 public MASt3R-SfM code does, and leaves the registration to Adam.
+
+Two solvers: ``AlignmentConfig(solver="adam")`` (the paper's, the default) and
+``solver="lm"``, Levenberg–Marquardt on the same Eq. 1 with the same gauge
+(``levenberg_marquardt.AlignmentProblem``).
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from tqdm.auto import tqdm
 from .correspondences import Correspondences
 from .errors import ConfigError, ReconstructionError
 from .geometry import axis_angle_to_rotmat, invert_rigid, nearest_rotation, rigid_matrix, umeyama
+from .levenberg_marquardt import AlignmentProblem, AlignmentRows, LMConfig, check_solver, levenberg_marquardt
 from .optim import ViewChunks, cosine_lr, resolve_device, robust_kernel
 from .pointmaps import median_depths
 from .scene import Scene
@@ -50,6 +55,9 @@ class AlignmentConfig:
     ``lr=None`` picks 0.07 for the identity start (the public code's value: Adam
     has to travel far) and 0.01 for the spanning-tree start (it starts close, and
     Adam's first steps are about ``lr`` long whatever the gradient).
+
+    ``solver="lm"``: Levenberg–Marquardt (``lm`` its settings, ``iterations`` its cap;
+    the learning-rate fields are unused).
     """
 
     iterations: int = 500  # the paper's experiments
@@ -58,8 +66,11 @@ class AlignmentConfig:
     robust_g: float = 1.5
     betas: tuple[float, float] = (0.9, 0.9)
     warmup: int = 20  # linear warm-up: Adam's first steps are ~lr long and would kick a good start away
+    solver: str = "adam"
+    lm: LMConfig = LMConfig()
 
     def __post_init__(self):
+        check_solver(self.solver)
         if self.init not in INITS:
             raise ConfigError(f"init must be one of {INITS}, got {self.init!r}")
         if self.iterations < 0:
@@ -83,9 +94,10 @@ class AlignmentResult:
         scale: (N,) world units per unit of the view's raw pointmap (NaN if not aligned).
         aligned: (N,) bool, view took part (it is connected to the anchor by matches).
         anchor: the view that fixes the gauge.
-        loss_history: Eq. 1 (normalised) at each iteration.
+        loss_history: Eq. 1 (normalised) at each iteration (before an LM step).
         init_world_from_cam, init_scale: the start, for comparison.
         seconds: wall time.
+        solver: the solver that ran ("adam" or "lm").
     """
 
     world_from_cam: np.ndarray
@@ -96,6 +108,7 @@ class AlignmentResult:
     init_world_from_cam: np.ndarray | None = None
     init_scale: np.ndarray | None = None
     seconds: float = 0.0
+    solver: str = "adam"
 
     @property
     def cam_from_world(self) -> np.ndarray:
@@ -215,6 +228,23 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
         s = torch.exp(logs0 + logs[:, 0] * free[:, 0])
         return R, c, s
 
+    if config.solver == "lm":  # float64 from the numpy start, not from the float32 tensors above
+        def f64(x):
+            return torch.tensor(x, dtype=torch.float64, device=dev)
+
+        pair_keys = corr.view_b[use] * n + corr.view_a[use]
+        order = np.argsort(pair_keys, kind="stable")
+        rows = AlignmentRows(ia=ia_t[order], ib=ib_t[order], view_a=torch.tensor(corr.view_a[use][order], device=dev),
+                             view_b=torch.tensor(corr.view_b[use][order], device=dev),
+                             weight=f64(w[order] / max(w.sum(), 1e-12)), pair_keys=pair_keys[order])
+        problem = AlignmentProblem(f64(safe_T0[:, :3, :3]), f64(safe_T0[:, :3, 3]), f64(np.log(np.where(aligned, s0, 1.0))),
+                                   f64(pts_norm[used_kp].T), torch.tensor(kp_view[used_kp], device=dev), rows,
+                                   free[:, 0], config.robust_g)
+        history = levenberg_marquardt(problem, config.iterations, config.lm, progress=progress,
+                                      desc="global alignment (Eq. 1), LM")
+        R, c, s = problem.R, problem.c, torch.exp(problem.logs)
+        return _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, config.solver)
+
     history = []
     for it in tqdm(range(config.iterations), desc="global alignment (Eq. 1)", disable=not progress, leave=False):
         for group in opt.param_groups:
@@ -231,10 +261,16 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
 
     with torch.no_grad():
         R, c, s = current()
+    return _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, config.solver)
+
+
+def _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, solver) -> AlignmentResult:
+    """The result from the optimised rotations (N, 3, 3), centres (N, 3) and normalised scales (N,)."""
+    n = len(aligned)
     world_from_cam = np.full((n, 4, 4), np.nan)
     world_from_cam[aligned] = rigid_matrix(nearest_rotation(R.double().cpu().numpy()), c.double().cpu().numpy())[aligned]
     scale = np.where(aligned, s.double().cpu().numpy() / depth, np.nan)
     return AlignmentResult(
         world_from_cam=world_from_cam, scale=scale, aligned=aligned, anchor=anchor, loss_history=history,
-        init_world_from_cam=T0, init_scale=s0 / depth, seconds=time.perf_counter() - t0,
+        init_world_from_cam=T0, init_scale=s0 / depth, seconds=time.perf_counter() - t0, solver=solver,
     )

@@ -16,6 +16,11 @@ subset of views with the rest held fixed — the engine of MSO (``mso.py``).
 The reported error, e_rep in the figures, is the plain mean of the residual norms
 in pixels over both directions (no weights, no kernel), which is what a reader
 of "reprojection error" expects.
+
+Two solvers minimise the same Eq. 2 over the same unknowns with the same gauge:
+``BAConfig(solver="adam")``, the paper's first-order choice (the default), and
+``solver="lm"``, Levenberg–Marquardt with the depths eliminated by the Schur
+complement (``levenberg_marquardt.py``).
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ from .alignment import AlignmentResult
 from .correspondences import Correspondences
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation, rigid_matrix
+from .levenberg_marquardt import (LMConfig, ReprojectionCameras, ReprojectionProblem, ReprojectionRows,
+                                  SchurStructure, check_solver, levenberg_marquardt)
 from .optim import LazyAdam, ViewChunks, cosine_lr, resolve_device
 from .pointmaps import intrinsics_from_scene, principal_point_centre
 from .scene import Scene
@@ -45,6 +52,10 @@ class BAConfig:
     0.005 with a 20-step warm-up, and the focal at 0.2 x that rate, measured on the
     synthetic scenes: at 0.01 Adam's ±lr steps push an exact start off by ~0.1°
     and slide the focal along the focal/depth valley (``docs/optimisation.md``).
+
+    ``solver="lm"``: Levenberg–Marquardt (``lm`` its settings; ``iterations`` is then its
+    cap, and the learning-rate fields are unused). It optimises pose, focal and depths,
+    not a shared focal or the principal point.
     """
 
     iterations: int = 500
@@ -56,12 +67,18 @@ class BAConfig:
     betas: tuple[float, float] = (0.9, 0.9)
     warmup: int = 20
     focal_lr_scale: float = 0.2
+    solver: str = "adam"
+    lm: LMConfig = LMConfig()
 
     def __post_init__(self):
         if self.iterations < 0:
             raise ConfigError(f"iterations must be >= 0, got {self.iterations}")
         if self.lr <= 0:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
+        check_solver(self.solver)
+        if self.solver == "lm" and (self.shared_focal or self.optimize_principal_point):
+            raise ConfigError("solver 'lm' optimises a focal per view and holds the principal point: "
+                              "use solver 'adam' for shared_focal or optimize_principal_point")
 
 
 @dataclass
@@ -75,6 +92,9 @@ class BAResult:
         error_history: e_rep (mean px) at each iteration, before its step.
         final_error: e_rep after the last step.
         seconds: wall time.
+        step_seconds: wall time from the optimiser's start to the end of each step
+            (with ``error_history``: e_rep against time, Adam vs LM).
+        solver: "adam" or "lm".
     """
 
     cam_from_world: np.ndarray
@@ -83,6 +103,8 @@ class BAResult:
     error_history: list[float] = field(default_factory=list)
     final_error: float = float("nan")
     seconds: float = 0.0
+    step_seconds: list[float] = field(default_factory=list)
+    solver: str = "adam"
 
 
 class BundleAdjuster:
@@ -117,6 +139,7 @@ class BundleAdjuster:
         self._kp_chunks = ViewChunks(kv)  # used_kp is sorted, hence sorted by view
         self._xy = torch.tensor(scene.kp_xy[self.used_kp].T.copy(), dtype=f32, device=dev)  # (2, Ku)
         self._row_cache: dict = {}
+        self._lm_cache: dict = {}
 
         safe = np.where(np.isfinite(cam_from_world).all((1, 2))[:, None, None], cam_from_world, np.eye(4))
         self._R_base = torch.tensor(safe[:, :3, :3], dtype=f32, device=dev)
@@ -135,6 +158,7 @@ class BundleAdjuster:
         self._pp_unit = torch.tensor(scene.image_sizes.max(1)[:, None], dtype=f32, device=dev)
         self._pp = torch.tensor(pp / scene.image_sizes.max(1)[:, None], dtype=f32, device=dev, requires_grad=True)
         self._logd = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=f32, device=dev, requires_grad=True)
+        self._logd_start = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=torch.float64, device=dev)
         # rows of _rotvec, _t, _logf, _pp are views; rows of _logd are keypoints
         self._adam = LazyAdam([self._rotvec, self._t, self._logf, self._logd, self._pp], config.betas,
                               warmup=config.warmup)
@@ -170,15 +194,11 @@ class BundleAdjuster:
         """
         key = rows.tobytes()
         if key not in self._row_cache:
-            src = np.concatenate([self._ib[rows], self._ia[rows]])
-            dst = np.concatenate([self._ia[rows], self._ib[rows]])
-            view = np.concatenate([self.corr.view_a[rows], self.corr.view_b[rows]])
-            conf = np.tile(self.corr.conf[rows], 2)
+            src, dst, view, conf = self._directions(rows)
             order = np.argsort(view, kind="stable")
             dev = self.dev
             chunks = ViewChunks(view[order])
-            if len(self._row_cache) >= 3:  # a run's rows, and MSO's trace rows: keep a few, drop the oldest
-                self._row_cache.pop(next(iter(self._row_cache)))
+            _make_room(self._row_cache)
             self._row_cache[key] = (
                 torch.tensor(src[order], device=dev),
                 self._xy.index_select(1, torch.tensor(dst[order], device=dev)),
@@ -187,6 +207,34 @@ class BundleAdjuster:
                 chunks.row_view(dev),
             )
         return self._row_cache[key]
+
+    def _directions(self, rows: np.ndarray):
+        """Both directions of match ``rows``: source keypoint, observed keypoint (columns of the
+        used keypoints), view projected into, confidence — each (2 len(rows),)."""
+        src = np.concatenate([self._ib[rows], self._ia[rows]])
+        dst = np.concatenate([self._ia[rows], self._ib[rows]])
+        view = np.concatenate([self.corr.view_a[rows], self.corr.view_b[rows]])
+        return src, dst, view, np.tile(self.corr.conf[rows], 2)
+
+    def _lm_plan(self, rows: np.ndarray) -> tuple[ReprojectionRows, SchurStructure]:
+        """Match ``rows`` as LM's float64 :class:`ReprojectionRows` and their Schur structure (cached)."""
+        key = rows.tobytes()
+        if key not in self._lm_cache:
+            src, dst, view, conf = self._directions(rows)
+            kv = self.scene.keypoint_view()[self.used_kp]
+            n, dev = self.scene.n_views, self.dev
+            pair_keys = view * n + kv[src]
+            order = np.argsort(pair_keys, kind="stable")
+            observed = self.scene.kp_xy[self.used_kp[dst[order]]].T
+            lm_rows = ReprojectionRows(
+                src=torch.tensor(src[order], device=dev), view_src=torch.tensor(kv[src[order]], device=dev),
+                view_dst=torch.tensor(view[order], device=dev),
+                observed=torch.tensor(observed, dtype=torch.float64, device=dev),
+                weight=torch.tensor(conf[order] / max(conf.sum() / 2, 1e-12), dtype=torch.float64, device=dev),
+                pair=torch.tensor(pair_keys[order], device=dev), pair_keys=pair_keys[order])
+            _make_room(self._lm_cache)
+            self._lm_cache[key] = (lm_rows, SchurStructure(lm_rows, kv, n, dev))
+        return self._lm_cache[key]
 
     def _loss_and_residuals(self, plan, params):
         """Eq. 2 (normalised, robust) and the pixel residual norms (2R,) of both directions, for a ``_plan``."""
@@ -202,6 +250,21 @@ class BundleAdjuster:
         pose[np.asarray(fixed_views, dtype=np.int64)] = False
         return torch.tensor(free, device=self.dev), torch.tensor(pose, device=self.dev)
 
+    def _step_rows(self, plan, free_views, fixed_views):
+        """Which rows step: pose (N,), focal (N,), principal point (N,), depth (Ku,) bool.
+
+        Only what a match of the plan uses steps: a parameter without a term there has zero
+        gradient, and Adam would still drift it along its stale momentum. The plan lists every
+        used keypoint (``src``, both directions) and every view projected into (``chunks``).
+        """
+        src, _, chunks, *_ = plan
+        free, pose = self._masks(np.intersect1d(np.asarray(free_views, dtype=np.int64), chunks.views), fixed_views)
+        kp_used = torch.zeros(len(self.used_kp), dtype=torch.bool, device=self.dev)
+        kp_used[src] = True
+        focal_rows = free if self.config.optimize_focal else torch.zeros_like(free)
+        pp_rows = free if self.config.optimize_principal_point else torch.zeros_like(free)
+        return pose, focal_rows, pp_rows, free[self._kv] & kp_used
+
     # -- public -----------------------------------------------------------------------
     def rows_within(self, views) -> np.ndarray:
         """Indices of this adjuster's matches whose two views are both in ``views``."""
@@ -215,12 +278,20 @@ class BundleAdjuster:
             return float("nan")
         return float(self._loss_and_residuals(self._plan(rows), self._params())[1].mean())
 
+    @torch.no_grad()
+    def cost(self, rows=None) -> float:
+        """Eq. 2 itself (confidence-weighted robust kernel, normalised) over match ``rows`` (default all)."""
+        rows = np.arange(len(self.corr)) if rows is None else np.asarray(rows, dtype=np.int64)
+        return float(self._loss_and_residuals(self._plan(rows), self._params())[0]) if len(rows) else float("nan")
+
     def optimize(self, iterations: int, rows=None, free_views=None, fixed_views=(), lr: Callable[[int], float] | None = None,
                  stop: Callable[[list[float]], bool] | None = None, on_step: Callable[[float], None] | None = None,
                  progress: bool = False, desc: str = "bundle adjustment (Eq. 2)") -> list[float]:
-        """Run Adam on Eq. 2 restricted to match ``rows``, moving only ``free_views``.
+        """Run the configured solver on Eq. 2 restricted to match ``rows``, moving only ``free_views``.
 
-        The optimiser is a :class:`~gmsfm_lite.optim.LazyAdam` kept for the adjuster's
+        With ``solver="lm"`` each step is one Levenberg–Marquardt iteration (at most
+        ``iterations``, fewer once it converges; ``lr`` is unused) and moves the same rows
+        as Adam would. With Adam, the optimiser is a :class:`~gmsfm_lite.optim.LazyAdam` kept for the adjuster's
         life: only the rows of this sub-problem step (the poses of ``free_views`` minus
         ``fixed_views``, their focals and their keypoints' depths, each only if a match of
         ``rows`` uses it), everything else stays bit-for-bit put, and each row keeps its
@@ -248,16 +319,10 @@ class BundleAdjuster:
         if len(rows) == 0:
             return history
         plan = self._plan(rows)
-        # only what a match of ``rows`` uses steps: a parameter without a term here has zero
-        # gradient, and Adam would still drift it along its stale momentum. The plan lists every
-        # used keypoint (``src``, both directions) and every view projected into (``chunks``).
-        src, _, chunks, *_ = plan
-        free, pose = self._masks(np.intersect1d(np.asarray(free_views, dtype=np.int64), chunks.views), fixed_views)
-        kp_used = torch.zeros(len(self.used_kp), dtype=torch.bool, device=self.dev)
-        kp_used[src] = True
-        focal_rows = free if self.config.optimize_focal else torch.zeros_like(free)
-        pp_rows = free if self.config.optimize_principal_point else torch.zeros_like(free)
-        step_rows = [pose, pose, focal_rows, free[self._kv] & kp_used, pp_rows]
+        pose, focal_rows, pp_rows, depth_rows = self._step_rows(plan, free_views, fixed_views)
+        if self.config.solver == "lm":
+            return self._optimize_lm(iterations, rows, pose, focal_rows, depth_rows, stop, on_step, progress, desc)
+        step_rows = [pose, pose, focal_rows, depth_rows, pp_rows]
         schedule = lr or (lambda i: cosine_lr(self.config.lr, i, iterations))
         for it in tqdm(range(iterations), desc=desc, disable=not progress, leave=False):
             base = schedule(it)
@@ -274,6 +339,34 @@ class BundleAdjuster:
                 break
         self._bake(pose)
         return history
+
+    def _optimize_lm(self, iterations, rows, pose, focal_rows, depth_rows, stop, on_step, progress, desc):
+        """:meth:`optimize` with Levenberg–Marquardt: float64 copies of the parameters are
+        stepped and written back after every step (so ``on_step`` sees the new state)."""
+        lm_rows, structure = self._lm_plan(rows)
+        f64 = torch.float64
+        with torch.no_grad():  # _rotvec is zero between calls (``_bake``), so the rotations are _R_base
+            cams = ReprojectionCameras(
+                R=self._R_base.to(f64), t=self._t.detach().to(f64), logf=self._logf.detach().to(f64),
+                pp=(self._pp * self._pp_unit).T.detach().to(f64), logd=self._logd.detach().to(f64),
+                xy=torch.tensor(self.scene.kp_xy[self.used_kp].T, dtype=f64, device=self.dev), kv=self._kv)
+        camera_free = torch.stack([pose] * 6 + [focal_rows], 1)  # (N, 7): rotation, translation, log focal
+        problem = ReprojectionProblem(cams, lm_rows, camera_free, depth_rows, self.config.robust_g, structure,
+                                      self._logd_start)
+
+        def after_step(err):
+            with torch.no_grad():
+                c = problem.cams
+                self._R_base = c.R.to(torch.float32)
+                self._t.copy_(c.t)
+                self._logf.copy_(c.logf)
+                self._logd.copy_(c.logd)
+            self.iterations_done += 1
+            if on_step is not None:
+                on_step(err)
+
+        return levenberg_marquardt(problem, iterations, self.config.lm, stop=stop, on_step=after_step,
+                                   progress=progress, desc=desc.replace("bundle adjustment", "bundle adjustment, LM"))
 
     @torch.no_grad()
     def _bake(self, free_pose: torch.Tensor):
@@ -369,6 +462,12 @@ class ReprojectionLoss(torch.autograd.Function):
         return dY, df, dpp, None, None, None, None, None
 
 
+def _make_room(cache: dict, size: int = 3) -> None:
+    """Drop the oldest entries of a per-row-set cache (a run's rows and MSO's trace rows: keep a few)."""
+    while len(cache) >= size:
+        cache.pop(next(iter(cache)))
+
+
 def start_from_alignment(scene: Scene, alignment: AlignmentResult):
     """BA start values from GA: poses, pointmap intrinsics, depths ``scale · z`` of the pointmaps.
 
@@ -401,7 +500,10 @@ def bundle_adjust(scene: Scene, corr: Correspondences, alignment: AlignmentResul
     views = np.flatnonzero(alignment.aligned)
     cam_from_world, focal, depth = start_from_alignment(scene, alignment)
     ba = BundleAdjuster(scene, corr, cam_from_world, focal, depth, views, config, device)
-    history = ba.optimize(config.iterations, fixed_views=[alignment.anchor], progress=progress)
+    step_seconds: list[float] = []
+    history = ba.optimize(config.iterations, fixed_views=[alignment.anchor], progress=progress,
+                          on_step=lambda _e: step_seconds.append(time.perf_counter() - t0))
     result = BAResult(cam_from_world=ba.cam_from_world(), K=ba.intrinsics(), depth=ba.depths(),
-                      error_history=history, final_error=ba.mean_error(), seconds=time.perf_counter() - t0)
+                      error_history=history, final_error=ba.mean_error(), seconds=time.perf_counter() - t0,
+                      step_seconds=step_seconds, solver=config.solver)
     return result, ba

@@ -57,9 +57,7 @@ def _cmd_run(args) -> int:
 def _pipeline_config(args):
     import dataclasses
 
-    from .pipeline import PipelineConfig
-
-    cfg = PipelineConfig()
+    cfg = _solver_config(args)
     if args.ga_iterations is not None:
         cfg = dataclasses.replace(cfg, alignment=dataclasses.replace(cfg.alignment, iterations=args.ga_iterations))
     if args.ba_iterations is not None:  # one budget for both optimisers, so methods stay comparable
@@ -71,6 +69,23 @@ def _pipeline_config(args):
     if gvp_changes:
         cfg = dataclasses.replace(cfg, gvp=dataclasses.replace(cfg.gvp, **gvp_changes))
     return cfg
+
+
+def _solver_config(args):
+    import dataclasses
+
+    from .pipeline import PipelineConfig
+
+    cfg = PipelineConfig()
+    return dataclasses.replace(cfg, ba=dataclasses.replace(cfg.ba, solver=args.solver),
+                               alignment=dataclasses.replace(cfg.alignment, solver=args.ga_solver))
+
+
+def _add_solver_options(p) -> None:
+    p.add_argument("--solver", choices=["adam", "lm"], default="adam",
+                   help="Eq. 2 (BA, MSO's stages): adam (the paper's, default) or lm (Levenberg-Marquardt)")
+    p.add_argument("--ga-solver", choices=["adam", "lm"], default="adam",
+                   help="Eq. 1 (global alignment): adam (default) or lm (docs/optimisation.md: why not by default)")
 
 
 def _print_metrics(metrics: dict) -> None:
@@ -95,7 +110,7 @@ def _cmd_ablation(args) -> int:
     suite = SUITE_QUICK if args.quick else SUITE_FULL
     check_output_dir(args.out, args.overwrite)  # refuse before minutes of work, not after
     t0 = time.perf_counter()
-    runs = run_ablation(suite, device=args.device, progress=not args.quiet)
+    runs = run_ablation(suite, config=_solver_config(args), device=args.device, progress=not args.quiet)
     seconds = time.perf_counter() - t0
     write_ablation(runs, args.out, seconds, overwrite=True)
     print((Path(args.out) / "ablation.md").read_text())
@@ -194,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ga-iterations", type=int, help="global alignment iterations (default 500)")
     p.add_argument("--ba-iterations", type=int,
                    help="bundle adjustment iterations, MSO's i_max for the staged methods (default 500)")
+    _add_solver_options(p)
     p.add_argument("--conf-threshold", type=float,
                    help="GVP: edge where the verified matches' confidences sum above this (default 1000, MASt3R units)")
     p.add_argument("--separation-threshold", type=float, help="GVP: prune communities scoring above this (default 1.5)")
@@ -203,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ablation", help="the paper's ablation (Table 2, Table 1, Fig. 5) on a synthetic suite")
     p.add_argument("--out", required=True, help="output directory (ablation.md, ablation.json, fig5_mso_vs_ba.png)")
     p.add_argument("--quick", action="store_true", help="2 scenes instead of 10 (for CI)")
+    _add_solver_options(p)
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -29,6 +29,16 @@ takes the rest of the budget.
 below δ = 0.01, so the rule used is the relative decrease ``1 − e^j < δ`` (an
 increase also ends the stage). k = 5, l = 10, δ = 0.01, i_max = 500 (paper).
 
+With Levenberg–Marquardt as the inner optimiser (``BAConfig(solver="lm")``), one
+LM iteration counts as one iteration of ``i_max``, and a stage's history is
+averaged over k = l = 1 (``MSOConfig.lm_k``, ``lm_l``): an LM iteration lowers the
+cost monotonically, there is no step noise to average away, and a stage that
+converges in 3–5 iterations could never fill windows of 5 + 10. A stage ends when
+an iteration lowers its e_rep by less than δ, or when LM itself stops. The cycle
+Local → Neighbor → Global is repeated until a Global stage ends less than δ below
+the previous cycle's Global stage (another cycle would not pay), or ``i_max`` is
+spent. ``docs/mso.md`` gives the reasons and the measurements.
+
 Learning rate: one Adam state for the whole run (``optim.LazyAdam``): only the
 rows of the active sub-problem step, and each keeps its moments between stages,
 so a stage change neither kicks parameters nor needs a new warm-up. The cosine
@@ -63,10 +73,13 @@ class MSOConfig:
     neighbor_fraction: float = 0.5  # round(N * 0.5) views at most in a Neighbor sub-problem
     record_global_error: bool = True  # e_rep over all views after every iteration (Fig. 5); costs a forward pass
     seed: int = 0
+    lm_k: int = 1  # k and l when the inner optimiser is LM (module docstring)
+    lm_l: int = 1
 
     def __post_init__(self):
-        if self.k < 1 or self.l < 1:
-            raise ConfigError(f"k and l must be >= 1, got k={self.k}, l={self.l}")
+        if min(self.k, self.l, self.lm_k, self.lm_l) < 1:
+            raise ConfigError(f"k, l, lm_k and lm_l must be >= 1, got k={self.k}, l={self.l}, "
+                              f"lm_k={self.lm_k}, lm_l={self.lm_l}")
         if self.delta <= 0:
             raise ConfigError(f"delta must be > 0, got {self.delta}")
         if self.i_max < 0:
@@ -228,17 +241,21 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
     """Run MSO on ``adjuster`` (its parameters are refined in place) and return the trace."""
     trace = MSOTrace()
     base_lr = adjuster.config.lr
+    lm = adjuster.config.solver == "lm"
+    k, l = (config.lm_k, config.lm_l) if lm else (config.k, config.l)
+    previous_global = float("inf")  # e_rep at the end of the last cycle's Global stage (LM's end of the run)
     i = 0
-    last_global = config.k + config.l  # the shortest a Global stage can be
+    last_global = k + l  # the shortest a Global stage can be
     bar = tqdm(total=config.i_max, desc="MSO (Eq. 2 by stages)", disable=not progress, leave=False)
-    while i < config.i_max:
+    done = False
+    while i < config.i_max and not done:
         spent_this_cycle = 0
         for stage in STAGES:
             final = False
             for sub in plan[stage]:
                 if i >= config.i_max:
                     break
-                if stage != "global" and config.i_max - i - last_global < config.k + config.l:
+                if stage != "global" and config.i_max - i - last_global < k + l:
                     break  # no room for a run that could converge: the rest goes to the closing Global
                 rows = sub.rows(adjuster)
                 if len(rows) == 0:
@@ -260,7 +277,7 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                         record.after_step()
                     bar.update(1)
 
-                stop = None if final else (lambda h: converged(h, config.k, config.l, config.delta))
+                stop = None if final else (lambda h: converged(h, k, l, config.delta))
                 # Local and Neighbor runs leave the closing Global stage its share of the budget
                 budget = config.i_max - i - (0 if stage == "global" else last_global)
                 history = adjuster.optimize(budget, rows=rows, free_views=sub.views, fixed_views=sub.fixed,
@@ -272,7 +289,11 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                 i += len(history)
                 spent_this_cycle += len(history)
                 if stage == "global" and not final:
-                    last_global = max(len(history), config.k + config.l)
+                    last_global = max(len(history), k + l)
+                if lm and stage == "global":  # LM: stop once a whole cycle no longer lowers the error by δ
+                    end = adjuster.mean_error(rows)
+                    done = 1.0 - end / previous_global < config.delta
+                    previous_global = end
         if spent_this_cycle == 0:
             break  # nothing left to optimise
     bar.close()

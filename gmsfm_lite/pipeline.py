@@ -82,6 +82,8 @@ class RunResult:
         alignment: the GA result (for inspection).
         gvp: the GVP result (None for methods without GVP).
         metrics: :func:`~gmsfm_lite.metrics.evaluate` when the scene has ground truth, else {}.
+        solver: the solver that ran each equation, ``{"global_alignment": ..., "bundle_adjustment": ...}``
+            ("adam" or "lm"; for MSO the inner optimiser of its stages).
     """
 
     method: str
@@ -91,6 +93,7 @@ class RunResult:
     alignment: AlignmentResult | None = None
     gvp: GVPResult | None = None
     metrics: dict = field(default_factory=dict)
+    solver: dict = field(default_factory=dict)
 
 
 def _view_groups(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, corr, alignment):
@@ -175,7 +178,8 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     recon = finish(scene, alignment, adjuster, pruned)
     timings["total"] = time.perf_counter() - t_start
     return RunResult(method=method, reconstruction=recon, history=history, timings=timings,
-                     alignment=alignment, gvp=gvp_result, metrics=evaluate(recon, scene))
+                     alignment=alignment, gvp=gvp_result, metrics=evaluate(recon, scene),
+                     solver={"global_alignment": alignment.solver, "bundle_adjustment": adjuster.config.solver})
 
 
 def finish(scene: Scene, alignment: AlignmentResult, adjuster: BundleAdjuster, pruned: np.ndarray) -> Reconstruction:

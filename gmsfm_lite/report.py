@@ -8,12 +8,13 @@ from . import __version__
 
 
 def run_report(result, scene) -> dict:
-    """Method, views registered / pruned / unregistered by name, timings, error history, metrics."""
+    """Method, solvers, views registered / pruned / unregistered by name, timings, error history, metrics."""
     recon = result.reconstruction
     names = np.asarray(recon.view_names)
     report = {
         "gmsfm_lite_version": __version__,
         "method": result.method,
+        "solver": result.solver,
         "n_views": int(recon.n_views),
         "registered": names[recon.registered].tolist(),
         "pruned": names[recon.pruned].tolist(),

@@ -1,0 +1,596 @@
+"""Levenberg–Marquardt (LM) for Eq. 1 and Eq. 2: the second-order solver beside the paper's Adam.
+
+What Ceres (COLMAP), GTSAM and g2o do for bundle adjustment: linearise the
+residuals, solve the damped normal equations ``(J^T W J + μ D) δ = −J^T W e``,
+keep the step if the cost fell, and adapt μ (Triggs et al., "Bundle Adjustment —
+A Modern Synthesis", 2000; Agarwal et al., "Bundle Adjustment in the Large", 2010).
+The objective and the unknowns are exactly the Adam optimisers' (``alignment.py``,
+``bundle_adjustment.py``); only the way to the minimum differs.
+
+* **Robust kernel** by iteratively re-weighted least squares (IRLS): a residual of
+  norm r and confidence weight w gets the weight ``W = w ρ'(r) / r``. The kernels here,
+  ``ρ(√s)``, are concave in ``s = r²``, so the weighted quadratic majorises the
+  robust cost and a step that lowers the model lowers Eq. 1 / Eq. 2 too (the gain
+  ratio below is measured on the true robust cost). ``ρ'(0) = 1``, so W grows like
+  1/r near 0: r is floored (``MIN_RESIDUAL_*``) far below the noise.
+* **Damping** (Marquardt's scaling, Nielsen's update): ``D = diag(J^T W J)``; after a
+  step with gain ratio ϱ > 0, ``μ ← μ max(1/3, 1 − (2ϱ − 1)³)``, after a rejected one
+  (or a Cholesky that fails: the damped system was not positive definite),
+  ``μ ← ν μ``, ``ν ← 2ν``. One *iteration* linearises once and re-solves with a larger μ
+  until a step is accepted (at most ``max_retries`` solves), so every iteration lowers
+  the cost. Stops: relative cost decrease < ``ftol``, step < ``xtol``, no acceptable
+  step, or the iteration cap.
+* **Eq. 2 and the Schur complement.** Unknowns per view: rotation increment (3,
+  left-multiplied, as the Adam BA), translation (3), log focal (1) — 7 per view; per
+  keypoint its log depth. Every residual touches one keypoint depth, so the depth
+  block ``H_dd`` is diagonal and is eliminated: the reduced camera system
+  ``S = H_cc − H_cd H_dd⁻¹ H_dc`` (7N x 7N) is solved with a dense Cholesky, then the
+  depths by back-substitution. ``H_cd H_dd⁻¹ H_dc`` is summed keypoint by keypoint:
+  keypoint s couples the cameras it is seen from (its own view and every view it is
+  projected into), so each pair of its couplings adds one 7 x 7 block.
+* **Eq. 1** has no point block: 7 unknowns per view (rotation, centre, log scale),
+  ``H`` is 7N x 7N and solved directly.
+
+Everything runs in float64 on the adjuster's device (CPU or CUDA); the 7 x 7 blocks
+are summed per (view, view) pair with a matrix product per pair, never a loop over
+matches.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, NamedTuple, Protocol
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .errors import ConfigError
+from .geometry import axis_angle_to_rotmat
+
+SOLVERS = ("adam", "lm")
+CAMERA_DOF = 7  # rotation 3, translation 3, log focal (Eq. 2) or log scale (Eq. 1)
+MIN_RESIDUAL_PX = 1e-3  # Eq. 2's IRLS floor, pixels: ρ'(r)/r ~ 1/r would blow up at exact matches
+MIN_RESIDUAL_GA = 1e-7  # Eq. 1's floor, in median depths of the anchor
+# a point behind view b, or more than 10 focal lengths off its axis (84°), has no meaningful
+# projection: the kernel is flat there, and its Jacobian (∝ 1/z²) would swamp the damping of its
+# views (one such point froze a focal in a 2x-off start). It counts in the cost, not in the normal equations.
+MAX_RAY_SLOPE = 10.0
+LOG_DEPTH_RANGE = float(np.log(1e3))  # Eq. 2's depths stay within 1000x of their start, see ReprojectionProblem
+F64 = torch.float64
+
+
+def check_solver(solver: str) -> None:
+    """Raise :class:`ConfigError` unless ``solver`` is one of :data:`SOLVERS`."""
+    if solver not in SOLVERS:
+        raise ConfigError(f"solver must be one of {SOLVERS}, got {solver!r}")
+
+
+@dataclass(frozen=True)
+class LMConfig:
+    """Settings of the Levenberg–Marquardt loop.
+
+    Attributes:
+        damping: initial μ, relative to the diagonal of ``J^T W J`` (Marquardt scaling).
+        ftol: stop once an accepted step lowers the robust cost by less than this fraction.
+        xtol: stop once the largest component of a step is below this (radians, log units,
+            world units).
+        max_retries: damped solves per linearisation before giving up (μ doubles each time).
+    """
+
+    damping: float = 1e-4
+    ftol: float = 1e-5
+    xtol: float = 1e-9
+    max_retries: int = 12
+
+    def __post_init__(self):
+        if self.damping <= 0:
+            raise ConfigError(f"LM damping must be > 0, got {self.damping}")
+        if self.ftol < 0 or self.xtol < 0:
+            raise ConfigError(f"LM ftol and xtol must be >= 0, got {self.ftol}, {self.xtol}")
+        if self.max_retries < 1:
+            raise ConfigError(f"LM max_retries must be >= 1, got {self.max_retries}")
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+class Linearisation(Protocol):
+    """A problem linearised at its current parameters."""
+
+    cost: float  # robust cost there
+    error: float  # the figure reported per iteration (e_rep in px for Eq. 2)
+
+    def solve(self, mu: float) -> tuple[torch.Tensor, float] | None:
+        """The step of the damped normal equations and the decrease the model predicts; None if not PD."""
+
+
+class LeastSquaresProblem(Protocol):
+    def linearise(self) -> Linearisation: ...
+
+    def cost_at(self, step: torch.Tensor) -> float:
+        """Robust cost at the parameters moved by ``step`` (nothing is committed)."""
+
+    def accept(self, step: torch.Tensor) -> None:
+        """Move the parameters by ``step``."""
+
+
+def nielsen_decrease(mu: float, gain: float) -> float:
+    """Nielsen's damping after an accepted step of gain ratio ``gain`` (> 0)."""
+    return mu * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+
+
+def levenberg_marquardt(problem: LeastSquaresProblem, iterations: int, config: LMConfig = LMConfig(),
+                        stop: Callable[[list[float]], bool] | None = None,
+                        on_step: Callable[[float], None] | None = None, progress: bool = False,
+                        desc: str = "Levenberg-Marquardt") -> list[float]:
+    """Run at most ``iterations`` LM iterations on ``problem``.
+
+    Returns the reported error (``Linearisation.error``) before each accepted step, so
+    it has one entry per step taken, like the Adam optimisers' histories. ``stop`` is
+    called with that history after each step (True ends the run); ``on_step`` with the
+    error before the step, once the step is applied.
+    """
+    history: list[float] = []
+    mu, nu = config.damping, 2.0
+    lin = problem.linearise() if iterations > 0 else None
+    for _ in tqdm(range(iterations), desc=desc, disable=not progress, leave=False):
+        step = None
+        for _ in range(config.max_retries):
+            solved = lin.solve(mu)
+            if solved is not None:
+                candidate, predicted = solved
+                new_cost = problem.cost_at(candidate)
+                gain = (lin.cost - new_cost) / predicted if predicted > 0 else -1.0
+                if gain > 0 and np.isfinite(new_cost):
+                    step = candidate
+                    mu, nu = max(nielsen_decrease(mu, gain), 1e-12), 2.0
+                    break
+            mu, nu = mu * nu, nu * 2.0
+        if step is None:
+            break  # no damping gives a descent step: a minimum to the model's precision
+        problem.accept(step)
+        history.append(lin.error)
+        if on_step is not None:
+            on_step(lin.error)
+        small_decrease = lin.cost - new_cost < config.ftol * abs(lin.cost)
+        small_step = float(step.abs().max()) < config.xtol
+        if small_decrease or small_step or (stop is not None and stop(history)):
+            break
+        lin = problem.linearise()
+    return history
+
+
+def irls_weight(r: torch.Tensor, weight: torch.Tensor, g: float, r_min: float) -> torch.Tensor:
+    """``weight ρ_g'(r) / r`` (R,) for the kernel of :func:`~gmsfm_lite.optim.robust_kernel`, r floored at r_min."""
+    o = (1.0 / g) ** (1.0 / (g - 1.0))
+    r = r.clamp(min=r_min)
+    return weight * g * (r + o) ** (g - 1.0) / r
+
+
+def robust_cost(r: torch.Tensor, weight: torch.Tensor, g: float) -> float:
+    """``Σ weight ρ_g(r)``, the objective of Eq. 1 / Eq. 2 (float)."""
+    o = (1.0 / g) ** (1.0 / (g - 1.0))
+    return float((weight * ((r + o) ** g - o**g)).sum())
+
+
+def cholesky_solve_damped(H: torch.Tensor, rhs: torch.Tensor, D: torch.Tensor, mu: float) -> torch.Tensor | None:
+    """Solve ``(H + μ diag(D)) x = rhs`` (n, n), (n,), (n,) by Cholesky; None if it is not positive definite."""
+    A = H + torch.diag(mu * D)
+    L, info = torch.linalg.cholesky_ex(A)
+    if int(info) != 0:
+        return None
+    x = torch.cholesky_solve(rhs[:, None], L)[:, 0]
+    return x if bool(torch.isfinite(x).all()) else None
+
+
+def marquardt_diagonal(diag: torch.Tensor) -> torch.Tensor:
+    """``diag(J^T W J)`` floored, so a parameter without curvature is still damped."""
+    return diag.clamp(min=1e-9 * float(diag.max()) if diag.numel() else 1.0)
+
+
+def _segments(keys: np.ndarray) -> tuple[list[int], list[int], list[int]]:
+    """(key, start, end) of each run of equal values of the sorted ``keys``."""
+    if len(keys) == 0:
+        return [], [], []
+    cut = np.flatnonzero(np.diff(keys)) + 1
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [len(keys)]])
+    return keys[starts].tolist(), starts.tolist(), ends.tolist()
+
+
+def _block_sums(keys: np.ndarray, A: torch.Tensor, B: torch.Tensor, n_keys: int) -> torch.Tensor:
+    """``Σ_r A_r B_r^T`` per run of equal sorted ``keys``: (..., p, R), (..., q, R) -> (n_keys, p, q).
+
+    Leading dimensions are summed too. One matrix product per run (per view pair),
+    never a loop over rows.
+    """
+    A, B = A.reshape(-1, *A.shape[-2:]), B.reshape(-1, *B.shape[-2:])
+    out = A.new_zeros((n_keys, A.shape[-2], B.shape[-2]))
+    for key, s, e in zip(*_segments(keys)):
+        for i in range(A.shape[0]):  # strided slices go to BLAS as they are; einsum would copy them
+            out[key] += A[i, :, s:e] @ B[i, :, s:e].T
+    return out
+
+
+def camera_normal_equations(J: torch.Tensor, W: torch.Tensor, e: torch.Tensor, view_a: torch.Tensor,
+                            view_b: torch.Tensor, pair_keys: np.ndarray, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``J^T W J`` and ``J^T W e`` of residuals that each touch two views' 7 camera parameters.
+
+    Args:
+        J: (c, 14, R) per residual component, columns 0–6 of view ``view_a``, 7–13 of ``view_b``.
+        W: (R,) IRLS weights; e: (c, R) residuals.
+        view_a, view_b: (R,) int64; pair_keys: (R,) numpy ``view_b N + view_a``, sorted.
+
+    Returns ``H`` (N², 7, 7), the block (v, w) at ``v N + w``, and the gradient (7N,) view-major.
+    """
+    k = CAMERA_DOF
+    JW = J * W
+    blocks = _block_sums(pair_keys, JW, J, n * n)  # (N², 14, 14) at key b N + a
+    key = torch.arange(n * n, device=J.device)
+    a, b = key % n, key // n
+    H = J.new_zeros((n * n, k, k))
+    H.index_add_(0, a * n + a, blocks[:, :k, :k])
+    H.index_add_(0, a * n + b, blocks[:, :k, k:])
+    H.index_add_(0, b * n + a, blocks[:, k:, :k])
+    H.index_add_(0, b * n + b, blocks[:, k:, k:])
+    g_rows = (JW * e[:, None]).sum(0)  # (14, R)
+    g = J.new_zeros((k, n)).index_add_(1, view_a, g_rows[:k]).index_add_(1, view_b, g_rows[k:])
+    return H, g.T.reshape(-1)
+
+
+def block_diagonal(H: torch.Tensor, n: int) -> torch.Tensor:
+    """The diagonal (7N,) of a camera system stored as (N², 7, 7) blocks."""
+    return torch.diagonal(H[torch.arange(n, device=H.device) * (n + 1)], dim1=1, dim2=2).reshape(-1)
+
+
+def dense_camera_system(H: torch.Tensor, n: int) -> torch.Tensor:
+    """(N², 7, 7) blocks -> the (7N, 7N) matrix, view-major."""
+    k = CAMERA_DOF
+    return H.view(n, n, k, k).permute(0, 2, 1, 3).reshape(n * k, n * k)
+
+
+def _solve_free(H: torch.Tensor, rhs: torch.Tensor, D: torch.Tensor, mu: float, free_index: torch.Tensor):
+    """The damped solve restricted to the free parameters; held ones get 0. None if not PD."""
+    x_free = cholesky_solve_damped(H[free_index][:, free_index], rhs[free_index], D[free_index], mu)
+    if x_free is None:
+        return None
+    x = rhs.new_zeros(rhs.shape[0])
+    x[free_index] = x_free
+    return x
+
+
+# ----------------------------------------------------------------------------- Eq. 1
+
+
+class AlignmentRows(NamedTuple):
+    """Eq. 1's matches, sorted by (view b, view a).
+
+    ia, ib: (M,) int64 columns of the two keypoints in the point arrays; view_a, view_b: (M,) int64;
+    weight: (M,) ``c^p / Σ c^p``; pair_keys: (M,) numpy ``view_b N + view_a``.
+    """
+
+    ia: torch.Tensor
+    ib: torch.Tensor
+    view_a: torch.Tensor
+    view_b: torch.Tensor
+    weight: torch.Tensor
+    pair_keys: np.ndarray
+
+
+class AlignmentProblem:
+    """Eq. 1 as a :class:`LeastSquaresProblem`: per view a similarity ``X = s R P + c``.
+
+    Args:
+        R: (N, 3, 3) ``world_from_cam`` rotations, c: (N, 3) centres, logs: (N,) log scales (float64).
+        points: (3, Ku) normalised pointmap points of the used keypoints; kv: (Ku,) their views.
+        rows: the matches. free: (N,) bool, views that move (all 7 parameters; the anchor is held).
+        g: the robust kernel's exponent (1.5).
+
+    Residual ``e = X_a − X_b`` (3, M); rotations perturbed on the left, so with ``U = X − c``:
+    ``∂X/∂ω = −[U]x``, ``∂X/∂c = I``, ``∂X/∂log s = U``.
+    """
+
+    def __init__(self, R, c, logs, points, kv, rows: AlignmentRows, free: torch.Tensor, g: float):
+        self.R, self.c, self.logs = R, c, logs
+        self.points, self.kv, self.rows, self.g = points, kv, rows, g
+        self.n = R.shape[0]
+        self.free_index = torch.nonzero(free[:, None].expand(self.n, CAMERA_DOF).reshape(-1)).squeeze(1)
+
+    def _state(self, step=None):
+        R, c, logs = self.R, self.c, self.logs
+        if step is not None:
+            d = step.reshape(self.n, CAMERA_DOF)
+            R, c, logs = axis_angle_to_rotmat(d[:, :3]) @ R, c + d[:, 3:6], logs + d[:, 6]
+        return R, c, logs
+
+    def residuals(self, state):
+        """``(e (3, M), r (M,), U_a (3, M), U_b (3, M))`` at ``state = (R, c, logs)``."""
+        R, c, logs = state
+        rot = torch.exp(logs).index_select(0, self.kv) * R.index_select(0, self.kv).permute(1, 2, 0)  # (3, 3, Ku)
+        U = (rot * self.points[None]).sum(1)  # s R P, (3, Ku)
+        X = U + c.T.index_select(1, self.kv)
+        e = X.index_select(1, self.rows.ia) - X.index_select(1, self.rows.ib)
+        r = torch.sqrt((e * e).sum(0) + 1e-20)  # as the Adam path: finite gradient at r = 0
+        return e, r, U.index_select(1, self.rows.ia), U.index_select(1, self.rows.ib)
+
+    def cost_at(self, step):
+        return robust_cost(self.residuals(self._state(step))[1], self.rows.weight, self.g)
+
+    def accept(self, step):
+        self.R, self.c, self.logs = self._state(step)
+
+    def linearise(self):
+        return _AlignmentSystem(self)
+
+
+class _AlignmentSystem:
+    """The IRLS normal equations of Eq. 1 (7N x 7N, no point block)."""
+
+    def __init__(self, p: AlignmentProblem):
+        e, r, Ua, Ub = p.residuals(p._state())
+        self.cost = self.error = robust_cost(r, p.rows.weight, p.g)
+        W = irls_weight(r, p.rows.weight, p.g, MIN_RESIDUAL_GA)
+        zero, one = torch.zeros_like(r), torch.ones_like(r)
+        J = e.new_empty((3, 14, e.shape[1]))
+        for side, U, sign in ((0, Ua, 1.0), (1, Ub, -1.0)):
+            minus_skew = [[zero, U[2], -U[1]], [-U[2], zero, U[0]], [U[1], -U[0], zero]]  # −[U]x, row by row
+            for i in range(3):
+                J[i, side * 7: side * 7 + 3] = sign * torch.stack(minus_skew[i])
+                J[i, side * 7 + 3: side * 7 + 6] = sign * torch.stack([one if j == i else zero for j in range(3)])
+                J[i, side * 7 + 6] = sign * U[i]
+        H, self.g = camera_normal_equations(J, W, e, p.rows.view_a, p.rows.view_b, p.rows.pair_keys, p.n)
+        self.H = dense_camera_system(H, p.n)
+        self.D = marquardt_diagonal(block_diagonal(H, p.n))
+        self.problem = p
+
+    def solve(self, mu: float):
+        step = _solve_free(self.H, -self.g, self.D, mu, self.problem.free_index)
+        if step is None:
+            return None
+        return step, 0.5 * float((step * (mu * self.D * step - self.g)).sum())
+
+
+# ----------------------------------------------------------------------------- Eq. 2
+
+
+class ReprojectionRows(NamedTuple):
+    """Both directions of Eq. 2's matches, sorted by (projecting view, source view).
+
+    Attributes:
+        src: (R,) int64 keypoint (column of the keypoint arrays) whose depth makes the point.
+        view_src: (R,) int64 the keypoint's own view ``a``.
+        view_dst: (R,) int64 the view ``b`` it is projected into.
+        observed: (2, R) the matched pixel in view b.
+        weight: (R,) ``c^p / Σ c^p``.
+        pair: (R,) int64 ``b N + a`` (sorted); pair_keys: the same in numpy, for the block sums.
+    """
+
+    src: torch.Tensor
+    view_src: torch.Tensor
+    view_dst: torch.Tensor
+    observed: torch.Tensor
+    weight: torch.Tensor
+    pair: torch.Tensor
+    pair_keys: np.ndarray
+
+
+class ReprojectionCameras(NamedTuple):
+    """The parameters of Eq. 2 (float64).
+
+    R: (N, 3, 3) ``cam_from_world`` rotations; t: (N, 3) translations; logf: (N,) log focals;
+    pp: (2, N) principal points (held); logd: (Ku,) keypoint log depths;
+    xy: (2, Ku) keypoint pixels (constant); kv: (Ku,) int64 keypoint views (constant).
+    """
+
+    R: torch.Tensor
+    t: torch.Tensor
+    logf: torch.Tensor
+    pp: torch.Tensor
+    logd: torch.Tensor
+    xy: torch.Tensor
+    kv: torch.Tensor
+
+
+def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, jacobian: bool = False):
+    """Eq. 2's residuals ``e = x_obs − π_b(X_a)`` (2, R) and, if asked, their analytic Jacobians.
+
+    ``X_a = R_a^T (d q − t_a)`` is the world point of keypoint src (pixel x, depth
+    ``d = exp(logd)``, ray ``q = [(x − pp_a)/f_a, 1]``); ``Y = R_b X_a + t_b``,
+    ``π_b = f_b Y_xy / Y_z + pp_b``. Rotations are perturbed on the left, ``R ← exp([ω]x) R``,
+    as the Adam BA does. With ``M = R_b R_a^T``, ``Z = d q − t_a``, ``P = ∂π/∂Y``:
+
+        ∂e/∂ω_b = P [M Z]x      ∂e/∂t_b = −P     ∂e/∂logf_b = −(π − pp_b)
+        ∂e/∂ω_a = −P M [Z]x     ∂e/∂t_a = P M    ∂e/∂logf_a = d P M [q_x, q_y, 0]
+        ∂e/∂logd = −P M d q
+
+    Returns ``(e, r)`` — r (R,) the residual norms — or, with ``jacobian=True``,
+    ``(e, r, J_cam, J_depth, usable)``: J_cam (2, 14, R), its 14 columns ``[ω_a, t_a, logf_a, ω_b,
+    t_b, logf_b]`` per residual component, J_depth (2, R), and usable (R,) bool: the point lies in
+    front of view b and within ``MAX_RAY_SLOPE`` focal lengths of its axis (see below). ``tests/test_levenberg_marquardt.py`` checks them against autograd.
+    """
+    R, t, logf, pp, logd, xy, kv = cams
+    a, b, src = rows.view_src, rows.view_dst, rows.src
+    n = R.shape[0]
+    f = torch.exp(logf)
+    q_kp = (xy - pp.index_select(1, kv)) / f.index_select(0, kv)  # (2, Ku) the rays' x, y (z = 1)
+    q = q_kp.index_select(1, src)  # (2, R)
+    dr = torch.exp(logd).index_select(0, src)
+    ta = t.T.index_select(1, a)
+    Z = [dr * q[0] - ta[0], dr * q[1] - ta[1], dr - ta[2]]  # the point in view a, minus t_a
+    M_pairs = (R[:, None] @ R.transpose(1, 2)[None]).permute(2, 3, 0, 1).reshape(9, n * n)  # at b N + a
+    M = M_pairs.index_select(1, rows.pair)  # (9, R): M[3 i + j] = (R_b R_a^T)_ij
+    V = [M[3 * i] * Z[0] + M[3 * i + 1] * Z[1] + M[3 * i + 2] * Z[2] for i in range(3)]  # R_b X_a
+    tb = t.T.index_select(1, b)
+    Y = [V[i] + tb[i] for i in range(3)]
+    z = Y[2].clamp(min=1e-6)
+    fb = f.index_select(0, b)
+    p_xy = (Y[0] / z, Y[1] / z)
+    ppb = pp.index_select(1, b)
+    e = torch.stack([rows.observed[0] - (fb * p_xy[0] + ppb[0]), rows.observed[1] - (fb * p_xy[1] + ppb[1])])
+    r = torch.sqrt(e[0] * e[0] + e[1] * e[1])
+    if not jacobian:
+        return e, r
+    fz = fb / z
+    zero = torch.zeros_like(z)
+    J = e.new_empty((2, 14, e.shape[1]))
+    J_depth = e.new_empty((2, e.shape[1]))
+    for i in range(2):
+        P = [fz if i == 0 else zero, zero if i == 0 else fz, -fz * p_xy[i]]  # row i of ∂π/∂Y
+        PM = [fz * (M[3 * i + j] - p_xy[i] * M[6 + j]) for j in range(3)]  # row i of P M
+        J[i, 0:3] = torch.stack(_cross(Z, PM))  # −(P M)_i [Z]x = Z x (P M)_i
+        J[i, 3:6] = torch.stack(PM)
+        J[i, 6] = dr * (PM[0] * q[0] + PM[1] * q[1])
+        J[i, 7:10] = torch.stack(_cross(P, V))  # P_i [V]x = P_i x V
+        J[i, 10:13] = -torch.stack(P)
+        J[i, 13] = -fb * p_xy[i]
+        J_depth[i] = -dr * (PM[0] * q[0] + PM[1] * q[1] + PM[2])
+    usable = (Y[2] > 0) & (p_xy[0].abs() < MAX_RAY_SLOPE) & (p_xy[1].abs() < MAX_RAY_SLOPE)
+    return e, r, J, J_depth, usable
+
+
+def _cross(u: list[torch.Tensor], v: list[torch.Tensor]) -> list[torch.Tensor]:
+    """Row-wise cross product of two 3-vectors given as three (R,) tensors each."""
+    return [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+
+
+class SchurStructure:
+    """What the reduced camera system's sparsity needs, built once per set of rows.
+
+    The couplings ``H_cd`` of keypoint s are "entries": one for its own view (the sum
+    over its rows) and one per row (the view it is projected into). ``H_cd H_dd⁻¹ H_dc``
+    sums, per keypoint, the products of every two of its entries; those pairs are
+    listed here, sorted by their (view, view) key, so each key's sum is one matrix product.
+    """
+
+    def __init__(self, rows: ReprojectionRows, kv: np.ndarray, n_views: int, device):
+        src = rows.src.cpu().numpy()
+        kv = np.asarray(kv, dtype=np.int64)
+        ku = len(kv)
+        ent_kp = np.concatenate([np.arange(ku), src])
+        ent_view = np.concatenate([kv, rows.view_dst.cpu().numpy()])
+        by_kp = np.argsort(ent_kp, kind="stable")
+        kp_sorted = ent_kp[by_kp]
+        first, second = [], []
+        for k in range(1, len(kp_sorted)):  # entries k apart in the same keypoint's run; ends when no run is that long
+            same = np.flatnonzero(kp_sorted[k:] == kp_sorted[:-k])
+            if len(same) == 0:
+                break
+            first.append(by_kp[same])
+            second.append(by_kp[same + k])
+        first = np.concatenate(first) if first else np.zeros(0, np.int64)
+        second = np.concatenate(second) if second else np.zeros(0, np.int64)
+        keys = ent_view[first] * n_views + ent_view[second]
+        order = np.argsort(keys, kind="stable")
+        self.cross_first = torch.tensor(first[order], device=device)
+        self.cross_second = torch.tensor(second[order], device=device)
+        self.cross_keys = keys[order]
+        self_order = np.argsort(ent_view, kind="stable")
+        self.self_order = torch.tensor(self_order, device=device)
+        self.self_keys = ent_view[self_order] * (n_views + 1)  # the diagonal block (v, v)
+        self.ent_kp = torch.tensor(ent_kp, device=device)
+        self.ent_view = torch.tensor(ent_view, device=device)
+
+
+class ReprojectionProblem:
+    """Eq. 2 as a :class:`LeastSquaresProblem`: LM with the depth block eliminated.
+
+    Args:
+        cams: start parameters (float64, on the device).
+        rows: the residual rows (both directions of each match).
+        camera_free: (N, 7) bool, which camera parameters move (the held pose of the gauge
+            view, views outside the sub-problem, focals when they are not optimised: False).
+        depth_free: (Ku,) bool, which keypoint depths move.
+        g: the robust kernel's exponent (0.5).
+        structure: the rows' :class:`SchurStructure` (cached by the caller).
+        logd_start: (Ku,) log depths the box ``± LOG_DEPTH_RANGE`` is centred on.
+
+    The box: a wrong match can lower Eq. 2 by sliding its keypoint's depth towards
+    infinity (the projection tends to the vanishing point of the ray, the residual to a
+    constant). Adam's small steps never get far; LM's do, and ``exp(log d)`` would
+    overflow the adjuster's float32. A depth 1000x from its start is that case, and
+    nowhere near a real solution, so log depths are clamped to the box.
+    """
+
+    def __init__(self, cams: ReprojectionCameras, rows: ReprojectionRows, camera_free: torch.Tensor,
+                 depth_free: torch.Tensor, g: float, structure: SchurStructure, logd_start: torch.Tensor):
+        self.cams, self.rows, self.g, self.structure = cams, rows, g, structure
+        self.logd_low, self.logd_high = logd_start - LOG_DEPTH_RANGE, logd_start + LOG_DEPTH_RANGE
+        self.n = cams.R.shape[0]
+        self.camera_free = camera_free.reshape(-1)
+        self.free_index = torch.nonzero(self.camera_free).squeeze(1)
+        self.depth_free = depth_free.to(F64)
+
+    def _moved(self, step: torch.Tensor) -> ReprojectionCameras:
+        n, c = self.n, self.cams
+        dc = step[: n * CAMERA_DOF].reshape(n, CAMERA_DOF)
+        R = axis_angle_to_rotmat(dc[:, :3]) @ c.R
+        logd = torch.minimum(torch.maximum(c.logd + step[n * CAMERA_DOF:], self.logd_low), self.logd_high)
+        return c._replace(R=R, t=c.t + dc[:, 3:6], logf=c.logf + dc[:, 6], logd=logd)
+
+    def cost_at(self, step: torch.Tensor) -> float:
+        _, r = reprojection_residuals(self._moved(step), self.rows)
+        return robust_cost(r, self.rows.weight, self.g)
+
+    def accept(self, step: torch.Tensor) -> None:
+        self.cams = self._moved(step)
+
+    def linearise(self) -> "_ReprojectionSystem":
+        return _ReprojectionSystem(self)
+
+
+class _ReprojectionSystem:
+    """The IRLS normal equations of Eq. 2 at the problem's parameters, solved by the Schur complement.
+
+    Camera quantities are stored view-major: index ``7 v + j`` is parameter j of view v.
+    """
+
+    def __init__(self, problem: ReprojectionProblem):
+        p, rows = problem, problem.rows
+        n, ku, k = p.n, p.cams.logd.shape[0], CAMERA_DOF
+        e, r, J, Jd, usable = reprojection_residuals(p.cams, rows, jacobian=True)
+        self.cost = robust_cost(r, rows.weight, p.g)
+        self.error = float(r.mean())
+        W = irls_weight(r, rows.weight, p.g, MIN_RESIDUAL_PX) * usable
+        Jd = Jd * p.depth_free.index_select(0, rows.src)  # a held depth has no column
+        self.H, self.g_cam = camera_normal_equations(J, W, e, rows.view_src, rows.view_dst, rows.pair_keys, n)
+        # the depth block (diagonal) and the couplings Σ_i J_i^T W J_d,i of each row
+        WJd = W * Jd  # (2, R)
+        self.H_dd = J.new_zeros(ku).index_add_(0, rows.src, (WJd * Jd).sum(0))
+        self.g_d = J.new_zeros(ku).index_add_(0, rows.src, (WJd * e).sum(0))
+        couple = (J * WJd[:, None]).sum(0)  # (14, R)
+        own = J.new_zeros((k, ku)).index_add_(1, rows.src, couple[:k])
+        self.entries = torch.cat([own, couple[k:]], 1)  # (7, Ku + R), see SchurStructure
+        self.D_cam = marquardt_diagonal(block_diagonal(self.H, n))
+        self.D_d = marquardt_diagonal(self.H_dd)
+        self.problem, self.n, self.ku = problem, n, ku
+
+    def reduced_system(self, mu: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``S`` (7N, 7N), its right-hand side (7N,) and ``1 / (H_dd + μ D_d)`` (Ku,) at damping μ.
+
+        ``S`` holds the damping of the depths, not that of the cameras (:meth:`solve` adds it).
+        """
+        n, k, st = self.n, CAMERA_DOF, self.problem.structure
+        inv_dd = self.problem.depth_free / (self.H_dd + mu * self.D_d)
+        scaled = self.entries * inv_dd.index_select(0, st.ent_kp)  # (7, E): H_cd H_dd⁻¹ entry by entry
+        S = self.H - _block_sums(st.self_keys, scaled.index_select(1, st.self_order), self.entries.index_select(1, st.self_order), n * n)
+        cross = _block_sums(st.cross_keys, scaled.index_select(1, st.cross_first), self.entries.index_select(1, st.cross_second), n * n)
+        S = S - cross - cross.view(n, n, k, k).transpose(0, 1).transpose(2, 3).reshape(n * n, k, k)
+        S = dense_camera_system(S, n)
+        rhs = S.new_zeros((k, n)).index_add_(1, st.ent_view, scaled * self.g_d.index_select(0, st.ent_kp))
+        return S, rhs.T.reshape(-1) - self.g_cam, inv_dd
+
+    def solve(self, mu: float):
+        p, n, k, st = self.problem, self.n, CAMERA_DOF, self.problem.structure
+        S, rhs, inv_dd = self.reduced_system(mu)
+        dc = _solve_free(S, rhs, self.D_cam, mu, p.free_index)
+        if dc is None:
+            return None
+        coupled = (self.entries * dc.reshape(n, k).T.index_select(1, st.ent_view)).sum(0)  # H_dc δc, entry by entry
+        dd = -inv_dd * (self.g_d + S.new_zeros(self.ku).index_add_(0, st.ent_kp, coupled))
+        step = torch.cat([dc, dd])
+        # the model's decrease, −g^T δ − ½ δ^T H δ = ½ δ^T (μ D δ − g) at the damped solution
+        g = torch.cat([self.g_cam, self.g_d])
+        D = torch.cat([self.D_cam * p.camera_free, self.D_d * p.depth_free])
+        return step, 0.5 * float((step * (mu * D * step - g)).sum())

@@ -1,0 +1,116 @@
+"""Levenberg–Marquardt for Eq. 2 (and Eq. 1): Jacobians, the optimum, the focal it recovers."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from gmsfm_lite.alignment import AlignmentConfig, global_alignment
+from gmsfm_lite.bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
+from gmsfm_lite.correspondences import Correspondences
+from gmsfm_lite.errors import ConfigError
+from gmsfm_lite.geometry import axis_angle_to_rotmat
+from gmsfm_lite.levenberg_marquardt import (LMConfig, ReprojectionCameras, ReprojectionRows,
+                                            reprojection_residuals)
+from gmsfm_lite.metrics import pose_metrics
+from gmsfm_lite.synthetic import SynthConfig, make_scene, synthesize
+
+F64 = torch.float64
+
+
+def _tiny_problem(seed=0):
+    """3 views, 5 keypoints, 8 rows, random poses in front of the points."""
+    g = torch.Generator().manual_seed(seed)
+    n, ku = 3, 5
+    R = axis_angle_to_rotmat(0.3 * torch.randn(n, 3, generator=g, dtype=F64))
+    t = torch.tensor([[0.0, 0.0, 4.0], [0.5, -0.2, 4.5], [-0.4, 0.3, 5.0]], dtype=F64)
+    cams = ReprojectionCameras(
+        R=R, t=t, logf=torch.log(torch.tensor([300.0, 330.0, 360.0], dtype=F64)),
+        pp=torch.full((2, n), 100.0, dtype=F64), logd=torch.log(4.0 + torch.rand(ku, generator=g, dtype=F64)),
+        xy=100 + 40 * torch.randn(2, ku, generator=g, dtype=F64), kv=torch.tensor([0, 0, 1, 1, 2]))
+    src = torch.tensor([0, 1, 2, 3, 4, 0, 2, 4])
+    view_dst = torch.tensor([1, 2, 0, 2, 0, 2, 2, 1])
+    view_src = cams.kv[src]
+    pair = view_dst * n + view_src
+    order = torch.argsort(pair, stable=True)
+    rows = ReprojectionRows(src=src[order], view_src=view_src[order], view_dst=view_dst[order],
+                            observed=100 + 40 * torch.randn(2, 8, generator=g, dtype=F64),
+                            weight=torch.rand(8, generator=g, dtype=F64), pair=pair[order],
+                            pair_keys=pair[order].numpy())
+    return cams, rows
+
+
+def test_analytic_jacobian_matches_autograd():
+    cams, rows = _tiny_problem()
+    n, ku = cams.R.shape[0], cams.logd.shape[0]
+
+    def residuals(omega, dt, dlogf, dlogd):  # the same left perturbation as the solver
+        moved = cams._replace(R=axis_angle_to_rotmat(omega) @ cams.R, t=cams.t + dt, logf=cams.logf + dlogf,
+                              logd=cams.logd + dlogd)
+        return reprojection_residuals(moved, rows)[0]
+
+    zeros = (torch.zeros(n, 3, dtype=F64), torch.zeros(n, 3, dtype=F64), torch.zeros(n, dtype=F64),
+             torch.zeros(ku, dtype=F64))
+    j_omega, j_t, j_f, j_d = torch.autograd.functional.jacobian(residuals, zeros)
+    expected = torch.cat([torch.cat([j_omega, j_t, j_f[..., None]], -1).reshape(2, 8, n * 7), j_d], -1)
+
+    _, _, J, J_depth, usable = reprojection_residuals(cams, rows, jacobian=True)
+    assert usable.all()
+    analytic = torch.zeros(2, 8, n * 7 + ku, dtype=F64)
+    r = torch.arange(8)
+    for side, view in ((0, rows.view_src), (1, rows.view_dst)):
+        for j in range(7):
+            analytic[:, r, view * 7 + j] += J[:, side * 7 + j]
+    analytic[:, r, n * 7 + rows.src] += J_depth
+    torch.testing.assert_close(analytic, expected, rtol=1e-9, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def orbit_small():
+    scene = make_scene("orbit-small", seed=0)
+    corr = Correspondences.from_scene(scene)
+    return scene, corr, global_alignment(scene, corr)
+
+
+def test_lm_reaches_a_lower_eq2_cost_than_adam(orbit_small):
+    scene, corr, ga = orbit_small
+    adam, adam_ba = bundle_adjust(scene, corr, ga)
+    lm, lm_ba = bundle_adjust(scene, corr, ga, BAConfig(solver="lm"))
+    print(f"orbit-small: Eq. 2 Adam-500 {adam_ba.cost():.6f} ({adam.seconds:.1f} s), "
+          f"LM {lm_ba.cost():.6f} after {len(lm.error_history)} iterations ({lm.seconds:.1f} s); "
+          f"e_rep {adam.final_error:.4f} vs {lm.final_error:.4f} px")
+    assert lm.solver == "lm" and 0 < len(lm.error_history) <= 500
+    assert lm_ba.cost() <= adam_ba.cost()
+    assert lm.final_error <= adam.final_error * 1.001
+    assert np.isfinite(lm.depth[np.isfinite(lm.depth)]).all() and (lm.depth[np.isfinite(lm.depth)] > 0).all()
+    fixed = ga.anchor
+    np.testing.assert_allclose(lm.cam_from_world[fixed], ga.cam_from_world[fixed], atol=1e-6)
+
+
+def test_lm_recovers_a_focal_that_starts_twice_too_small():
+    scene = make_scene("orbit-clean", seed=0)
+    corr = Correspondences.from_scene(scene)
+    ga = global_alignment(scene, corr)
+    c, K, d = start_from_alignment(scene, ga)
+    K = K.copy()
+    K[:, 0, 0] = K[:, 1, 1] = scene.gt_K[:, 0, 0] / 2  # every focal half the true one
+    views = np.flatnonzero(ga.aligned)
+    true_f = scene.gt_K[views, 0, 0]
+    ends = {}
+    for solver in ("adam", "lm"):
+        ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver=solver))
+        ba.optimize(500, fixed_views=[ga.anchor])
+        ends[solver] = np.abs(ba.intrinsics()[views, 0, 0] / true_f - 1)
+    print(f"focal start 0.5x: largest relative focal error at the end, Adam-500 {ends['adam'].max():.3f}, "
+          f"LM {ends['lm'].max():.4f}")
+    assert ends["lm"].max() < 0.02
+
+
+def test_lm_settings_are_checked():
+    with pytest.raises(ConfigError, match="solver"):
+        BAConfig(solver="newton")
+    with pytest.raises(ConfigError, match="shared_focal"):
+        BAConfig(solver="lm", shared_focal=True)
+    with pytest.raises(ConfigError, match="damping"):
+        LMConfig(damping=0)
