@@ -1,6 +1,10 @@
-"""Wall time of whole methods on a 20 + 3-view scene with ~250k matches (not a test).
+"""Wall time of whole methods on a 20 + 3-view scene with ~250k matches, per solver (not a test).
 
-    python benchmarks/bench_pipeline.py [--methods g-mast3r-sfm mast3r-sfm] [--device cuda]
+    python benchmarks/bench_pipeline.py [--methods g-mast3r-sfm mast3r-sfm] [--solvers adam lm lm+ga-lm] [--device cuda]
+
+Solvers: ``adam`` (the paper's, both equations), ``lm`` (Levenberg–Marquardt for Eq. 2,
+i.e. BA and MSO's stages; GA by Adam: ``gmsfm-lite run --solver lm``), ``lm+ga-lm`` (LM
+for Eq. 1 too: ``--solver lm --ga-solver lm``).
 
 The scene: the orbit-outliers preset (20 views + 3 planted sky views, non-overlap
 matches) at 5,000 keypoints per view, which gives ~250k matches. That is 3.3 times
@@ -14,10 +18,13 @@ get edges. The threshold is in MASt3R's units; calibrate it to the density.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import torch
 
+from gmsfm_lite.alignment import AlignmentConfig
+from gmsfm_lite.bundle_adjustment import BAConfig
 from gmsfm_lite.gvp import GVPConfig
 from gmsfm_lite.pipeline import PipelineConfig, run
 from gmsfm_lite.synthetic import preset, synthesize
@@ -29,6 +36,8 @@ CALIBRATED = 1500
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--methods", nargs="+", default=["g-mast3r-sfm", "mast3r-sfm"])
+    parser.add_argument("--solvers", nargs="+", default=["adam", "lm", "lm+ga-lm"],
+                        choices=["adam", "lm", "lm+ga-lm"])
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     t0 = time.perf_counter()
@@ -37,14 +46,20 @@ def main() -> None:
     print(f"scene: {scene.n_views} views, {scene.n_matches} matches (generated in {time.perf_counter() - t0:.1f} s); "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}; "
           f"GVP threshold {config.gvp.conf_threshold:.0f}")
-    print("| method | total s | GVP s | GA s | BA/MSO s | RRE ° (scene views) | AUC@5 (paper) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| method | solver | total s | GVP s | GA s | BA/MSO s | final e_rep px | RRE ° (scene views) "
+          "| RTE ° (scene views) | AUC@5 (paper) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for method in args.methods:
-        r = run(scene, method, config, device=args.device)
-        t = r.timings
-        refine = t.get("mso", t.get("bundle_adjustment", 0.0))
-        print(f"| {method} | {t['total']:.1f} | {t.get('gvp', 0.0):.1f} | {t['global_alignment']:.1f} | {refine:.1f} | "
-              f"{r.metrics['scene_views']['rre_mean']:.3f} | {r.metrics['paper']['auc5']:.1f} |", flush=True)
+        for solver in args.solvers:
+            cfg = dataclasses.replace(config, ba=BAConfig(solver="adam" if solver == "adam" else "lm"),
+                                      alignment=AlignmentConfig(solver="lm" if solver == "lm+ga-lm" else "adam"))
+            r = run(scene, method, cfg, device=args.device)
+            t = r.timings
+            refine = t.get("mso", t.get("bundle_adjustment", 0.0))
+            m = r.metrics["scene_views"]
+            print(f"| {method} | {solver} | {t['total']:.1f} | {t.get('gvp', 0.0):.1f} | {t['global_alignment']:.1f} "
+                  f"| {refine:.1f} | {r.history['ba_final_error']:.4f} | {m['rre_mean']:.3f} | {m['rte_mean']:.3f} "
+                  f"| {r.metrics['paper']['auc5']:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

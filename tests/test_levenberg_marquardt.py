@@ -114,3 +114,73 @@ def test_lm_settings_are_checked():
         BAConfig(solver="lm", shared_focal=True)
     with pytest.raises(ConfigError, match="damping"):
         LMConfig(damping=0)
+
+
+def test_same_optimum_as_scipy_least_squares():
+    """A 6-view scene (329 matches): scipy's trf (sparse Jacobian) finds the point LM ends at.
+
+    scipy has no kernel on a 2-vector's norm, so it is given the IRLS-equivalent problem:
+    with the weights ``W* = w ρ'(r*) / r*`` at LM's end, ``½ Σ W* ‖e‖²`` has its stationary
+    point where Eq. 2 has one (the gradients agree there). scipy minimises that smooth
+    problem from the same start, independently of LM's Jacobians (finite differences on
+    the sparsity pattern). Tolerance: Eq. 2 within 1e-6 relative, focals within 1e-4 relative
+    (measured: 2.5e-7 and 4.9e-5). It cannot be tighter for LM's 300 iterations: IRLS on a kernel
+    that is L1-like near 0 (ρ'(0) = 1) converges only linearly at the end. Translations are
+    not compared: Eq. 2 leaves the scale free.
+    """
+    from scipy.optimize import least_squares
+    from scipy.sparse import lil_matrix
+
+    from gmsfm_lite.levenberg_marquardt import MIN_RESIDUAL_PX, irls_weight, robust_cost
+
+    scene, _ = synthesize(SynthConfig(n_views=6, keypoints_per_view=60), seed=0)
+    corr = Correspondences.from_scene(scene)
+    ga = global_alignment(scene, corr)
+    c, K, d = start_from_alignment(scene, ga)
+    views = np.flatnonzero(ga.aligned)
+    ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver="lm", lm=LMConfig(ftol=1e-12, xtol=1e-12)))
+    rows, _ = ba._lm_plan(np.arange(len(ba.corr)))
+    with torch.no_grad():
+        start = ReprojectionCameras(R=ba._R_base.double(), t=ba._t.double(), logf=ba._logf.double(),
+                                    pp=(ba._pp * ba._pp_unit).T.double(), logd=ba._logd.double(),
+                                    xy=torch.tensor(scene.kp_xy[ba.used_kp].T), kv=ba._kv)
+    ba.optimize(300, fixed_views=[ga.anchor])
+
+    n, ku = scene.n_views, len(ba.used_kp)
+    free = np.zeros((n, 7), bool)
+    free[views] = True
+    free[ga.anchor, :6] = False
+    free_index = np.flatnonzero(np.concatenate([free.ravel(), np.ones(ku, bool)]))
+
+    def moved(theta):
+        full = np.zeros(n * 7 + ku)
+        full[free_index] = theta
+        step = torch.tensor(full)
+        dc = step[: n * 7].reshape(n, 7)
+        return start._replace(R=axis_angle_to_rotmat(dc[:, :3]) @ start.R, t=start.t + dc[:, 3:6],
+                              logf=start.logf + dc[:, 6], logd=start.logd + step[n * 7:])
+
+    with torch.no_grad():
+        lm_end = start._replace(R=ba._R_base.double(), t=ba._t.double(), logf=ba._logf.double(),
+                                logd=ba._logd.double())
+    r_lm = reprojection_residuals(lm_end, rows)[1]
+    sqrt_w = torch.sqrt(irls_weight(r_lm, rows.weight, 0.5, MIN_RESIDUAL_PX))
+
+    def residuals(theta):
+        return (reprojection_residuals(moved(theta), rows)[0] * sqrt_w).numpy().ravel()  # (2R,) x then y
+
+    sparsity = lil_matrix((2 * len(rows.src), n * 7 + ku), dtype=int)
+    for i, (a, b, s) in enumerate(zip(rows.view_src.tolist(), rows.view_dst.tolist(), rows.src.tolist())):
+        for row in (i, len(rows.src) + i):
+            sparsity[row, a * 7: a * 7 + 7] = sparsity[row, b * 7: b * 7 + 7] = sparsity[row, n * 7 + s] = 1
+    fit = least_squares(residuals, np.zeros(len(free_index)), jac_sparsity=sparsity[:, free_index], method="trf",
+                        x_scale="jac", ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=400)
+    scipy_end = moved(fit.x)
+    lm_cost = robust_cost(r_lm, rows.weight, 0.5)
+    scipy_cost = robust_cost(reprojection_residuals(scipy_end, rows)[1], rows.weight, 0.5)
+    lm_f, scipy_f = torch.exp(lm_end.logf)[views], torch.exp(scipy_end.logf)[views]
+    print(f"Eq. 2: LM {lm_cost:.10f}, scipy trf {scipy_cost:.10f} ({fit.nfev} evaluations, {fit.message}); "
+          f"largest focal difference {float((lm_f / scipy_f - 1).abs().max()):.1e}")
+    assert fit.success
+    assert lm_cost == pytest.approx(scipy_cost, rel=1e-6)
+    torch.testing.assert_close(lm_f, scipy_f, rtol=1e-4, atol=0)

@@ -131,3 +131,21 @@ def test_all_view_trace_equals_a_full_evaluation_after_every_step(monkeypatch):
     assert {"local", "neighbor", "global"} <= set(stages) and len(direct) == 120
     np.testing.assert_allclose(result.history["ba_error"], direct, rtol=1e-5)
     assert result.history["ba_error"][-1] == pytest.approx(result.history["ba_final_error"], rel=1e-5)
+
+
+def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
+    # docs/mso.md: one LM iteration = one iteration of i_max, k = l = 1, and the cycles end once a
+    # Global stage ends less than δ below the previous cycle's Global stage
+    from gmsfm_lite.bundle_adjustment import BAConfig
+
+    result = run(load_saved_scene("orbit-small-outliers"), "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm")))
+    trace, errors = result.history["mso"], result.history["ba_error"]
+    runs = trace["runs"]
+    assert result.solver == {"global_alignment": "adam", "bundle_adjustment": "lm"}
+    assert {"local", "neighbor", "global"} <= set(trace["stage"]) and runs[-1][0] == "global"
+    assert len(errors) == len(trace["stage"]) == sum(r[3] for r in runs) < 100
+    global_ends = [errors[start + length - 1] for stage, _, start, length in runs if stage == "global"]
+    assert len(global_ends) >= 2 and 1 - global_ends[-1] / global_ends[-2] < MSOConfig().delta
+    assert all(1 - b / a >= MSOConfig().delta for a, b in zip(global_ends[:-2], global_ends[1:-1]))
+    assert errors[-1] == pytest.approx(result.history["ba_final_error"], rel=1e-5)
+    assert result.metrics["scene_views"]["rre_mean"] < 0.5
