@@ -38,7 +38,8 @@ from .correspondences import Correspondences
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation, rigid_matrix
 from .levenberg_marquardt import (LMConfig, ReprojectionCameras, ReprojectionProblem, ReprojectionRows,
-                                  SchurStructure, check_solver, levenberg_marquardt)
+                                  SchurStructure, check_solver, jacobian_pattern, levenberg_marquardt,
+                                  reduced_camera_pattern)
 from .optim import LazyAdam, ViewChunks, cosine_lr, resolve_device
 from .pointmaps import intrinsics_from_scene, principal_point_centre
 from .scene import Scene
@@ -277,6 +278,19 @@ class BundleAdjuster:
         if len(rows) == 0:
             return float("nan")
         return float(self._loss_and_residuals(self._plan(rows), self._params())[1].mean())
+
+    def sparsity(self, rows=None) -> tuple[np.ndarray, np.ndarray]:
+        """What LM's linear algebra looks like over match ``rows`` (default all), for drawing.
+
+        Returns ``(jacobian, reduced)``: the Jacobian's non-zeros as (2, nnz) (residual
+        direction, parameter) coordinates — 7 columns per view, then one per keypoint
+        depth (:func:`~gmsfm_lite.levenberg_marquardt.jacobian_pattern`) — and the (N, N)
+        bool block pattern of the reduced camera system after the Schur complement.
+        """
+        rows = np.arange(len(self.corr)) if rows is None else np.asarray(rows, dtype=np.int64)
+        lm_rows, structure = self._lm_plan(rows)
+        n = self.scene.n_views
+        return jacobian_pattern(lm_rows, n), reduced_camera_pattern(lm_rows, structure, n)
 
     @torch.no_grad()
     def cost(self, rows=None) -> float:

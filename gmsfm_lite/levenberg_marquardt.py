@@ -594,3 +594,33 @@ class _ReprojectionSystem:
         g = torch.cat([self.g_cam, self.g_d])
         D = torch.cat([self.D_cam * p.camera_free, self.D_d * p.depth_free])
         return step, 0.5 * float((step * (mu * D * step - g)).sum())
+
+
+def jacobian_pattern(rows: ReprojectionRows, n_views: int) -> np.ndarray:
+    """Where Eq. 2's Jacobian is non-zero: (2, nnz) int64 (residual row, parameter column).
+
+    One row per residual direction (its x and y share the pattern); columns ``7 v + j``
+    for camera parameter j of view v (rotation 3, translation 3, log focal), then
+    ``7 N + s`` for the log depth of keypoint s. For drawing (notebook 3).
+    """
+    r = np.arange(len(rows.src))
+    a, b, src = rows.view_src.cpu().numpy(), rows.view_dst.cpu().numpy(), rows.src.cpu().numpy()
+    j = np.arange(CAMERA_DOF)
+    cols = np.concatenate([(a[:, None] * CAMERA_DOF + j), (b[:, None] * CAMERA_DOF + j),
+                           (n_views * CAMERA_DOF + src)[:, None]], 1)
+    return np.stack([np.repeat(r, cols.shape[1]), cols.ravel()])
+
+
+def reduced_camera_pattern(rows: ReprojectionRows, structure: SchurStructure, n_views: int) -> np.ndarray:
+    """(N, N) bool: the 7 x 7 blocks of the reduced camera system ``S`` that are not zero.
+
+    Block (v, w) is filled when a residual touches both views, or when one keypoint
+    couples them (seen from v, projected into w, or projected into both).
+    """
+    out = np.eye(n_views, dtype=bool)
+    a, b = rows.view_src.cpu().numpy(), rows.view_dst.cpu().numpy()
+    view = structure.ent_view.cpu().numpy()
+    v, w = view[structure.cross_first.cpu().numpy()], view[structure.cross_second.cpu().numpy()]
+    for p, q in ((a, b), (v, w)):
+        out[p, q] = out[q, p] = True
+    return out

@@ -184,3 +184,14 @@ def test_same_optimum_as_scipy_least_squares():
     assert fit.success
     assert lm_cost == pytest.approx(scipy_cost, rel=1e-6)
     torch.testing.assert_close(lm_f, scipy_f, rtol=1e-4, atol=0)
+
+
+def test_sparsity_patterns_for_the_notebook(orbit_small):
+    scene, corr, ga = orbit_small
+    c, K, d = start_from_alignment(scene, ga)
+    ba = BundleAdjuster(scene, corr, c, K, d, np.flatnonzero(ga.aligned), BAConfig(solver="lm"))
+    jac, reduced = ba.sparsity()
+    n, ku = scene.n_views, len(ba.used_kp)
+    assert jac.shape == (2, 2 * len(ba.corr) * 15)  # each direction: 7 + 7 camera columns, one depth
+    assert jac[1].max() < 7 * n + ku and np.bincount(jac[0]).max() == 15
+    assert reduced.shape == (n, n) and (reduced == reduced.T).all() and reduced.diagonal().all()
