@@ -235,7 +235,7 @@ def camera_normal_equations(J: torch.Tensor, W: torch.Tensor, e: torch.Tensor, v
     H.index_add_(0, a * n + b, blocks[:, :k, k:])
     H.index_add_(0, b * n + a, blocks[:, k:, :k])
     H.index_add_(0, b * n + b, blocks[:, k:, k:])
-    g_rows = (JW * e[:, None]).sum(0)  # (14, R)
+    g_rows = sum(JW[i] * e[i] for i in range(J.shape[0]))  # (14, R), without a (c, 14, R) temporary
     g = J.new_zeros((k, n)).index_add_(1, view_a, g_rows[:k]).index_add_(1, view_b, g_rows[k:])
     return H, g.T.reshape(-1)
 
@@ -486,9 +486,9 @@ class SchurStructure:
         self.cross_first = torch.tensor(first[order], device=device)
         self.cross_second = torch.tensor(second[order], device=device)
         self.cross_keys = keys[order]
-        self_order = np.argsort(ent_view, kind="stable")
-        self.self_order = torch.tensor(self_order, device=device)
-        self.self_keys = ent_view[self_order] * (n_views + 1)  # the diagonal block (v, v)
+        # an entry with itself lands on the diagonal block (v, v); entries come in runs of one view
+        # (own entries follow the keypoints, sorted by view; row entries the rows, sorted by b)
+        self.self_keys = ent_view * (n_views + 1)
         self.ent_kp = torch.tensor(ent_kp, device=device)
         self.ent_view = torch.tensor(ent_view, device=device)
 
@@ -559,7 +559,7 @@ class _ReprojectionSystem:
         WJd = W * Jd  # (2, R)
         self.H_dd = J.new_zeros(ku).index_add_(0, rows.src, (WJd * Jd).sum(0))
         self.g_d = J.new_zeros(ku).index_add_(0, rows.src, (WJd * e).sum(0))
-        couple = (J * WJd[:, None]).sum(0)  # (14, R)
+        couple = J[0] * WJd[0] + J[1] * WJd[1]  # (14, R)
         own = J.new_zeros((k, ku)).index_add_(1, rows.src, couple[:k])
         self.entries = torch.cat([own, couple[k:]], 1)  # (7, Ku + R), see SchurStructure
         self.D_cam = marquardt_diagonal(block_diagonal(self.H, n))
@@ -574,7 +574,7 @@ class _ReprojectionSystem:
         n, k, st = self.n, CAMERA_DOF, self.problem.structure
         inv_dd = self.problem.depth_free / (self.H_dd + mu * self.D_d)
         scaled = self.entries * inv_dd.index_select(0, st.ent_kp)  # (7, E): H_cd H_dd⁻¹ entry by entry
-        S = self.H - _block_sums(st.self_keys, scaled.index_select(1, st.self_order), self.entries.index_select(1, st.self_order), n * n)
+        S = self.H - _block_sums(st.self_keys, scaled, self.entries, n * n)
         cross = _block_sums(st.cross_keys, scaled.index_select(1, st.cross_first), self.entries.index_select(1, st.cross_second), n * n)
         S = S - cross - cross.view(n, n, k, k).transpose(0, 1).transpose(2, 3).reshape(n * n, k, k)
         S = dense_camera_system(S, n)

@@ -195,3 +195,14 @@ def test_sparsity_patterns_for_the_notebook(orbit_small):
     assert jac.shape == (2, 2 * len(ba.corr) * 15)  # each direction: 7 + 7 camera columns, one depth
     assert jac[1].max() < 7 * n + ku and np.bincount(jac[0]).max() == 15
     assert reduced.shape == (n, n) and (reduced == reduced.T).all() and reduced.diagonal().all()
+
+
+def test_command_line_solver_options_reach_the_config():
+    from gmsfm_lite.cli import _pipeline_config, _solver_config, build_parser
+
+    args = build_parser().parse_args(["run", "scene.npz", "--out", "out", "--solver", "lm", "--ba-iterations", "50"])
+    cfg = _pipeline_config(args)
+    assert (cfg.ba.solver, cfg.ba.iterations, cfg.alignment.solver) == ("lm", 50, "adam")
+    args = build_parser().parse_args(["ablation", "--out", "abl", "--solver", "lm", "--ga-solver", "lm"])
+    assert (_solver_config(args).ba.solver, _solver_config(args).alignment.solver) == ("lm", "lm")
+    assert _pipeline_config(build_parser().parse_args(["run", "s.npz", "--out", "o"])).ba.solver == "adam"

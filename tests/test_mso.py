@@ -138,10 +138,13 @@ def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
     # Global stage ends less than δ below the previous cycle's Global stage
     from gmsfm_lite.bundle_adjustment import BAConfig
 
-    result = run(load_saved_scene("orbit-small-outliers"), "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm")))
+    from gmsfm_lite.report import run_report
+
+    scene = load_saved_scene("orbit-small-outliers")
+    result = run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm")))
     trace, errors = result.history["mso"], result.history["ba_error"]
     runs = trace["runs"]
-    assert result.solver == {"global_alignment": "adam", "bundle_adjustment": "lm"}
+    assert run_report(result, scene)["solver"] == {"global_alignment": "adam", "bundle_adjustment": "lm"}
     assert {"local", "neighbor", "global"} <= set(trace["stage"]) and runs[-1][0] == "global"
     assert len(errors) == len(trace["stage"]) == sum(r[3] for r in runs) < 100
     global_ends = [errors[start + length - 1] for stage, _, start, length in runs if stage == "global"]
