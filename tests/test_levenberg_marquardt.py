@@ -124,7 +124,7 @@ def test_same_optimum_as_scipy_least_squares():
     point where Eq. 2 has one (the gradients agree there). scipy minimises that smooth
     problem from the same start, independently of LM's Jacobians (finite differences on
     the sparsity pattern). Tolerance: Eq. 2 within 1e-6 relative, focals within 1e-4 relative
-    (measured: 2.5e-7 and 4.9e-5). It cannot be tighter for LM's 300 iterations: IRLS on a kernel
+    (measured: 3.5e-7 and 5.0e-5). It cannot be tighter for LM's 300 iterations: IRLS on a kernel
     that is L1-like near 0 (ρ'(0) = 1) converges only linearly at the end. Translations are
     not compared: Eq. 2 leaves the scale free.
     """
