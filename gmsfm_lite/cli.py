@@ -188,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="reconstruct a scene file with one method")
     p.add_argument("scene", help="scene file (.npz, docs/scene-format.md)")
     p.add_argument("--method", default="g-mast3r-sfm", choices=sorted(METHODS))
-    p.add_argument("--out", required=True, help="output directory (colmap/, points.ply, report.json)")
+    p.add_argument("--out", required=True, help="output directory (colmap/, points.ply, scene.glb, report.json)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--ga-iterations", type=int, help="global alignment iterations (default 500)")

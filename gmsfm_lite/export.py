@@ -1,4 +1,4 @@
-"""Writing results: an output folder with a COLMAP model, a PLY point cloud and a report.
+"""Writing results: an output folder with a COLMAP model, a PLY point cloud, a GLB scene and a report.
 
 ``write_outputs`` builds the whole folder under a temporary name beside the target
 and renames it into place only when everything is written, so a crash never
@@ -81,13 +81,15 @@ def write_ply(points: np.ndarray, path, colors: np.ndarray | None = None) -> Non
 
 
 def write_outputs(result, scene, out_dir, overwrite: bool = False, extra_report: dict | None = None) -> Path:
-    """``out_dir/colmap/`` (text, or binary for names with white space), ``points.ply``, ``report.json``."""
+    """``out_dir/colmap/`` (text, or binary for names with white space), ``points.ply``, ``scene.glb``, ``report.json``."""
     from .report import run_report
+    from .scene3d import write_scene_glb
 
     out_dir = Path(out_dir)
     with atomic_output_dir(out_dir, overwrite) as tmp:
         colmap_format = write_colmap(result.reconstruction, scene, tmp / "colmap")
         write_ply(result.reconstruction.points3d, tmp / "points.ply")
+        write_scene_glb(result, scene, tmp / "scene.glb")  # the same cameras and points, for any glTF viewer
         report = run_report(result, scene)
         report["colmap_model"] = colmap_format
         if extra_report:

@@ -19,8 +19,8 @@ Node names, so a test or a student can find things: ``camera_0007`` (estimated f
 
 Colours (colour-blind friendly where it matters, the series' ``figures.COLORS``):
 
-* estimated frusta: by community (:data:`COMMUNITY_COLORS`, cycled after 12), by per-view error
-  (matplotlib's ``viridis`` from 0 to ``error_max``, clipped), or all blue;
+* estimated frusta: by community (:data:`COMMUNITY_COLORS`, cycled after 12; dark grey for a view
+  in none), by per-view error (matplotlib's ``viridis`` from 0 to ``error_max``, clipped), or all blue;
 * a planted view the method registered: vermillion;
 * ground truth: black; a pruned view has no estimate, so its *true* frustum is drawn in
   vermillion with a cross over its image rectangle (struck out);
@@ -44,6 +44,7 @@ from .metrics import align_to_ground_truth, transform_cameras
 COMMUNITY_COLORS = ("#0072B2", "#E69F00", "#009E73", "#56B4E9", "#CC79A7", "#F0E442",
                     "#8C564B", "#17BECF", "#BCBD22", "#7F3C8D", "#2CA02C", "#E377C2")
 ESTIMATE_COLOR = "#0072B2"  # blue, as figures.COLORS["scene"]
+NO_GROUP_COLOR = "#666666"  # dark grey: a registered view in no community (blue is community 0's)
 TRUTH_COLOR = "#000000"
 PLANTED_COLOR = "#D55E00"   # vermillion, as figures.COLORS["outlier"]
 POINT_COLOR = "#999999"
@@ -138,7 +139,7 @@ def _view_colors(n: int, groups, errors, error_max: float) -> np.ndarray:
             raise ConfigError(f"groups must have shape ({n},) (a community label per view), got {groups.shape}")
         palette = np.stack([_rgba(c) for c in COMMUNITY_COLORS])
         colors = palette[np.mod(groups, len(COMMUNITY_COLORS))]
-        colors[groups < 0] = _rgba(ESTIMATE_COLOR)  # a view in no group
+        colors[groups < 0] = _rgba(NO_GROUP_COLOR)
         return colors
     if errors is not None:
         errors = np.asarray(errors, float)
@@ -284,7 +285,8 @@ def _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, g
     if groups is not None:
         labels = sorted({int(g) for g in np.asarray(groups)[registered] if g >= 0})
         lines.append("frustum colour = community: " + ", ".join(
-            f"C{g} {COMMUNITY_COLORS[g % len(COMMUNITY_COLORS)]}" for g in labels))
+            f"C{g} {COMMUNITY_COLORS[g % len(COMMUNITY_COLORS)]}" for g in labels)
+            + (f"; dark grey {NO_GROUP_COLOR}: in no community" if (np.asarray(groups)[registered] < 0).any() else ""))
     elif errors is not None:
         lines.append(f"frustum colour = error, viridis: dark purple 0 -> yellow {error_max:g} and above")
     else:

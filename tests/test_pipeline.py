@@ -32,7 +32,7 @@ def test_run_returns_reconstruction_history_timings_metrics(small_run):
 def test_outputs_folder_and_colmap_model_round_trip(small_run, tmp_path):
     scene, result = small_run
     out = write_outputs(result, scene, tmp_path / "out")
-    assert sorted(p.name for p in out.iterdir()) == ["colmap", "points.ply", "report.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["colmap", "points.ply", "report.json", "scene.glb"]
     report = json.loads((out / "report.json").read_text())
     assert report["method"] == "mast3r-sfm" and report["registered"] == list(scene.view_names)
     assert report["metrics"]["paper"]["rre_mean"] == pytest.approx(result.metrics["paper"]["rre_mean"])
