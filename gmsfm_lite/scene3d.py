@@ -239,9 +239,11 @@ def camera_scene(cam_from_world: np.ndarray, K: np.ndarray, image_sizes: np.ndar
         P = P[keep]
         point_colors = None if point_colors is None else np.asarray(point_colors, np.uint8)[keep]
 
-    reference = camera_centers(gt[_finite_poses(gt)]) if gt is not None and _finite_poses(gt).sum() >= 2 \
-        else camera_centers(T[registered])
-    depth = frustum_depth if frustum_depth is not None else frustum_depth_rule(reference, P)
+    # sized on the truth when there is one: the same frusta for every estimate of one scene
+    reference = T[registered]
+    if gt is not None and _finite_poses(gt).sum() >= 2:
+        reference = gt[_finite_poses(gt)]
+    depth = frustum_depth if frustum_depth is not None else frustum_depth_rule(camera_centers(reference), P)
     if not depth > 0:
         raise ConfigError(f"frustum_depth must be > 0, got {depth}")
 
