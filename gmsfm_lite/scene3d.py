@@ -73,22 +73,34 @@ def _finite_poses(T: np.ndarray) -> np.ndarray:
     return np.isfinite(T).reshape(len(T), -1).all(1)
 
 
-def frustum_depth_rule(centres: np.ndarray, points3d: np.ndarray | None = None) -> float:
-    """The default frustum depth: half the median distance from a camera to its nearest other camera.
+def _robust_box(points3d: np.ndarray) -> np.ndarray:
+    """(2, 3) the 2nd and 98th percentile of the points per axis: their extent without stray points."""
+    return np.percentile(points3d, [2, 98], axis=0)
 
-    ``centres`` (M, 3). With fewer than two distinct centres (one camera, or cameras collapsed onto
-    one spot), 5 % of the diagonal of the points' 2nd–98th percentile box; 1.0 without either.
+
+def frustum_depth_rule(centres: np.ndarray, points3d: np.ndarray | None = None) -> float:
+    """The default frustum depth: the larger of two lengths, so frusta neither overlap nor vanish.
+
+    * half the median distance from a camera to its nearest other camera (``centres`` (M, 3)):
+      on a ring of cameras, neighbouring frusta just about touch;
+    * a tenth of the median distance from a camera to the median of the points (``points3d``
+      (Q, 3)): on a short sweep of cameras in front of a wall, the frusta still show.
+
+    When both are 0 (one camera, or cameras collapsed onto one spot, without points), 5 % of the
+    diagonal of the points' 2nd–98th percentile box, else 1.0.
     """
     from scipy.spatial import cKDTree
 
+    lengths = [0.0]
     if len(centres) >= 2:
-        nearest = cKDTree(centres).query(centres, k=2)[0][:, 1]
-        d = 0.5 * float(np.median(nearest))
-        if d > 0:
-            return d
+        lengths.append(0.5 * float(np.median(cKDTree(centres).query(centres, k=2)[0][:, 1])))
+    if points3d is not None and len(points3d) and len(centres):
+        lengths.append(0.1 * float(np.median(np.linalg.norm(centres - np.median(points3d, axis=0), axis=1))))
+    d = max(lengths)
+    if d > 0:
+        return d
     if points3d is not None and len(points3d):
-        lo, hi = np.percentile(points3d, [2, 98], axis=0)
-        d = 0.05 * float(np.linalg.norm(hi - lo))
+        d = 0.05 * float(np.linalg.norm(np.diff(_robust_box(points3d), axis=0)))
         if d > 0:
             return d
     return 1.0
@@ -276,7 +288,8 @@ def camera_scene(cam_from_world: np.ndarray, K: np.ndarray, image_sizes: np.ndar
 
     scene.metadata["legend"] = _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, gt,
                                        P, depth) + list(legend_extra)
-    _oblique_view(scene)
+    in_view = [g.vertices for name, g in scene.geometry.items() if name != "points"]
+    _oblique_view(scene, np.vstack(in_view + ([_robust_box(P)] if P is not None and len(P) else [])))
     return scene
 
 
@@ -310,15 +323,17 @@ def _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, g
     return lines
 
 
-def _oblique_view(scene) -> None:
+def _oblique_view(scene, in_view: np.ndarray) -> None:
     """Start the viewer tilted 55° off the world z axis (trimesh's default looks straight down z).
 
-    Far enough that the bounding sphere fits the narrower field of view with a margin (trimesh's own
-    fit crops a wide scene in a short notebook frame).
+    Aimed at the centre of the box around ``in_view`` (M, 3) — every frustum and the points' 2nd–98th
+    percentile box, so that a stray point does not shrink the scene to a dot — from a distance that
+    fits that box's sphere into the vertical field of view (the box's sphere is loose, hence 0.9).
     """
-    radius = 0.5 * float(np.linalg.norm(scene.extents))
-    distance = 1.15 * radius / np.tan(np.radians(min(scene.camera.fov)) / 2)
-    scene.set_camera(angles=(np.radians(55.0), 0.0, np.radians(30.0)), distance=distance, center=scene.centroid)
+    lo, hi = in_view.min(axis=0), in_view.max(axis=0)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-9)
+    distance = 0.9 * radius / np.tan(np.radians(scene.camera.fov[1]) / 2)
+    scene.set_camera(angles=(np.radians(55.0), 0.0, np.radians(30.0)), distance=distance, center=(lo + hi) / 2)
 
 
 def legend_text(scene) -> str:

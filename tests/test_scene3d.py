@@ -133,15 +133,21 @@ def test_reconstruction_scene_aligns_the_estimate_onto_the_truth(small):
         scene3d.reconstruction_scene(recon, color_by="error", points_by="none")
 
 
-def test_the_default_frustum_depth_is_half_the_median_neighbour_distance(small):
+def test_the_default_frustum_depth_follows_the_camera_spacing_or_the_distance_to_the_points(small):
     centres = camera_centers(small.gt_cam_from_world)
     d = np.linalg.norm(centres[:, None] - centres[None], axis=2)
     np.fill_diagonal(d, np.inf)
-    assert np.isclose(scene3d.frustum_depth_rule(centres), 0.5 * np.median(d.min(1)))
-    # cameras collapsed onto one spot (a failed start): sized by the points instead
-    assert np.isclose(scene3d.frustum_depth_rule(np.zeros((3, 3)), np.array([[0, 0, 0], [3.0, 4, 0]] * 50)),
-                      0.05 * np.linalg.norm(np.percentile([[0, 0, 0], [3.0, 4, 0]] * 50, 98, axis=0)
-                                            - np.percentile([[0, 0, 0], [3.0, 4, 0]] * 50, 2, axis=0)))
+    spacing = 0.5 * np.median(d.min(1))
+    assert np.isclose(scene3d.frustum_depth_rule(centres), spacing)
+    near = centres.mean(0) + np.zeros((10, 3))  # points among the cameras: the spacing decides
+    assert np.isclose(scene3d.frustum_depth_rule(centres, near), spacing)
+    far = centres.mean(0) + np.array([0.0, 0.0, 1000.0]) + np.zeros((10, 3))  # a wall far away: its distance does
+    assert np.isclose(scene3d.frustum_depth_rule(centres, far),
+                      0.1 * np.median(np.linalg.norm(centres - far[0], axis=1)))
+    # cameras collapsed onto the points' median (both lengths 0): 5 % of the points' box diagonal
+    box = np.array([[0, 0, 0], [3.0, 4, 0]] * 50)
+    assert np.isclose(scene3d.frustum_depth_rule(np.tile([1.5, 2.0, 0.0], (3, 1)), box), 0.05 * 5.0)
+    assert scene3d.frustum_depth_rule(np.zeros((1, 3))) == 1.0
 
 
 def test_points_are_subsampled_to_max_points_with_a_seed(small):
