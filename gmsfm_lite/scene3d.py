@@ -78,6 +78,19 @@ def _robust_box(points3d: np.ndarray) -> np.ndarray:
     return np.percentile(points3d, [2, 98], axis=0)
 
 
+def _inside_widened_box(points3d: np.ndarray) -> np.ndarray:
+    """(Q,) bool: inside the points' 2nd–98th percentile box widened by half its size on every side.
+
+    The few points outside are strays: the three.js viewer aims at the centre of everything drawn,
+    so one stray point far off would turn the view away from the scene.
+    """
+    if not len(points3d):
+        return np.zeros(0, bool)
+    lo, hi = _robust_box(points3d)
+    margin = 0.5 * (hi - lo)
+    return ((points3d >= lo - margin) & (points3d <= hi + margin)).all(1)
+
+
 def frustum_depth_rule(centres: np.ndarray, points3d: np.ndarray | None = None) -> float:
     """The default frustum depth: the larger of two lengths, so frusta neither overlap nor vanish.
 
@@ -194,7 +207,8 @@ def camera_scene(cam_from_world: np.ndarray, K: np.ndarray, image_sizes: np.ndar
         K: (N, 3, 3) estimated intrinsics.
         image_sizes: (N, 2) width, height in px.
         registered: (N,) bool, views with an estimate to draw (default: every finite pose).
-        points3d: (Q, 3) world points; at most ``max_points`` of them, a seeded random subset.
+        points3d: (Q, 3) world points; at most ``max_points`` of them, a seeded random subset, after
+            leaving out strays outside the 2nd–98th percentile box widened by half its size per side.
         point_colors: (Q, 3 or 4) uint8 colours of the points (default grey).
         groups: (N,) int community label per view (-1: none); colours the estimated frusta.
         errors: (N,) non-negative per-view error (NaN: unknown, drawn as the worst); colours the
@@ -241,12 +255,14 @@ def camera_scene(cam_from_world: np.ndarray, K: np.ndarray, image_sizes: np.ndar
         gt = np.asarray(gt_cam_from_world, float)
         if gt.shape != (n, 4, 4):
             raise ConfigError(f"gt_cam_from_world must have shape {(n, 4, 4)}, got {gt.shape}")
-    P = None
+    P, n_stray = None, 0
     if points3d is not None:
         P = np.asarray(points3d, float).reshape(-1, 3)
         if point_colors is not None and len(point_colors) != len(P):
             raise ConfigError(f"point_colors must have one row per point ({len(P)}), got {len(point_colors)}")
         keep = np.flatnonzero(np.isfinite(P).all(1))
+        keep = keep[_inside_widened_box(P[keep])]
+        n_stray = len(P) - len(keep)
         keep = keep[_subsample(len(keep), max_points, seed)]
         P = P[keep]
         point_colors = None if point_colors is None else np.asarray(point_colors, np.uint8)[keep]
@@ -287,13 +303,12 @@ def camera_scene(cam_from_world: np.ndarray, K: np.ndarray, image_sizes: np.ndar
         scene.add_geometry(trimesh.PointCloud(P, colors=pc), node_name="points", geom_name="points")
 
     scene.metadata["legend"] = _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, gt,
-                                       P, depth) + list(legend_extra)
-    in_view = [g.vertices for name, g in scene.geometry.items() if name != "points"]
-    _oblique_view(scene, np.vstack(in_view + ([_robust_box(P)] if P is not None and len(P) else [])))
+                                       P, n_stray, depth) + list(legend_extra)
+    _oblique_view(scene)
     return scene
 
 
-def _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, gt, P, depth) -> list[str]:
+def _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, gt, P, n_stray, depth) -> list[str]:
     """The legend lines of :func:`camera_scene`: what each colour and mark means, with counts."""
     lines = [f"{int(registered.sum())} of {n} views registered: one frustum each (apex at the camera centre, "
              f"image rectangle at depth {depth:.3g})"]
@@ -319,21 +334,21 @@ def _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, g
     if anchor is not None:
         lines.append(f"black sphere: the anchor, view {anchor} (it fixes the gauge)")
     if P is not None:
-        lines.append(f"{len(P)} points")
+        lines.append(f"{len(P)} points" + (f" (left out: {n_stray} non-finite or far outside the cloud)" if n_stray else ""))
     return lines
 
 
-def _oblique_view(scene, in_view: np.ndarray) -> None:
+def _oblique_view(scene) -> None:
     """Start the viewer tilted 55° off the world z axis (trimesh's default looks straight down z).
 
-    Aimed at the centre of the box around ``in_view`` (M, 3) — every frustum and the points' 2nd–98th
-    percentile box, so that a stray point does not shrink the scene to a dot — from a distance that
-    fits that box's sphere into the vertical field of view (the box's sphere is loose, hence 0.9).
+    Aimed at the centre of the scene's bounding box, the point trimesh's three.js page turns the view
+    about, from a distance that fits the box's sphere into the vertical field of view (trimesh's own
+    fit crops a wide scene in a short notebook frame; the box's sphere is loose, hence 0.9).
     """
-    lo, hi = in_view.min(axis=0), in_view.max(axis=0)
-    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-9)
+    radius = max(0.5 * float(np.linalg.norm(scene.extents)), 1e-9)
     distance = 0.9 * radius / np.tan(np.radians(scene.camera.fov[1]) / 2)
-    scene.set_camera(angles=(np.radians(55.0), 0.0, np.radians(30.0)), distance=distance, center=(lo + hi) / 2)
+    scene.set_camera(angles=(np.radians(55.0), 0.0, np.radians(30.0)), distance=distance,
+                     center=scene.bounds.mean(axis=0))
 
 
 def legend_text(scene) -> str:

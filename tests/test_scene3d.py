@@ -158,6 +158,16 @@ def test_points_are_subsampled_to_max_points_with_a_seed(small):
     assert np.array_equal(a.geometry["points"].vertices, b.geometry["points"].vertices)
 
 
+def test_a_stray_point_is_left_out_so_the_viewer_keeps_aiming_at_the_scene(small):
+    P = np.random.default_rng(0).uniform(-1, 1, size=(500, 3))  # a cloud with no tail
+    P[7] = [1e4, 0, 0]
+    P[8] = np.nan
+    s = scene3d.camera_scene(small.gt_cam_from_world, small.gt_K, small.image_sizes, points3d=P)
+    assert len(s.geometry["points"].vertices) == 498
+    assert np.abs(s.geometry["points"].vertices).max() < 10
+    assert "left out: 2" in scene3d.legend_text(s)
+
+
 def test_bad_input_is_a_config_error_naming_the_array(small):
     T, K, sizes = small.gt_cam_from_world, small.gt_K, small.image_sizes
     with pytest.raises(ConfigError, match="K must have shape"):
@@ -197,6 +207,10 @@ def test_run_writes_a_glb_with_one_camera_per_registered_view_and_the_points(tmp
     names = set(loaded.graph.nodes_geometry)
     cameras = sorted(n for n in names if re.fullmatch(r"camera_\d{4}", n))
     assert len(cameras) == len(report["registered"]) > 0
-    assert "points" in names and len(loaded.geometry["points"].vertices) == min(report["n_points"], scene3d.MAX_POINTS)
+    ply = trimesh.load(out / "points.ply").vertices
+    assert len(ply) == report["n_points"]
+    glb_points = loaded.geometry["points"].vertices
+    assert "points" in names and len(glb_points) == min(int(scene3d._inside_widened_box(ply).sum()), scene3d.MAX_POINTS)
+    assert np.isin(glb_points.round(4).view([("", float)] * 3), ply.round(4).view([("", float)] * 3)).all()
     assert not any(n.startswith("gt_camera_") for n in names)  # the PLY's world: no truth drawn
     assert (out / "points.ply").exists() and not list(tmp_path.glob(".out.tmp-*"))
