@@ -39,7 +39,7 @@ def _metrics(cam_from_world, registered, images: ImageSet) -> dict:
 def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm"), colmap: bool = True,
                      intrinsics: str = "gt", frontend: ClassicalConfig = ClassicalConfig(),
                      config: PipelineConfig = PipelineConfig(), workdir=None, device=None,
-                     progress: bool = False) -> dict:
+                     progress: bool = False, keep_results: bool = False) -> dict:
     """Every method on one image set with ground truth. Returns ``{method: row}``.
 
     Args:
@@ -48,6 +48,9 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         colmap: also run COLMAP (needs pycolmap).
         intrinsics: "gt" — the front end and COLMAP both use the true intrinsics;
             "guess" — the front end assumes 1.2 x the image size, COLMAP calibrates itself.
+        keep_results: also keep each method's ``RunResult`` (``row["result"]``) and the classical
+            scene (``row["scene"]``), and COLMAP's ``Reconstruction`` (``row["reconstruction"]``), e.g.
+            for :mod:`~gmsfm_lite.scene3d`; such rows are not JSON (reports leave it off).
     """
     if images.gt_cam_from_world is None:
         raise ConfigError("comparing methods needs a dataset with ground-truth poses")
@@ -65,6 +68,8 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         if images.gt_outlier is not None and images.gt_outlier.any():
             p, r = pruning_precision_recall(recon.pruned, images.gt_outlier)
             row["pruning"] = {"precision": p, "recall": r, "pruned": int(recon.pruned.sum())}
+        if keep_results:
+            row.update(result=result, scene=front.scene)
         rows[method] = row
     if colmap:
         from .colmap_baseline import run_colmap
@@ -74,6 +79,8 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         rows["colmap"] = {"metrics": _metrics(c.reconstruction.cam_from_world, c.reconstruction.registered, images),
                           "registered": int(c.reconstruction.n_registered), "n_views": images.n_views,
                           "seconds": c.seconds["total"]}
+        if keep_results:
+            rows["colmap"]["reconstruction"] = c.reconstruction
     return rows
 
 

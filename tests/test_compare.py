@@ -17,13 +17,16 @@ def lund(shared_data):
 
 def test_compare_lists_every_method_with_its_metrics(lund, tmp_path):
     pytest.importorskip("pycolmap", reason="pycolmap not installed (pip install gmsfm-lite[colmap])")
-    rows = compare_imageset(lund, methods=("g-mast3r-sfm",), workdir=tmp_path / "colmap")
+    rows = compare_imageset(lund, methods=("g-mast3r-sfm",), workdir=tmp_path / "colmap", keep_results=True)
     assert set(rows) == {"g-mast3r-sfm", "colmap"}
     for row in rows.values():
         m = row["metrics"]["paper"]
         assert row["registered"] == 12 and row["seconds"] > 0
         assert m["auc5"] > 80 and m["rre_mean"] < 1.5, row
     assert "| colmap |" in table(rows)
+    ours = rows["g-mast3r-sfm"]  # keep_results: what a 3D view of each method needs
+    assert ours["result"].reconstruction.n_registered == 12 and ours["scene"].n_views == 12
+    assert rows["colmap"]["reconstruction"].n_registered == 12
 
 
 def test_eth3d_layout_runs_end_to_end_through_the_cli(lund, tmp_path, capsys):
