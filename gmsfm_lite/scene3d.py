@@ -441,12 +441,13 @@ def reconstruction_scene(recon, *, gt_cam_from_world: np.ndarray | None = None, 
     if color_by == "error":
         legend_extra.append("error = rotation error in degrees against the truth, after the alignment")
     view_colors = _frustum_colors(view_groups, errors, error_max, planted_mask)
-    point_colors = {"view": lambda: point_colors_by_view(recon, keypoint_view, view_colors),
-                    "confidence": lambda: point_colors_by_confidence(recon.point_conf),
-                    "none": lambda: None}[points_by]()
-    if points_by != "none":
-        legend_extra.append("points coloured " + ("like the first view of their track" if points_by == "view"
-                                                  else "by confidence: viridis, 5th (purple) to 95th (yellow) percentile"))
+    point_colors = None
+    if points_by == "view":
+        point_colors = point_colors_by_view(recon, keypoint_view, view_colors)
+        legend_extra.append("points coloured like the first view of their track")
+    elif points_by == "confidence":
+        point_colors = point_colors_by_confidence(recon.point_conf)
+        legend_extra.append("points coloured by confidence: viridis, 5th (purple) to 95th (yellow) percentile")
     return camera_scene(T, recon.K, recon.image_sizes, recon.registered, points3d=P, point_colors=point_colors,
                         groups=view_groups, errors=errors, error_max=error_max, anchor=anchor, pruned=recon.pruned,
                         planted=planted_mask, gt_cam_from_world=gt_cam_from_world, gt_K=gt_K,

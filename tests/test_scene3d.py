@@ -73,6 +73,17 @@ def test_frusta_share_a_colour_within_a_community_and_differ_across(small):
     assert "C0" in scene3d.legend_text(s) and "C3" in scene3d.legend_text(s)
 
 
+def test_view_groups_are_the_groups_mso_optimised_else_the_gvp_communities():
+    from types import SimpleNamespace
+
+    recon = SimpleNamespace(n_views=5)
+    mso = SimpleNamespace(reconstruction=recon, history={"groups": [[0, 3], [1]]}, gvp=None)
+    assert scene3d.view_groups_of(mso).tolist() == [0, 1, -1, 0, -1]
+    gvp_only = SimpleNamespace(reconstruction=recon, history={}, gvp=SimpleNamespace(community_of=np.array([1, 1, 0, 2, 2])))
+    assert scene3d.view_groups_of(gvp_only).tolist() == [1, 1, 0, 2, 2]
+    assert scene3d.view_groups_of(SimpleNamespace(reconstruction=recon, history={}, gvp=None)) is None
+
+
 def test_pruned_views_are_struck_out_truths_and_planted_estimates_vermillion(small):
     gt = small.gt_cam_from_world
     planted = small.gt_outlier.copy()
