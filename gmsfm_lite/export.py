@@ -81,7 +81,8 @@ def write_ply(points: np.ndarray, path, colors: np.ndarray | None = None) -> Non
 
 
 def write_outputs(result, scene, out_dir, overwrite: bool = False, extra_report: dict | None = None) -> Path:
-    """``out_dir/colmap/`` (text, or binary for names with white space), ``points.ply``, ``scene.glb``, ``report.json``."""
+    """``out_dir/colmap/`` (text, or binary for names with white space), ``points.ply``, ``scene.glb``,
+    ``report.json``."""
     from .report import run_report
     from .scene3d import write_scene_glb
 

@@ -334,7 +334,8 @@ def _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, g
     if anchor is not None:
         lines.append(f"black sphere: the anchor, view {anchor} (it fixes the gauge)")
     if P is not None:
-        lines.append(f"{len(P)} points" + (f" (left out: {n_stray} non-finite or far outside the cloud)" if n_stray else ""))
+        stray = f" (left out: {n_stray} non-finite or far outside the cloud)" if n_stray else ""
+        lines.append(f"{len(P)} points{stray}")
     return lines
 
 
@@ -520,7 +521,8 @@ def show_scene(scenes, height: int = 480, legend: bool = True):
         if legend and scene.metadata.get("legend"):
             notes = "<ul style='font-size:85%;margin:0.3em 0'>" + "".join(
                 f"<li>{html.escape(line)}</li>" for line in scene.metadata["legend"]) + "</ul>"
-        cells.append(f'<div style="flex:0 0 {width:.3f}%;padding:0 4px;box-sizing:border-box">{head}{frame}{notes}</div>')
+        style = f"flex:0 0 {width:.3f}%;padding:0 4px;box-sizing:border-box"
+        cells.append(f'<div style="{style}">{head}{frame}{notes}</div>')
     return HTML('<div style="display:flex;width:100%">' + "".join(cells) + "</div>")
 
 

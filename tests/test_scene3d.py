@@ -79,7 +79,8 @@ def test_view_groups_are_the_groups_mso_optimised_else_the_gvp_communities():
     recon = SimpleNamespace(n_views=5)
     mso = SimpleNamespace(reconstruction=recon, history={"groups": [[0, 3], [1]]}, gvp=None)
     assert scene3d.view_groups_of(mso).tolist() == [0, 1, -1, 0, -1]
-    gvp_only = SimpleNamespace(reconstruction=recon, history={}, gvp=SimpleNamespace(community_of=np.array([1, 1, 0, 2, 2])))
+    gvp = SimpleNamespace(community_of=np.array([1, 1, 0, 2, 2]))
+    gvp_only = SimpleNamespace(reconstruction=recon, history={}, gvp=gvp)
     assert scene3d.view_groups_of(gvp_only).tolist() == [1, 1, 0, 2, 2]
     assert scene3d.view_groups_of(SimpleNamespace(reconstruction=recon, history={}, gvp=None)) is None
 
