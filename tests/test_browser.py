@@ -11,10 +11,12 @@ nothing is downloaded), runs all cells, and then, for every panel:
   values the callback received (``gmsfm_lite.widgets.panel``);
 * every knob's readout equals that value, and the paper's defaults are what both show;
 * after one slider moves by one keyboard step, the image and the values change, and
-  the readouts still equal what the callback received.
+  the readouts still equal what the callback received;
+* every 3D viewer (``gmsfm_lite.scene3d.show_scene``: an iframe holding trimesh's
+  three.js page) draws into a canvas, and the browser's console shows no error.
 
 It times each redraw (key press to new image) and saves a screenshot of each panel
-before and after, plus ``report.md`` with the latencies, to ``out/browser/`` (or
+before and after and of each 3D viewer, plus ``report.md`` with the latencies, to ``out/browser/`` (or
 ``$GMSFM_BROWSER_OUT``). Run it alone with ``.venv/bin/python -m pytest tests/test_browser.py -s``.
 It skips, saying so, where Chromium, chromedriver, selenium or JupyterLab is missing;
 ``.ci/run`` installs the first two (Debian's ``chromium`` and ``chromium-driver``).
@@ -143,9 +145,10 @@ def browser(tmp_path_factory):
     # The flags that keep Chromium off the (closed) network and working as root without a GPU.
     for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic",
                  "--no-first-run", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--window-size=1500,1800",
+                 "--disable-sync", "--enable-unsafe-swiftshader", "--window-size=1500,1800",
                  f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}"):
         options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})  # the console, for the 3D viewers' errors
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
     yield driver
     driver.quit()
@@ -242,6 +245,35 @@ def _errors(driver) -> list[str]:
     return [t[:500] for t in texts if TRACEBACK.search(t)]
 
 
+#: Notebooks that show a 3D viewer (notebook 07's needs the real images).
+VIEWERS = {"02_global_alignment": 2, "06_pipeline_and_ablation": 2, "07_real_images": 2}
+
+
+def _check_3d_viewers(driver, path: Path) -> None:
+    """Each scene3d viewer's iframe draws into a canvas, with no error in the browser's console."""
+    from selenium.webdriver.common.by import By
+
+    driver.get_log("browser")  # drop what loading JupyterLab itself logged
+    frames = driver.find_elements(By.CSS_SELECTOR, "iframe.gmsfm-scene3d")
+    expected = VIEWERS.get(path.stem, 0)
+    if path.stem == "07_real_images" and not os.environ.get("GMSFM_DATA"):
+        expected = 0  # without the images its viewer cell prints a message instead
+    assert len(frames) == expected, f"{path.stem}: {len(frames)} 3D viewers, expected {expected}"
+    for k, frame in enumerate(frames):
+        driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", frame)
+        driver.switch_to.frame(frame)
+        try:
+            size = _wait(lambda: driver.execute_script(
+                "const c = document.querySelector('canvas'); return c && c.width > 0 && c.height > 0 ? "
+                "[c.width, c.height] : null"), 60, f"{path.stem} viewer {k} to draw into a canvas", 0.25)
+        finally:
+            driver.switch_to.default_content()
+        time.sleep(1.0)  # let three.js render a frame before the picture
+        frame.screenshot(str(OUT / f"{path.stem}_viewer{k}.png"))
+        errors = [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, f"{path.stem} viewer {k} ({size[0]}x{size[1]} canvas): console errors {errors}"
+
+
 def _shut_down_kernels(base: str, token: str) -> None:
     for session in _api(base, token, "/api/sessions"):
         _api(base, token, f"/api/sessions/{session['id']}", method="DELETE")
@@ -274,6 +306,8 @@ def test_every_panel_shows_and_redraws_in_jupyterlab(path, lab, browser):
         prompts = browser.execute_script(PROMPTS_JS)
         not_run = [i for i, p in enumerate(prompts) if not re.search(r"\d", p)]
         assert not not_run, f"{path.name}: Run All stopped; code cells {not_run} (0-based) never ran"
+
+        _check_3d_viewers(browser, path)
 
         boxes = browser.find_elements(By.CSS_SELECTOR, ".widget-interact")
         panels = browser.execute_script(PANELS_JS)
