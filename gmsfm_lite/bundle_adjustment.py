@@ -233,7 +233,9 @@ class BundleAdjuster:
                 observed=torch.tensor(observed, dtype=torch.float64, device=dev),
                 weight=torch.tensor(conf[order] / max(conf.sum() / 2, 1e-12), dtype=torch.float64, device=dev),
                 pair=torch.tensor(pair_keys[order], device=dev), pair_keys=pair_keys[order])
-            _make_room(self._lm_cache)
+            # room for every sub-problem of an MSO cycle (Local, one Neighbor per group, Global): LM
+            # revisits each once per cycle, and building the structure costs about one LM iteration
+            _make_room(self._lm_cache, size=8)
             self._lm_cache[key] = (lm_rows, SchurStructure(lm_rows, kv, n, dev))
         return self._lm_cache[key]
 
