@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from gmsfm_lite.alignment import global_alignment
@@ -32,8 +34,6 @@ def main() -> None:
         views = np.flatnonzero(ga.aligned)
         runs = [("adam", 500), ("adam", 2000), ("lm", 500)] if name.startswith("courtyard") else [("adam", 500), ("lm", 500)]
         for solver, iterations in runs:
-            import time
-
             t0 = time.perf_counter()
             ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver=solver, iterations=iterations))
             done = len(ba.optimize(iterations, fixed_views=[ga.anchor]))

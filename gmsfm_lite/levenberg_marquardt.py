@@ -38,7 +38,6 @@ matches.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Callable, NamedTuple, Protocol
 
@@ -145,6 +144,7 @@ def levenberg_marquardt(problem: LeastSquaresProblem, iterations: int, config: L
                 gain = (lin.cost - new_cost) / predicted if predicted > 0 else -1.0
                 if gain > 0 and np.isfinite(new_cost):
                     step = candidate
+                    # floored: Eq. 2 leaves the scale free, and only μ keeps S definite along it
                     mu, nu = max(nielsen_decrease(mu, gain), 1e-12), 2.0
                     break
             mu, nu = mu * nu, nu * 2.0

@@ -1,19 +1,16 @@
 """Levenberg–Marquardt for Eq. 2 (and Eq. 1): Jacobians, the optimum, the focal it recovers."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 
-from gmsfm_lite.alignment import AlignmentConfig, global_alignment
+from gmsfm_lite.alignment import global_alignment
 from gmsfm_lite.bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from gmsfm_lite.correspondences import Correspondences
 from gmsfm_lite.errors import ConfigError
 from gmsfm_lite.geometry import axis_angle_to_rotmat
 from gmsfm_lite.levenberg_marquardt import (LMConfig, ReprojectionCameras, ReprojectionRows,
                                             reprojection_residuals)
-from gmsfm_lite.metrics import pose_metrics
 from gmsfm_lite.synthetic import SynthConfig, make_scene, synthesize
 
 F64 = torch.float64
