@@ -60,3 +60,56 @@ def test_01_5_the_scene_views_are_stable_across_seeds_the_sky_pairs_are_luck(pan
     scene = np.array([r["rre_start_scene_views"] for r in runs])
     sky = np.array([r["rre_start_sky_pairs"] for r in runs])
     assert scene.max() < 1.5 and np.ptp(sky) > 20 > np.ptp(scene)
+
+
+# ----------------------------------------------------------------------------- notebook 04
+
+
+@pytest.fixture(scope="module")
+def panel04():
+    """notebook 04's GVP panel on orbit-outliers' verification (verified once), memoised by knobs."""
+    import gmsfm_lite as gm
+    from gmsfm_lite.gvp import gvp
+
+    scene = gm.load_saved_scene("orbit-outliers")
+    verification = gvp(scene).verification
+    memo: dict = {}
+
+    def at(**knobs):
+        key = tuple(sorted(knobs.items()))
+        if key not in memo:
+            memo[key] = gw.gvp_panel(scene, verification, **knobs)
+        return memo[key]
+
+    return at
+
+
+def test_04_1_the_sky_trio_is_pruned_at_every_threshold_the_ring_only_at_high_ones(panel04):
+    for threshold in (300, 1000):
+        r = panel04(conf_threshold=threshold)
+        assert r["precision"] == r["recall"] == 1.0 and r["n_pruned_views"] == 3
+    for threshold in (2000, 3000):
+        r = panel04(conf_threshold=threshold)
+        assert r["recall"] == 1.0 and r["precision"] < 1.0          # scene pieces pruned with the trio
+    assert panel04(conf_threshold=3000)["n_spared_communities"] == 1  # kept* by the keep-the-largest rule
+
+
+def test_04_2_resolution_changes_the_count_not_what_is_pruned(panel04):
+    low, paper, high = (panel04(louvain_resolution=r) for r in (0.3, 1.0, 2.5))
+    assert low["n_communities"] < paper["n_communities"] < high["n_communities"]
+    for r in (low, high):
+        assert r["precision"] == r["recall"] == 1.0 and r["n_pruned_views"] == 3
+    assert paper["max_scene_score"] < high["max_scene_score"] < 1.5
+
+
+def test_04_3_repulsion_moves_the_picture_not_the_verdict(panel04):
+    for k in (0.1, 0.8, 2.0):
+        edge = panel04(spring_k=k)
+        assert edge["min_planted_score"] > 1.5 > edge["max_scene_score"]
+        assert panel04(spring_k=k, score_scale="diagonal")["n_pruned_views"] == 0
+
+
+def test_04_5_seeds_never_cross_the_margin(panel04):
+    runs = [panel04(seed=s) for s in range(10)]
+    assert min(r["min_planted_score"] for r in runs) > 3 * max(r["max_scene_score"] for r in runs)
+    assert len({round(r["min_planted_score"], 3) for r in runs}) > 1  # the scores do move
