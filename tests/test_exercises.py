@@ -113,3 +113,60 @@ def test_04_5_seeds_never_cross_the_margin(panel04):
     runs = [panel04(seed=s) for s in range(10)]
     assert min(r["min_planted_score"] for r in runs) > 3 * max(r["max_scene_score"] for r in runs)
     assert len({round(r["min_planted_score"], 3) for r in runs}) > 1  # the scores do move
+
+
+# ----------------------------------------------------------------------------- notebook 02
+
+
+@pytest.fixture(scope="module")
+def panel02():
+    """notebook 02's GA panel on orbit-clean (or another saved scene), memoised by scene and knobs."""
+    import gmsfm_lite as gm
+
+    memo: dict = {}
+
+    def at(scene_name="orbit-clean", **knobs):
+        key = (scene_name, tuple(sorted(knobs.items())))
+        if key not in memo:
+            scene = gm.load_saved_scene(scene_name)
+            memo[key] = gw.global_alignment_panel(scene, corr=gm.Correspondences.from_scene(scene), **knobs)
+        return memo[key]
+
+    return at
+
+
+def test_02_1_no_learning_rate_carries_the_identity_start_onto_the_circle(panel02):
+    rre = [panel02(iterations=500, init="identity", lr=lr)["rre_mean"] for lr in (0.02, 0.07, 0.2)]
+    assert min(rre) > 20 and rre[2] < rre[0]            # tens of degrees; a larger rate gets further
+
+
+def test_02_2_iterations_lower_rre_and_a_large_rate_spoils_a_good_start(panel02):
+    start, full = panel02(iterations=0), panel02(iterations=500)
+    assert 0.5 * start["rre_mean"] < full["rre_mean"] < 0.8 * start["rre_mean"]   # "about a third" lower
+    assert full["rte_mean"] > start["rte_mean"]
+    calm, rough = panel02(iterations=100, lr=0.01), panel02(iterations=100, lr=0.1)
+    assert rough["rre_mean"] > calm["rre_mean"] and rough["rte_mean"] > calm["rte_mean"]
+
+
+def test_02_3_fifty_iterations_do_most_of_the_work(panel02):
+    start, fifty, full = panel02(iterations=0), panel02(iterations=50), panel02(iterations=500)
+    assert fifty["final_loss"] <= 1.01 * full["final_loss"]
+    assert start["rre_mean"] - fifty["rre_mean"] > 0.8 * (start["rre_mean"] - full["rre_mean"])
+
+
+def test_02_4_on_orbit_outliers_the_sky_views_land_furthest_from_the_truth():
+    import gmsfm_lite as gm
+    from gmsfm_lite.geometry import camera_centers
+    from gmsfm_lite.metrics import align_to_ground_truth, transform_cameras
+
+    clean = gm.load_saved_scene("orbit-clean")
+    scene = gm.load_saved_scene("orbit-outliers")
+    corr = gm.Correspondences.from_scene(scene)
+    panel = gw.global_alignment_panel(scene, corr=corr)
+    clean_panel = gw.global_alignment_panel(clean, corr=gm.Correspondences.from_scene(clean))
+    assert panel["final_loss"] > 3 * clean_panel["final_loss"] and panel["rre_mean"] > 10
+    ga = gm.global_alignment(scene, corr, gm.AlignmentConfig(iterations=100))   # what the panel ran
+    s, R, t = align_to_ground_truth(ga.cam_from_world, scene.gt_cam_from_world, ga.aligned & ~scene.gt_outlier)
+    off = np.linalg.norm(camera_centers(transform_cameras(ga.cam_from_world, s, R, t))
+                         - camera_centers(scene.gt_cam_from_world), axis=1)
+    assert set(np.argsort(-off)[:3]) == set(np.flatnonzero(scene.gt_outlier))
