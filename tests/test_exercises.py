@@ -170,3 +170,47 @@ def test_02_4_on_orbit_outliers_the_sky_views_land_furthest_from_the_truth():
     off = np.linalg.norm(camera_centers(transform_cameras(ga.cam_from_world, s, R, t))
                          - camera_centers(scene.gt_cam_from_world), axis=1)
     assert set(np.argsort(-off)[:3]) == set(np.flatnonzero(scene.gt_outlier))
+
+
+# ----------------------------------------------------------------------------- notebook 03
+
+
+@pytest.fixture(scope="module")
+def panel03():
+    """notebook 03's BA panel on orbit-clean from its GA (500 iterations), memoised by GA start and knobs."""
+    import gmsfm_lite as gm
+    from gmsfm_lite.synthetic import synthesize
+
+    scene, _ = synthesize(gm.preset("orbit-clean"), seed=0)
+    corr = gm.Correspondences.from_scene(scene)
+    starts: dict = {}
+    memo: dict = {}
+
+    def at(init="spanning-tree", **knobs):
+        if init not in starts:
+            starts[init] = gm.global_alignment(scene, corr, gm.AlignmentConfig(init=init))
+        key = (init, tuple(sorted(knobs.items())))
+        if key not in memo:
+            memo[key] = gw.bundle_adjustment_panel(scene, starts[init], corr=corr, **knobs)
+        return memo[key]
+
+    return at
+
+
+def test_03_1_the_first_hundred_steps_drop_e_rep_not_yet_rre_and_focal(panel03):
+    start, hundred, full = panel03(iterations=0), panel03(iterations=100), panel03(iterations=500)
+
+    def share(key):  # the fraction of the 500-step gain made in the first 100 steps
+        return (start[key] - hundred[key]) / (start[key] - full[key])
+
+    assert share("e_rep_final") > 0.9
+    assert share("rre_ba") < 0.8 and 0.3 < share("focal_error_ba") < 0.7
+
+
+def test_03_3_a_shared_focal_lands_closer_to_the_one_true_focal(panel03):
+    per_view, shared = panel03(iterations=500), panel03(iterations=500, shared_focal=True)
+    assert shared["focal_error_ba"] < per_view["focal_error_ba"] / 3 and shared["auc5_ba"] >= per_view["auc5_ba"]
+
+
+def test_03_5_bundle_adjustment_does_not_repair_the_identity_start(panel03):
+    assert panel03(init="identity", iterations=500)["rre_ba"] > 20
