@@ -36,7 +36,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .errors import ConfigError
-from .geometry import camera_centers, invert_rigid
+from .geometry import camera_centers, invert_rigid, rotation_angle_deg
 from .metrics import align_to_ground_truth, transform_cameras
 
 #: Okabe–Ito without vermillion and black (reserved for planted views and the truth), then
@@ -364,8 +364,7 @@ def rotation_errors_deg(cam_from_world: np.ndarray, gt_cam_from_world: np.ndarra
     """(N,) angle in degrees between each estimated and true camera rotation (same world; NaN if unknown)."""
     R = np.asarray(cam_from_world, float)[:, :3, :3]
     Rg = np.asarray(gt_cam_from_world, float)[:, :3, :3]
-    cos = (np.trace(R @ np.swapaxes(Rg, 1, 2), axis1=1, axis2=2) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return rotation_angle_deg(R @ np.swapaxes(Rg, 1, 2))
 
 
 def point_colors_by_view(recon, keypoint_view: np.ndarray, view_colors: np.ndarray) -> np.ndarray:
