@@ -13,21 +13,26 @@ import pytest
 from gmsfm_lite import widgets as gw
 
 
-# ----------------------------------------------------------------------------- notebook 01
-
-
-@pytest.fixture(scope="module")
-def panel01():
-    """notebook 01's panel at its defaults, and a memo of the other knob settings the items use."""
+def memoised(callback):
+    """``callback(**knobs)`` computed once per knob setting (several items read the same panel run)."""
     memo: dict = {}
 
     def at(**knobs):
         key = tuple(sorted(knobs.items()))
         if key not in memo:
-            memo[key] = gw.failure_modes_panel(**knobs)
+            memo[key] = callback(**knobs)
         return memo[key]
 
     return at
+
+
+# ----------------------------------------------------------------------------- notebook 01
+
+
+@pytest.fixture(scope="module")
+def panel01():
+    """notebook 01's panel, memoised by knobs."""
+    return memoised(gw.failure_modes_panel)
 
 
 def test_01_1_without_hallucination_the_sky_views_are_not_placed(panel01):
@@ -73,15 +78,7 @@ def panel04():
 
     scene = gm.load_saved_scene("orbit-outliers")
     verification = gvp(scene).verification
-    memo: dict = {}
-
-    def at(**knobs):
-        key = tuple(sorted(knobs.items()))
-        if key not in memo:
-            memo[key] = gw.gvp_panel(scene, verification, **knobs)
-        return memo[key]
-
-    return at
+    return memoised(lambda **knobs: gw.gvp_panel(scene, verification, **knobs))
 
 
 def test_04_1_the_sky_trio_is_pruned_at_every_threshold_the_ring_only_at_high_ones(panel04):
@@ -120,19 +117,12 @@ def test_04_5_seeds_never_cross_the_margin(panel04):
 
 @pytest.fixture(scope="module")
 def panel02():
-    """notebook 02's GA panel on orbit-clean (or another saved scene), memoised by scene and knobs."""
+    """notebook 02's GA panel on orbit-clean, memoised by knobs."""
     import gmsfm_lite as gm
 
-    memo: dict = {}
-
-    def at(scene_name="orbit-clean", **knobs):
-        key = (scene_name, tuple(sorted(knobs.items())))
-        if key not in memo:
-            scene = gm.load_saved_scene(scene_name)
-            memo[key] = gw.global_alignment_panel(scene, corr=gm.Correspondences.from_scene(scene), **knobs)
-        return memo[key]
-
-    return at
+    scene = gm.load_saved_scene("orbit-clean")
+    corr = gm.Correspondences.from_scene(scene)
+    return memoised(lambda **knobs: gw.global_alignment_panel(scene, corr=corr, **knobs))
 
 
 def test_02_1_no_learning_rate_carries_the_identity_start_onto_the_circle(panel02):
@@ -183,18 +173,9 @@ def panel03():
 
     scene, _ = synthesize(gm.preset("orbit-clean"), seed=0)
     corr = gm.Correspondences.from_scene(scene)
-    starts: dict = {}
-    memo: dict = {}
-
-    def at(init="spanning-tree", **knobs):
-        if init not in starts:
-            starts[init] = gm.global_alignment(scene, corr, gm.AlignmentConfig(init=init))
-        key = (init, tuple(sorted(knobs.items())))
-        if key not in memo:
-            memo[key] = gw.bundle_adjustment_panel(scene, starts[init], corr=corr, **knobs)
-        return memo[key]
-
-    return at
+    start = memoised(lambda init: gm.global_alignment(scene, corr, gm.AlignmentConfig(init=init)))
+    return memoised(lambda init="spanning-tree", **knobs:
+                    gw.bundle_adjustment_panel(scene, start(init=init), corr=corr, **knobs))
 
 
 def test_03_1_the_first_hundred_steps_drop_e_rep_not_yet_rre_and_focal(panel03):
