@@ -27,8 +27,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .alignment import global_alignment
+from .correspondences import Correspondences
+from .errors import ConfigError
 from .metrics import evaluate
-from .pipeline import METHODS, PipelineConfig, finish, prepare, refine
+from .pipeline import METHODS, PipelineConfig, RunResult, finish, prepare, refine
 from .synthetic import preset, synthesize
 
 #: (preset, seed) of the suites: scenes with planted sky views and non-overlap matches.
@@ -55,40 +57,104 @@ class SceneRuns:
     seed: int
     metrics: dict  # method -> evaluate() dict
     final_error: dict  # method -> e_rep after optimisation (px)
-    seconds: dict  # method -> seconds of its own steps (shared GVP/GA counted once, in the first)
+    seconds: dict  # method -> seconds of its own steps (shared GVP/GA counted once, in the first; a done run: its total)
     traces: dict  # method -> e_rep per iteration
     mso_runs: list  # G-MASt3R-SfM's sub-problem runs (stage, group, first iteration, length)
 
 
 def run_scene(name: str, seed: int, config: PipelineConfig = PipelineConfig(), device=None,
-              methods=ALL_METHODS) -> SceneRuns:
-    """Every method on one synthetic scene, sharing GVP and GA between methods."""
+              methods=ALL_METHODS, done: dict[str, RunResult] | None = None) -> SceneRuns:
+    """Every method on one synthetic scene, sharing GVP and GA between methods.
+
+    Args:
+        name, seed: the scene, ``synthesize(preset(name), seed)``.
+        config: every setting; the same for all methods.
+        methods: which of :data:`ALL_METHODS` to run.
+        done: runs already made on this very scene with this config (``gm.run``, e.g. a
+            notebook's), by method. They are taken as they are, not run again, and lend their
+            GVP and GA to the other methods (GVP and GA are deterministic, so nothing changes).
+    """
     scene, _ = synthesize(preset(name), seed)
+    done = dict(done or {})
     shared: dict[bool, tuple] = {}
+    for method, result in done.items():
+        if method not in METHODS or result.method != method or len(result.reconstruction.cam_from_world) != scene.n_views:
+            raise ConfigError(f"done[{method!r}] is not a {method!r} run of {name} seed {seed} "
+                              f"({scene.n_views} views)")
+        if result.gvp is not None:
+            shared[True] = (result.gvp, result.gvp.correspondences(scene), result.gvp.pruned, result.alignment)
+        else:
+            shared[False] = (None, Correspondences.from_scene(scene), np.zeros(scene.n_views, bool), result.alignment)
     metrics, final, seconds, traces, mso_runs = {}, {}, {}, {}, []
     for method in methods:
         spec = METHODS[method]
         t0 = time.perf_counter()
-        if spec.gvp not in shared:
-            gvp_result, corr, pruned, _ = prepare(scene, spec, config)
-            alignment = global_alignment(scene, corr, config.alignment, device=device)
-            shared[spec.gvp] = (gvp_result, corr, pruned, alignment)
-        gvp_result, corr, pruned, alignment = shared[spec.gvp]
-        adjuster, history = refine(scene, spec, config, gvp_result, corr, alignment, device)
-        recon = finish(scene, alignment, adjuster, pruned)
-        metrics[method] = evaluate(recon, scene)
+        if method in done:
+            result = done[method]
+            metrics[method], history, seconds[method] = result.metrics, result.history, result.timings["total"]
+        else:
+            if spec.gvp not in shared:
+                gvp_result, corr, pruned, _ = prepare(scene, spec, config)
+                alignment = global_alignment(scene, corr, config.alignment, device=device)
+                shared[spec.gvp] = (gvp_result, corr, pruned, alignment)
+            gvp_result, corr, pruned, alignment = shared[spec.gvp]
+            adjuster, history = refine(scene, spec, config, gvp_result, corr, alignment, device)
+            metrics[method] = evaluate(finish(scene, alignment, adjuster, pruned), scene)
+            seconds[method] = time.perf_counter() - t0
         final[method] = history["ba_final_error"]
         traces[method] = history["ba_error"]
-        seconds[method] = time.perf_counter() - t0
         if method == "g-mast3r-sfm":
             mso_runs = history["mso"]["runs"]
     return SceneRuns(name, seed, metrics, final, seconds, traces, mso_runs)
 
 
+def _one_thread() -> None:
+    """Worker start-up: one torch thread per process (the processes are the parallelism)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), device=None,
-                 progress: bool = True) -> list[SceneRuns]:
-    """:func:`run_scene` for every scene of the suite."""
-    return [run_scene(name, seed, config, device) for name, seed in tqdm(suite, desc="ablation", disable=not progress)]
+                 progress: bool = True, done: dict | None = None, workers: int = 1,
+                 methods=ALL_METHODS) -> list[SceneRuns]:
+    """:func:`run_scene` for every scene of the suite, in the suite's order.
+
+    Args:
+        done: ``{(name, seed): {method: RunResult}}`` — runs already made (see :func:`run_scene`).
+        methods: which of :data:`ALL_METHODS` to run on every scene.
+        workers: scenes run at once, each in its own process (1: one after another, here).
+            With more, the scenes without ``done`` runs go to a pool of worker processes and
+            the others finish here meanwhile. Every scene is deterministic, so the results
+            are the same; on a 2-core machine ``workers=2`` halves the time of a 2-scene suite.
+    """
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    import multiprocessing
+
+    if workers < 1:
+        raise ConfigError(f"workers must be at least 1, got {workers}")
+    done = done or {}
+    suite = [tuple(s) for s in suite]
+    results: dict[tuple, SceneRuns] = {}
+    bar = tqdm(total=len(suite), desc="ablation", disable=not progress)
+    pooled = [s for s in suite if s not in done] if workers > 1 else []
+    if pooled:
+        # spawn, not fork: a forked torch (threads, CUDA) can deadlock
+        with ProcessPoolExecutor(min(workers, len(pooled)), multiprocessing.get_context("spawn"),
+                                 initializer=_one_thread) as pool:
+            futures = {pool.submit(run_scene, name, seed, config, device, methods): (name, seed) for name, seed in pooled}
+            for name, seed in (s for s in suite if s not in futures.values()):
+                results[(name, seed)] = run_scene(name, seed, config, device, methods, done.get((name, seed)))
+                bar.update()
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                bar.update()
+    else:
+        for name, seed in suite:
+            results[(name, seed)] = run_scene(name, seed, config, device, methods, done.get((name, seed)))
+            bar.update()
+    bar.close()
+    return [results[s] for s in suite]
 
 
 def _mean(runs: list[SceneRuns], method: str, protocol: str, key: str) -> float:
@@ -122,8 +188,8 @@ def summarise(runs: list[SceneRuns]) -> dict:
     }
 
 
-def markdown(summary: dict, seconds_total: float) -> str:
-    """ablation.md: Table 2, the Table 1-style comparison, the MSO check."""
+def markdown(summary: dict, seconds_total: float, solver: dict | None = None) -> str:
+    """ablation.md: Table 2, the Table 1-style comparison, the MSO check (and the solvers, if given)."""
     t = summary["paper_protocol"]
     lines = [
         "# Ablation on the synthetic suite",
@@ -164,23 +230,30 @@ def markdown(summary: dict, seconds_total: float) -> str:
         "",
         "![Fig. 5](fig5_mso_vs_ba.png)",
         "",
-        f"Run time: {seconds_total:.0f} s.",
+        f"Run time: {seconds_total:.0f} s."
+        + (f" Solvers: global alignment (Eq. 1) {solver['global_alignment']}, bundle adjustment (Eq. 2) "
+           f"{solver['bundle_adjustment']}." if solver else ""),
         "",
     ]
     return "\n".join(lines)
 
 
-def write_ablation(runs: list[SceneRuns], out_dir, seconds_total: float, overwrite: bool = False) -> Path:
-    """ablation.md, ablation.json and the Fig. 5 PNG, written atomically into ``out_dir``."""
+def write_ablation(runs: list[SceneRuns], out_dir, seconds_total: float, overwrite: bool = False,
+                   config: PipelineConfig = PipelineConfig()) -> Path:
+    """ablation.md, ablation.json and the Fig. 5 PNG, written atomically into ``out_dir``.
+
+    ``config`` is the one the runs used: ablation.json records its solvers.
+    """
     from .export import atomic_output_dir, to_jsonable
     from .figures import mso_trace
 
     summary = summarise(runs)
     fig_run = runs[min(FIG5_SCENE, len(runs) - 1)]
     out_dir = Path(out_dir)
+    solver = {"global_alignment": config.alignment.solver, "bundle_adjustment": config.ba.solver}
     with atomic_output_dir(out_dir, overwrite) as tmp:
-        (tmp / "ablation.md").write_text(markdown(summary, seconds_total))
-        payload = {"summary": summary, "seconds_total": seconds_total,
+        (tmp / "ablation.md").write_text(markdown(summary, seconds_total, solver))
+        payload = {"summary": summary, "seconds_total": seconds_total, "solver": solver,
                    "fig5": {"scene": f"{fig_run.name} seed {fig_run.seed}", "mso": fig_run.traces["g-mast3r-sfm"],
                             "single_stage": fig_run.traces["mast3r-sfm+gvp"], "mso_runs": fig_run.mso_runs}}
         (tmp / "ablation.json").write_text(json.dumps(to_jsonable(payload), indent=1, allow_nan=False) + "\n")

@@ -119,9 +119,10 @@ def _cmd_ablation(args) -> int:
     suite = SUITE_QUICK if args.quick else SUITE_FULL
     check_output_dir(args.out, args.overwrite)  # refuse before minutes of work, not after
     t0 = time.perf_counter()
-    runs = run_ablation(suite, config=_solver_config(args), device=args.device, progress=not args.quiet)
+    config = _solver_config(args)
+    runs = run_ablation(suite, config=config, device=args.device, progress=not args.quiet, workers=args.workers)
     seconds = time.perf_counter() - t0
-    write_ablation(runs, args.out, seconds, overwrite=True)
+    write_ablation(runs, args.out, seconds, overwrite=True, config=config)
     print((Path(args.out) / "ablation.md").read_text())
     return 0
 
@@ -247,6 +248,8 @@ def build_parser() -> Parser:
     p = sub.add_parser("ablation", help="the paper's ablation (Table 2, Table 1, Fig. 5) on a synthetic suite")
     p.add_argument("--out", required=True, help="output directory (ablation.md, ablation.json, fig5_mso_vs_ba.png)")
     p.add_argument("--quick", action="store_true", help="2 scenes instead of 10 (for CI)")
+    p.add_argument("--workers", type=number(int, 1), default=1,
+                   help="scenes run at once, one process each (default 1; the results do not change)")
     _add_solver_options(p)
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
     p.add_argument("--device", type=device, default="cpu", help="torch device: cpu (default) or cuda")

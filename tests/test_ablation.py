@@ -1,0 +1,77 @@
+"""gmsfm_lite.ablation: one scene's methods, reusing runs made beforehand, and the summary."""
+
+from __future__ import annotations
+
+import pytest
+
+import gmsfm_lite as gm
+from gmsfm_lite import ablation
+from gmsfm_lite.alignment import AlignmentConfig
+from gmsfm_lite.bundle_adjustment import BAConfig
+from gmsfm_lite.errors import ConfigError
+from gmsfm_lite.mso import MSOConfig
+
+SCENE = ("orbit-small-outliers", 0)
+# short runs: what is tested is the bookkeeping, not the optimum
+CONFIG = gm.PipelineConfig(alignment=AlignmentConfig(iterations=40), ba=BAConfig(iterations=40),
+                           mso=MSOConfig(i_max=40))
+METHODS = ablation.ALL_METHODS
+
+
+@pytest.fixture(scope="module")
+def fresh():
+    return ablation.run_scene(*SCENE, CONFIG, methods=METHODS)
+
+
+def test_done_runs_are_taken_as_they_are_and_lend_their_gvp_and_ga(fresh):
+    scene = gm.load_saved_scene(SCENE[0])
+    done = {m: gm.run(scene, m, CONFIG) for m in ("mast3r-sfm", "g-mast3r-sfm")}
+    reused = ablation.run_scene(*SCENE, CONFIG, methods=METHODS, done=done)
+    for m in METHODS:  # the methods run afterwards, on the lent GVP and GA, too
+        assert reused.metrics[m] == fresh.metrics[m], m
+        assert reused.final_error[m] == fresh.final_error[m], m
+    assert reused.seconds["g-mast3r-sfm"] == done["g-mast3r-sfm"].timings["total"]
+    assert reused.mso_runs == fresh.mso_runs
+
+
+def test_a_run_of_another_scene_or_method_is_refused():
+    scene = gm.load_saved_scene("orbit-outliers")   # 23 views, not the 12 of orbit-small-outliers
+    other = gm.run(scene, "mast3r-sfm", gm.PipelineConfig(alignment=AlignmentConfig(iterations=5),
+                                                          ba=BAConfig(iterations=5)))
+    with pytest.raises(ConfigError, match="not a 'mast3r-sfm' run of orbit-small-outliers"):
+        ablation.run_scene(*SCENE, CONFIG, methods=METHODS, done={"mast3r-sfm": other})
+    with pytest.raises(ConfigError, match="not a 'g-mast3r-sfm' run"):
+        ablation.run_scene(*SCENE, CONFIG, methods=METHODS, done={"g-mast3r-sfm": other})
+
+
+def test_summary_counts_scenes_and_the_mso_check(fresh):
+    summary = ablation.summarise([fresh])
+    assert summary["scenes"] == ["orbit-small-outliers seed 0"]
+    assert set(summary["paper_protocol"]) == set(METHODS)
+    b = summary["mso_final_error_le_single_stage"]
+    assert b["of"] == 1 and b["count"] == int(fresh.final_error["g-mast3r-sfm"] <= fresh.final_error["mast3r-sfm+gvp"])
+
+
+def test_the_written_report_names_the_solvers(fresh, tmp_path):
+    import json
+    from dataclasses import replace
+
+    lm = replace(CONFIG, ba=replace(CONFIG.ba, solver="lm"))   # what `ablation --solver lm` passes on
+    out = ablation.write_ablation([fresh], tmp_path / "abl", 1.0, config=lm)
+    payload = json.loads((out / "ablation.json").read_text())
+    assert payload["solver"] == {"global_alignment": "adam", "bundle_adjustment": "lm"}
+    assert "bundle adjustment (Eq. 2) lm" in (out / "ablation.md").read_text()
+    assert (out / "fig5_mso_vs_ba.png").stat().st_size > 0
+
+
+def test_worker_processes_give_the_same_numbers(fresh):
+    scene = gm.load_saved_scene(SCENE[0])
+    done = {SCENE: {"mast3r-sfm": gm.run(scene, "mast3r-sfm", CONFIG)}}
+    other = ("orbit-small-outliers", 1)
+    here = ablation.run_scene(*other, CONFIG, methods=("mast3r-sfm",))
+    runs = ablation.run_ablation([SCENE, other], CONFIG, progress=False, done=done, workers=2, methods=("mast3r-sfm",))
+    assert [(r.name, r.seed) for r in runs] == [SCENE, other]                # the suite's order
+    assert runs[0].metrics["mast3r-sfm"] == fresh.metrics["mast3r-sfm"]      # seed 0: the done run, here
+    assert runs[1].metrics == here.metrics and runs[1].final_error == here.final_error   # seed 1: in a worker
+    with pytest.raises(ConfigError, match="workers must be at least 1"):
+        ablation.run_ablation([SCENE], CONFIG, workers=0)
