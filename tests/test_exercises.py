@@ -106,10 +106,40 @@ def test_04_3_repulsion_moves_the_picture_not_the_verdict(panel04):
         assert panel04(spring_k=k, score_scale="diagonal")["n_pruned_views"] == 0
 
 
+def test_04_4_the_diagonal_window_of_one_scene_carries_over_to_the_next(panel04):
+    import gmsfm_lite as gm
+    from gmsfm_lite.gvp import gvp
+
+    orbit = panel04(score_scale="diagonal")
+    lo, hi = orbit["max_scene_score"], orbit["min_planted_score"]
+    assert lo < hi                                           # a window of thresholds, not one value
+    courtyard = gm.load_saved_scene("courtyard-outliers")
+    r = gw.gvp_panel(courtyard, gvp(courtyard).verification, score_scale="diagonal",
+                     separation_threshold=float(np.sqrt(lo * hi)))
+    assert r["precision"] == r["recall"] == 1.0 and r["n_pruned_views"] == 3
+
+
 def test_04_5_seeds_never_cross_the_margin(panel04):
     runs = [panel04(seed=s) for s in range(10)]
     assert min(r["min_planted_score"] for r in runs) > 3 * max(r["max_scene_score"] for r in runs)
     assert len({round(r["min_planted_score"], 3) for r in runs}) > 1  # the scores do move
+
+
+def test_04_6_without_the_transfer_check_more_hallucinations_survive_but_the_graph_holds():
+    import gmsfm_lite as gm
+    from gmsfm_lite import figures as gf
+    from gmsfm_lite.gvp import GVPConfig, gvp
+    from gmsfm_lite.synthetic import synthesize
+
+    scene, truth = synthesize(gm.preset("orbit-outliers"), seed=0)
+    kinds = gf.pair_kinds(scene, truth.match_is_true)
+    shares_nothing = (kinds == "no overlap") | (kinds == "outlier-scene")
+    runs = [gvp(scene), gvp(scene, GVPConfig(transfer_threshold=None))]
+    with_check, without = (r.verification.inlier[truth.match_is_hallucinated].mean() for r in runs)
+    assert without > 1.3 * with_check                                  # more hallucinated matches survive
+    for r in runs:
+        assert not r.edge_pairs[shares_nothing].any()                  # yet none of those pairs is an edge
+        assert set(np.flatnonzero(r.pruned)) == set(np.flatnonzero(scene.gt_outlier))
 
 
 # ----------------------------------------------------------------------------- notebook 02
@@ -171,11 +201,13 @@ def panel03():
     import gmsfm_lite as gm
     from gmsfm_lite.synthetic import synthesize
 
-    scene, _ = synthesize(gm.preset("orbit-clean"), seed=0)
+    scene, truth = synthesize(gm.preset("orbit-clean"), seed=0)
     corr = gm.Correspondences.from_scene(scene)
     start = memoised(lambda init: gm.global_alignment(scene, corr, gm.AlignmentConfig(init=init)))
-    return memoised(lambda init="spanning-tree", **knobs:
-                    gw.bundle_adjustment_panel(scene, start(init=init), corr=corr, **knobs))
+    panel = memoised(lambda init="spanning-tree", **knobs:
+                     gw.bundle_adjustment_panel(scene, start(init=init), corr=corr, **knobs))
+    panel.scene, panel.truth, panel.corr, panel.start = scene, truth, corr, start   # for items beyond the panel
+    return panel
 
 
 def test_03_1_the_first_hundred_steps_drop_e_rep_not_yet_rre_and_focal(panel03):
@@ -188,9 +220,27 @@ def test_03_1_the_first_hundred_steps_drop_e_rep_not_yet_rre_and_focal(panel03):
     assert share("rre_ba") < 0.8 and 0.3 < share("focal_error_ba") < 0.7
 
 
+def test_03_2_a_large_rate_overshoots_and_the_decay_cannot_take_it_back(panel03):
+    paper, public, large = (panel03(iterations=500, lr=lr) for lr in (0.005, 0.01, 0.03))
+    assert abs(public["rre_ba"] - paper["rre_ba"]) < 0.1 * paper["rre_ba"]          # 0.01 ends where 0.005 does
+    assert large["rre_ba"] > 1.5 * paper["rre_ba"] and large["focal_error_ba"] > 3 * paper["focal_error_ba"]
+
+
 def test_03_3_a_shared_focal_lands_closer_to_the_one_true_focal(panel03):
     per_view, shared = panel03(iterations=500), panel03(iterations=500, shared_focal=True)
     assert shared["focal_error_ba"] < per_view["focal_error_ba"] / 3 and shared["auc5_ba"] >= per_view["auc5_ba"]
+
+
+def test_03_4_the_wrong_matches_stay_wrong_the_true_ones_fall_to_the_noise(panel03):
+    import gmsfm_lite as gm
+
+    scene, truth, corr, ga = panel03.scene, panel03.truth, panel03.corr, panel03.start(init="spanning-tree")
+    _, after = gm.bundle_adjust(scene, corr, ga)
+    cam, K, depth = gm.start_from_alignment(scene, ga)
+    before = gm.BundleAdjuster(scene, corr, cam, K, depth, np.flatnonzero(ga.aligned))
+    wrong, true = np.flatnonzero(~truth.match_is_true), np.flatnonzero(truth.match_is_true)  # corr: the scene's rows
+    assert after.mean_error(wrong) > max(0.9 * before.mean_error(wrong), 30)    # tens of px, hardly moved
+    assert after.mean_error(true) < 0.5 * before.mean_error(true)
 
 
 def test_03_5_bundle_adjustment_does_not_repair_the_identity_start(panel03):
