@@ -245,3 +245,89 @@ def test_03_4_the_wrong_matches_stay_wrong_the_true_ones_fall_to_the_noise(panel
 
 def test_03_5_bundle_adjustment_does_not_repair_the_identity_start(panel03):
     assert panel03(init="identity", iterations=500)["rre_ba"] > 20
+
+
+# ----------------------------------------------------------------------------- notebook 05
+
+
+@pytest.fixture(scope="module")
+def mso05():
+    """notebook 05's start on orbit-outliers (GVP, GA on the kept views, the kept communities) and its
+    MSO panel, memoised by knobs; ``compare=False`` unless asked (single-stage BA depends on i_max only)."""
+    import gmsfm_lite as gm
+    from gmsfm_lite.gvp import gvp
+
+    scene = gm.load_saved_scene("orbit-outliers")
+    result = gvp(scene)
+    corr = result.correspondences(scene)
+    ga = gm.global_alignment(scene, corr)
+    groups = [[v for v in c if ga.aligned[v]] for c in result.kept_communities()]
+    panel = memoised(lambda groups=None, compare=False, **knobs: gw.mso_panel(
+        scene, corr, ga, groups if groups is not None else panel.groups, result.graph, compare=compare, **knobs))
+    panel.scene, panel.result, panel.corr, panel.ga, panel.groups = scene, result, corr, ga, groups
+    return panel
+
+
+def test_05_1_a_strict_delta_fits_fewer_cycles_and_ends_worse(mso05):
+    strict, paper, loose = (mso05(delta=d) for d in (0.001, 0.01, 0.05))
+    assert strict["n_cycles"] < paper["n_cycles"] < loose["n_cycles"]
+    for r in (strict, paper, loose):   # Neighbor stages get the most iterations at every delta
+        assert r["neighbor_iterations"] > max(r["local_iterations"], r["global_iterations"])
+    assert strict["mso_final"] > max(paper["mso_final"], loose["mso_final"])
+
+
+def test_05_2_a_nervous_rule_runs_many_short_stages_a_patient_one_few(mso05):
+    nervous, patient = mso05(k=2, l=4), mso05(k=10, l=20)
+    assert nervous["n_runs"] > 3 * patient["n_runs"] and nervous["n_cycles"] > patient["n_cycles"]
+    assert patient["mso_final"] > nervous["mso_final"]
+
+
+def test_05_3_a_bigger_budget_buys_cycles_and_closes_the_gap(mso05):
+    runs = [mso05(i_max=i, compare=True) for i in (100, 300, 500)]
+    gaps = [r["mso_final"] - r["single_final"] for r in runs]
+    assert gaps[0] > gaps[1] > gaps[2] > 0                                # smallest at 500, never closed
+    assert runs[0]["n_cycles"] < runs[1]["n_cycles"] < runs[2]["n_cycles"]
+    assert runs[0]["neighbor_iterations"] == 0                          # 100: no room for a Neighbor stage
+
+
+def test_05_4_on_a_noisier_scene_e_rep_and_rre_disagree_on_who_wins():
+    import gmsfm_lite as gm
+    from gmsfm_lite.gvp import gvp
+
+    scene, _ = gm.synthesize(gm.preset("orbit-outliers", pixel_noise=2.0), seed=0)
+    result = gvp(scene)
+    corr = result.correspondences(scene)
+    ga = gm.global_alignment(scene, corr)
+    groups = [[v for v in c if ga.aligned[v]] for c in result.kept_communities()]
+    r = gw.mso_panel(scene, corr, ga, groups, result.graph, i_max=500)
+    assert r["mso_final"] > r["single_final"] and r["rre_mso"] < r["rre_single"]
+
+
+def test_05_5_random_groups_end_above_the_communities_by_less_than_a_strict_delta_costs(mso05):
+    from gmsfm_lite.gvp import random_groups
+
+    views = np.array(sorted(v for g in mso05.groups for v in g))
+    groups = random_groups([len(g) for g in mso05.groups], views, mso05.scene.pair_index,
+                           mso05.corr.pair_weights(mso05.scene.n_pairs), seed=0)
+    communities, random, strict = mso05(), mso05(groups=tuple(map(tuple, groups))), mso05(delta=0.001)
+    assert 0 < random["mso_final"] - communities["mso_final"] < strict["mso_final"] - communities["mso_final"]
+
+
+def test_05_6_without_the_cap_neighbor_is_global_and_the_all_view_error_never_rises(mso05):
+    import gmsfm_lite as gm
+    from gmsfm_lite.mso import MSOConfig, multi_stage_optimize, plan_stages
+
+    scene, ga, corr, groups = mso05.scene, mso05.ga, mso05.corr, mso05.groups
+    views = np.flatnonzero(ga.aligned)
+    config = MSOConfig(neighbor_fraction=1.0)
+    plan = plan_stages(groups, mso05.result.graph, ga.anchor, len(views), config)
+    adjuster = gm.BundleAdjuster(scene, corr, *gm.start_from_alignment(scene, ga), views)
+    group_of = np.full(scene.n_views, -1)
+    for g, members in enumerate(groups):
+        group_of[members] = g
+    cross = group_of[adjuster.corr.view_a] != group_of[adjuster.corr.view_b]
+    assert all(cross[sub.rows(adjuster)].sum() == cross.sum() for sub in plan["neighbor"])   # every cross-group term
+    trace = multi_stage_optimize(adjuster, plan, config)
+    rises = [trace.global_error[first + n - 1] > trace.global_error[first]
+             for stage, _, first, n in trace.runs if stage == "neighbor"]
+    assert rises and not any(rises)
