@@ -331,3 +331,76 @@ def test_05_6_without_the_cap_neighbor_is_global_and_the_all_view_error_never_ri
     rises = [trace.global_error[first + n - 1] > trace.global_error[first]
              for stage, _, first, n in trace.runs if stage == "neighbor"]
     assert rises and not any(rises)
+
+
+# ----------------------------------------------------------------------------- notebook 06
+
+
+@pytest.fixture(scope="module")
+def runs06():
+    """notebook 06 section 1: both methods on orbit-small-outliers, and the pair errors of both protocols."""
+    import gmsfm_lite as gm
+    from gmsfm_lite.mso import MSOConfig
+
+    scene = gm.load_saved_scene("orbit-small-outliers")
+    config = gm.PipelineConfig(mso=MSOConfig(record_global_error=False))
+    runs = {m: gm.run(scene, m, config) for m in ("mast3r-sfm", "g-mast3r-sfm")}
+    errors = {"paper": {}, "scene views": {}}
+    for m, r in runs.items():
+        rec = r.reconstruction
+        errors["paper"][m] = gm.pair_errors(rec.cam_from_world, scene.gt_cam_from_world, rec.registered).max_error
+        errors["scene views"][m] = gm.pair_errors(rec.cam_from_world, scene.gt_cam_from_world, rec.registered,
+                                                  np.flatnonzero(~scene.gt_outlier)).max_error
+    return scene, config, runs, errors
+
+
+def test_06_1_a_loose_threshold_rewards_roughly_right_poses(runs06):
+    *_, errors = runs06
+    auc = {d: gw.auc_panel(errors, threshold=d) for d in (1, 5, 30)}
+    assert auc[1]["auc mast3r-sfm"] == 0 and auc[30]["auc mast3r-sfm"] > 10 * auc[5]["auc mast3r-sfm"] > 0
+    ceiling = 100 * np.isfinite(errors["paper"]["g-mast3r-sfm"]).mean()
+    assert auc[1]["auc g-mast3r-sfm"] < auc[30]["auc g-mast3r-sfm"] <= ceiling
+
+
+def test_06_2_the_staircase_overstates_the_area_most_at_small_delta(runs06):
+    e = runs06[3]["paper"]["g-mast3r-sfm"]
+
+    def gap(delta):  # staircase at whole degrees minus the exact area, in AUC points
+        stair = 100 * np.mean([(e < k).mean() for k in range(1, delta + 1)])
+        exact = 100 * np.mean([(e < x).mean() for x in np.linspace(0, delta, 4001)])
+        return stair - exact
+
+    assert gap(1) > 3 * gap(5) > 0 and gap(1) <= 100 and gap(5) <= 100 / 5
+
+
+def test_06_3_a_third_seed_keeps_the_orders_and_the_columns_disagree(runs06):
+    from gmsfm_lite import ablation
+
+    scene, config, runs, _ = runs06
+    methods = ("g-mast3r-sfm", "g-mast3r-sfm-random")
+    suite = [("orbit-small-outliers", s) for s in (0, 1, 2)]
+    scene_runs = ablation.run_ablation(suite, config, progress=False, methods=methods,
+                                       done={suite[0]: {"g-mast3r-sfm": runs["g-mast3r-sfm"]}})
+    for n in (2, 3):   # the notebook's suite, and with seed 2
+        t = ablation.summarise(scene_runs[:n])["paper_protocol"]
+        ours, rand = t["g-mast3r-sfm"], t["g-mast3r-sfm-random"]
+        assert ours["rre_mean"] < rand["rre_mean"] and ours["rte_mean"] > rand["rte_mean"]
+    per_seed = [r.metrics[m]["paper"]["rre_mean"] for r in scene_runs for m in methods]
+    assert any(o > r for o, r in zip(per_seed[::2], per_seed[1::2]))  # one seed alone reverses the RRE order
+
+
+def test_06_4_on_the_courtyard_gvp_is_again_the_big_effect(runs06):
+    from gmsfm_lite import ablation
+
+    r = ablation.run_scene("courtyard-outliers", 0, runs06[1], methods=("mast3r-sfm+mso", "g-mast3r-sfm"))
+    without, with_gvp = r.metrics["mast3r-sfm+mso"]["paper"], r.metrics["g-mast3r-sfm"]["paper"]
+    assert without["rre_mean"] > 10 and with_gvp["rre_mean"] < without["rre_mean"] / 10
+    assert with_gvp["rte_mean"] < without["rte_mean"] / 10
+
+
+def test_06_5_each_protocol_can_be_gamed_its_own_way(runs06):
+    scene, _, runs, _ = runs06
+    base, ours = runs["mast3r-sfm"].metrics, runs["g-mast3r-sfm"].metrics
+    assert base["paper"]["sfm_rate"] == 100 and base["paper"]["auc5"] < 5   # registering everything: full SfM rate
+    assert ours["paper"]["sfm_rate"] < 100 == ours["scene_views"]["sfm_rate"]  # pruning costs only the paper's
+    assert ours["scene_views"]["auc5"] > ours["paper"]["auc5"]
