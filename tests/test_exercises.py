@@ -7,10 +7,33 @@ An item whose claim stops holding fails here, and is to be rewritten, not delete
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
+import nbformat
 import numpy as np
 import pytest
 
 from gmsfm_lite import widgets as gw
+
+NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
+CHECKED = ("01", "02", "03", "04", "05", "06")  # notebooks whose every item has a test below
+
+
+def try_this_items(path: Path) -> list[int]:
+    """The item numbers of a notebook's "Try this" list."""
+    cells = [c.source for c in nbformat.read(path, 4).cells if c.cell_type == "markdown" and "## Try this" in c.source]
+    return [int(n) for cell in cells for n in re.findall(r"^(\d+)\. ", cell, flags=re.M)]
+
+
+@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.name[:2] in CHECKED], ids=lambda p: p.name[:2])
+def test_every_item_has_its_test_and_says_so(path):
+    items = try_this_items(path)
+    tests = {tuple(int(x) for x in name.split("_")[1:3]) for name in globals() if re.match(r"test_\d\d_\d+_", name)}
+    assert items and not [n for n in items if (int(path.name[:2]), n) not in tests], "an item without its test"
+    assert not [(nb, n) for nb, n in tests if nb == int(path.name[:2]) and n not in items], "a test without its item"
+    cell = next(c.source for c in nbformat.read(path, 4).cells if "## Try this" in c.source)
+    assert re.search(r"(Every|Each) item says what you should see", cell) and "tests/test_exercises.py" in cell
 
 
 def memoised(callback):
