@@ -307,24 +307,30 @@ def global_alignment_panel(scene, iterations: int = 100, init: str = "spanning-t
 
 
 def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int = 100, lr: float = 0.005,
-                            shared_focal: bool = False, corr: Correspondences | None = None) -> PanelResult:
+                            shared_focal: bool = False, solver: str = "adam",
+                            corr: Correspondences | None = None) -> PanelResult:
     """Notebook 03: bundle adjustment (Eq. 2) from a global alignment; e_rep per iteration and focals.
 
     Args:
         scene: a scene with true poses and intrinsics.
         alignment: the GA result BA starts from (fixed while the knobs move).
-        iterations: Adam steps (the paper: 500).
-        lr: learning rate (this library's default 0.005; MASt3R-SfM's code uses 0.01).
-        shared_focal: one focal for all views.
+        iterations: Adam steps (the paper: 500); with LM, the most LM iterations (it usually
+            stops sooner, on its own convergence test).
+        lr: learning rate (this library's default 0.005; MASt3R-SfM's code uses 0.01); unused by LM.
+        shared_focal: one focal for all views (Adam only: LM adjusts a focal per view, and
+            the table says when the knob is ignored).
+        solver: "adam" (the paper's) or "lm" (Levenberg–Marquardt, ``docs/optimisation.md``).
         corr: the matches (default all of the scene's).
 
     Numbers: ``e_rep_start``, ``e_rep_final`` (mean px, both directions, wrong matches
     included), ``rre_ga``, ``rre_ba`` (mean RRE, degrees), ``auc5_ba``,
     ``focal_error_start``, ``focal_error_ba`` (median |relative error| in percent),
-    ``focal_spread`` (largest minus smallest BA focal in px: 0 with ``shared_focal``), ``seconds``.
+    ``focal_spread`` (largest minus smallest BA focal in px: 0 with ``shared_focal``),
+    ``steps`` (optimiser steps taken), ``seconds``.
     """
     corr = Correspondences.from_scene(scene) if corr is None else corr
-    cfg = BAConfig(iterations=int(iterations), lr=float(lr), shared_focal=bool(shared_focal))
+    shared = bool(shared_focal) and solver == "adam"
+    cfg = BAConfig(iterations=int(iterations), lr=float(lr), shared_focal=shared, solver=solver)
     cam_start, K_start, depth_start = start_from_alignment(scene, alignment)
     # BA's own start: with shared_focal, one focal for all views (their pointmap focals' geometric mean)
     f_start = BundleAdjuster(scene, corr, cam_start, K_start, depth_start, np.flatnonzero(alignment.aligned),
@@ -344,17 +350,20 @@ def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int =
         "focal_error_start": float(100 * np.nanmedian(np.abs(f_start[views] / f_true[views] - 1))),
         "focal_error_ba": float(100 * np.nanmedian(np.abs(f_ba[views] / f_true[views] - 1))),
         "focal_spread": float(np.ptp(f_ba[views])),
+        "steps": len(history),
         "seconds": round(result.seconds, 2),
     }
     fig, (ax0, ax1) = figures.make_figure((12.0, 4.5), ncols=2)
-    label = f"lr {lr:g}" + (", shared focal" if shared_focal else "")
+    label = (f"lr {lr:g}" + (", shared focal" if shared else "")) if solver == "adam" else "Levenberg–Marquardt"
     figures.convergence({label: history}, ylabel="e_rep (mean px)", ax=ax0,
-                        title=f"bundle adjustment, {iterations} iterations")
-    figures.focal_comparison(f_true, {("shared start" if shared_focal else "pointmap (start)"): f_start,
+                        title=f"bundle adjustment ({solver}), {len(history)} of at most {iterations} iterations")
+    figures.focal_comparison(f_true, {("shared start" if shared else "pointmap (start)"): f_start,
                                       "after BA": f_ba}, ax=ax1)
     table = metrics_table({"GA (start)": m_ga, "GA + BA": m_ba}) + (
         f"\n\ne_rep {numbers['e_rep_start']:.3f} -> {numbers['e_rep_final']:.3f} px; median focal error "
-        f"{numbers['focal_error_start']:.2f} % -> {numbers['focal_error_ba']:.2f} %  ({result.seconds:.1f} s)")
+        f"{numbers['focal_error_start']:.2f} % -> {numbers['focal_error_ba']:.2f} %  "
+        f"({solver}: {len(history)} steps, {result.seconds:.1f} s)"
+        + ("\nshared_focal is ignored: LM adjusts one focal per view" if shared_focal and not shared else ""))
     return PanelResult(numbers=numbers, figure=fig, table=table)
 
 

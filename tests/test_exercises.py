@@ -266,6 +266,13 @@ def test_03_4_the_wrong_matches_stay_wrong_the_true_ones_fall_to_the_noise(panel
     assert after.mean_error(true) < 0.5 * before.mean_error(true)
 
 
+def test_03_6_lm_stops_early_and_ends_below_adam(panel03):
+    adam, lm = panel03(iterations=500), panel03(iterations=500, solver="lm")
+    assert lm["steps"] < 100 <= adam["steps"]
+    for key in ("e_rep_final", "rre_ba", "focal_error_ba"):
+        assert lm[key] < adam[key], key
+
+
 def test_03_5_bundle_adjustment_does_not_repair_the_identity_start(panel03):
     assert panel03(init="identity", iterations=500)["rre_ba"] > 20
 

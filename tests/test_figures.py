@@ -524,3 +524,30 @@ def test_method_bars_draw_one_bar_per_method_and_metric():
     # a protocol a row does not have falls back to the paper protocol
     fig2 = gf.method_bars(rows, protocol="scene_views", metrics=("auc5",))
     assert np.allclose([b.get_height() for b in by_gid(fig2.axes[0], "bars-auc5")], [95.0, 80.0, 90.0])
+
+
+def test_error_against_time_draws_one_point_per_step_from_the_start():
+    from types import SimpleNamespace
+
+    run = SimpleNamespace(error_history=[5.0, 4.0, 3.5], step_seconds=[0.1, 0.2, 0.3], final_error=3.4)
+    fig = gf.error_against_time({"LM": run})
+    (line,) = [l for l in fig.axes[0].lines if l.get_gid() == "time-LM"]
+    np.testing.assert_allclose(line.get_xdata(), [0, 0.1, 0.2, 0.3])
+    np.testing.assert_allclose(line.get_ydata(), [5.0, 4.0, 3.5, 3.4])
+
+
+def test_sparsity_patterns_keeps_the_depth_block_one_entry_per_row():
+    # 3 views; rows 0..3, each: 7 columns of view a, 7 of view b, one depth column 21 + s
+    n, rows = 3, [(0, 1, 5), (1, 2, 9), (0, 2, 5), (2, 0, 7)]
+    r, c = [], []
+    for k, (a, b, s) in enumerate(rows):
+        cols = [7 * a + j for j in range(7)] + [7 * b + j for j in range(7)] + [7 * n + s]
+        r += [k] * len(cols)
+        c += cols
+    reduced = np.ones((n, n), bool)
+    fig = gf.sparsity_patterns(np.array([r, c]), reduced)
+    depth = [c for c in fig.axes[0].collections if c.get_gid() == "depth-block"][0].get_offsets()
+    # depth columns renumbered by first use: 5 -> first, 9 -> second, 7 -> third, right of the camera block
+    np.testing.assert_allclose(depth, [[22, 0], [23, 1], [22, 2], [24, 3]])
+    camera = [c for c in fig.axes[0].collections if c.get_gid() == "camera-block"][0].get_offsets()
+    assert len(camera) == 14 * len(rows) and camera[:, 0].max() < 7 * n

@@ -51,6 +51,8 @@ from .bundle_adjustment import (  # noqa: F401
     reprojection_arrows,
     focal_comparison,
     depth_error_histograms,
+    error_against_time,
+    sparsity_patterns,
 )
 from .gvp import (  # noqa: F401
     scene_graph,

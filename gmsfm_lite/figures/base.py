@@ -33,10 +33,14 @@ PAIR_KIND_COLORS = {"overlap": COLORS["true"], "no overlap": COLORS["hallucinate
                     "outlier-scene": "#56B4E9", "outlier-outlier": COLORS["outlier"]}
 
 
-def make_figure(figsize: tuple[float, float], nrows: int = 1, ncols: int = 1, dpi: float = 100, **subplot_kw):
-    """A Figure pyplot does not track, with a grid of axes: ``(fig, ax)`` or ``(fig, axes array)``."""
+def make_figure(figsize: tuple[float, float], nrows: int = 1, ncols: int = 1, dpi: float = 100,
+                gridspec_kw: dict | None = None, **subplot_kw):
+    """A Figure pyplot does not track, with a grid of axes: ``(fig, ax)`` or ``(fig, axes array)``.
+
+    ``gridspec_kw`` (e.g. ``{"width_ratios": [2, 1]}``) shapes the grid; other keywords go to every axes.
+    """
     fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=True, subplot_kw=subplot_kw or None)
+    axes = fig.subplots(nrows, ncols, squeeze=True, subplot_kw=subplot_kw or None, gridspec_kw=gridspec_kw)
     return fig, axes
 
 

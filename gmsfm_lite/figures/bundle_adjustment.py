@@ -165,3 +165,76 @@ def depth_error_histograms(errors: Mapping[str, np.ndarray], *, bins: int = 60, 
     ax.legend(fontsize=8)
     ax.set_title(title or "keypoint depths against the truth", fontsize=10)
     return fig
+
+
+def error_against_time(runs: Mapping[str, object], *, title: str | None = "e_rep against wall time", ax=None,
+                       figsize: tuple[float, float] = (7.0, 4.2)) -> Figure:
+    """e_rep of each solver against the seconds it had run: first order (Adam) vs second order (LM).
+
+    Args:
+        runs: ``{label: BAResult}`` — each with ``error_history`` (e_rep before each step),
+            ``step_seconds`` (time at the end of each step) and ``final_error``. A run is
+            drawn from (0 s, its start e_rep) through one point per step; LM's points are marked.
+    """
+    fig, ax = _axes(ax, figsize)
+    palette = [COLORS["scene"], COLORS["outlier"], COLORS["true"], "black"]
+    for k, (label, run) in enumerate(runs.items()):
+        errors = list(run.error_history[1:]) + [run.final_error]
+        t = np.r_[0.0, np.asarray(run.step_seconds, float)]
+        e = np.r_[run.error_history[0] if run.error_history else run.final_error, errors][:len(t)]
+        few = len(t) <= 60
+        ax.plot(t, e, color=palette[k % len(palette)], linewidth=1.6, marker="o" if few else None, markersize=3,
+                label=f"{label}: {len(t) - 1} steps, {t[-1]:.1f} s, last {e[-1]:.4g} px", gid=f"time-{label}")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time (s)")
+    ax.set_ylabel("e_rep (mean px)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+def sparsity_patterns(jacobian: np.ndarray, reduced: np.ndarray, *, max_rows: int = 240, seed: int = 0,
+                      figsize: tuple[float, float] = (12.0, 4.8)) -> Figure:
+    """Where LM's linear algebra is non-zero: Eq. 2's Jacobian, and the reduced camera system.
+
+    Args:
+        jacobian: (2, nnz) (residual row, parameter column) of
+            ``BundleAdjuster.sparsity()``: 7 columns per view (rotation, translation,
+            log focal), then one per keypoint depth.
+        reduced: (N, N) bool, the non-zero 7 x 7 blocks of the reduced camera system
+            ``S = A - B C^-1 B^T`` after the depths are eliminated.
+        max_rows: residual rows drawn (evenly spaced, sorted); the depth columns are
+            those of the drawn rows, in order of first use, so the depth block's one
+            entry per row shows.
+    """
+    rows, cols = np.asarray(jacobian)
+    n = len(reduced)
+    n_rows = int(rows.max()) + 1 if len(rows) else 0
+    pick = np.unique(np.linspace(0, max(n_rows - 1, 0), min(max_rows, n_rows)).round().astype(np.int64))
+    keep = np.isin(rows, pick)
+    r, c = np.searchsorted(pick, rows[keep]), cols[keep]
+    camera = c < 7 * n
+    # depth columns renumbered by first use (the rows are in order), so each row's one entry steps right
+    depth_cols, first = np.unique(c[~camera], return_index=True)
+    rank = np.empty(len(depth_cols), np.int64)
+    rank[np.argsort(first)] = np.arange(len(depth_cols))
+    x = c.copy()
+    x[~camera] = 7 * n + 1 + rank[np.searchsorted(depth_cols, c[~camera])]
+    fig, (ax0, ax1) = make_figure(figsize, ncols=2, gridspec_kw={"width_ratios": [1.6, 1.0]})
+    ax0.scatter(x[camera], r[camera], s=1.5, marker="s", color=COLORS["scene"], linewidths=0, gid="camera-block",
+                label=f"camera block: 7 per view ({7 * n} columns)")
+    ax0.scatter(x[~camera], r[~camera], s=1.5, marker="s", color=COLORS["outlier"], linewidths=0, gid="depth-block",
+                label=f"depth block: one per keypoint ({len(depth_cols)} of these rows)")
+    ax0.axvline(7 * n + 0.5, color="0.4", linewidth=0.8)
+    ax0.set_ylim(len(pick), -1)
+    ax0.set_xlabel("parameter (column)")
+    ax0.set_ylabel(f"residual (row; {len(pick)} of {n_rows} drawn)")
+    ax0.set_title("Jacobian of Eq. 2: each row touches two views and one depth")
+    ax0.legend(fontsize=8, loc="lower left", markerscale=6)
+    ax1.imshow(np.asarray(reduced, bool), cmap="Greys", vmin=0, vmax=1.4, interpolation="nearest", gid="reduced")
+    ax1.set_xlabel("view")
+    ax1.set_ylabel("view")
+    ax1.set_title(f"reduced camera system: {int(np.asarray(reduced).sum())} of {n * n} 7x7 blocks")
+    return fig
