@@ -25,3 +25,58 @@ def shared_data() -> Path:
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+# ----------------------------------------------------------------------------- the browser test runs alone
+# With pytest-xdist (pyproject's addopts) the test files run on every core at once. tests/test_browser.py
+# times redraws in a real browser, so while it runs it has the machine to itself: every other test item
+# (nbval's cells included) holds a shared lock, the browser test an exclusive one. A gate lock taken first
+# lets the exclusive lock in as soon as the running items end, instead of waiting for a pause.
+_LOCKS: tuple | None = None
+
+
+def _locks():
+    global _LOCKS
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if _LOCKS is None and run and int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+        import tempfile
+
+        base = Path(tempfile.gettempdir()) / f"gmsfm-lite-tests-{run}"
+        _LOCKS = (open(f"{base}.gate", "a+"), open(f"{base}.lock", "a+"))
+    return _LOCKS
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "exclusive: runs with no other test item running at the same time")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    import fcntl
+
+    locks = _locks()
+    if locks is None:
+        yield
+        return
+    gate, lock = locks
+    exclusive = item.get_closest_marker("exclusive") is not None
+    if exclusive:
+        if not getattr(item.session, "_gmsfm_exclusive", False):  # the first of the module's items
+            fcntl.flock(gate, fcntl.LOCK_EX)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            item.session._gmsfm_exclusive = True
+        try:
+            yield
+        finally:
+            if nextitem is None or nextitem.get_closest_marker("exclusive") is None:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+                fcntl.flock(gate, fcntl.LOCK_UN)
+                item.session._gmsfm_exclusive = False
+        return
+    fcntl.flock(gate, fcntl.LOCK_SH)
+    fcntl.flock(lock, fcntl.LOCK_SH)
+    fcntl.flock(gate, fcntl.LOCK_UN)
+    try:
+        yield
+    finally:
+        fcntl.flock(lock, fcntl.LOCK_UN)

@@ -17,7 +17,8 @@ nothing is downloaded), runs all cells, and then, for every panel:
 
 It times each redraw (key press to new image) and saves a screenshot of each panel
 before and after and of each 3D viewer, plus ``report.md`` with the latencies, to ``out/browser/`` (or
-``$GMSFM_BROWSER_OUT``). Run it alone with ``.venv/bin/python -m pytest tests/test_browser.py -s``.
+``$GMSFM_BROWSER_OUT``). Run it alone with ``.venv/bin/python -m pytest tests/test_browser.py -s -n 0``; in the whole
+suite it runs with no other test beside it.
 It skips, saying so, where Chromium, chromedriver, selenium or JupyterLab is missing;
 ``.ci/run`` installs the first two (Debian's ``chromium`` and ``chromium-driver``).
 """
@@ -74,7 +75,8 @@ def _missing() -> str | None:
     return None
 
 
-pytestmark = pytest.mark.skipif(_missing() is not None, reason=f"browser test skipped: {_missing()}")
+pytestmark = [pytest.mark.skipif(_missing() is not None, reason=f"browser test skipped: {_missing()}"),
+              pytest.mark.exclusive]  # its redraw times need the machine to itself (tests/conftest.py)
 
 
 def _free_port() -> int:
