@@ -225,7 +225,7 @@ def markdown(summary: dict, seconds_total: float, solver: dict | None = None) ->
         "## Checks",
         "",
         f"- With GVP vs without (view selection \"Ours\"): RRE {g['rre']:.1f}x lower, RTE {g['rte']:.1f}x lower.",
-        f"- MSO's final e_rep <= single-stage BA's (same GVP, same GA start, 500 iterations each): "
+        f"- MSO's final e_rep <= single-stage BA's (same GVP, same GA start, the same iteration budget): "
         f"{b['count']}/{b['of']} scenes ({100 * b['fraction']:.0f} %).",
         "",
         "![Fig. 5](fig5_mso_vs_ba.png)",
