@@ -115,6 +115,21 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
+def _halves(methods) -> list[tuple]:
+    """The methods split by whether they use GVP: the two halves share nothing but the scene."""
+    return [h for h in (tuple(m for m in methods if not METHODS[m].gvp), tuple(m for m in methods if METHODS[m].gvp)) if h]
+
+
+def _joined(parts: list[SceneRuns], methods) -> SceneRuns:
+    """One scene's :class:`SceneRuns` from the runs of its halves, in the order of ``methods``."""
+    merged = {key: {m: v for part in parts for m, v in getattr(part, key).items()}
+              for key in ("metrics", "final_error", "seconds", "traces")}
+    mso_runs = next((part.mso_runs for part in parts if "g-mast3r-sfm" in part.metrics), [])
+    return SceneRuns(parts[0].name, parts[0].seed, *({m: merged[key][m] for m in methods}
+                                                     for key in ("metrics", "final_error", "seconds", "traces")),
+                     mso_runs)
+
+
 def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), device=None,
                  progress: bool = True, done: dict | None = None, workers: int = 1,
                  methods=ALL_METHODS) -> list[SceneRuns]:
@@ -123,12 +138,13 @@ def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), de
     Args:
         done: ``{(name, seed): {method: RunResult}}`` — runs already made (see :func:`run_scene`).
         methods: which of :data:`ALL_METHODS` to run on every scene.
-        workers: scenes run at once, each in its own process (1: one after another, here).
-            With more, the scenes without ``done`` runs go to a pool of worker processes and
-            the others finish here meanwhile. Every scene is deterministic, so the results
-            are the same; on a 2-core machine ``workers=2`` halves the time of a 2-scene suite.
+        workers: processes that run at once (1: everything here, one scene after another).
+            With more, each scene without ``done`` runs is split in two — the methods with GVP
+            and those without, which share nothing — and the halves go to a pool of
+            ``workers`` processes, while the scenes with ``done`` runs finish here meanwhile.
+            Every run is deterministic, so the numbers are the same as with ``workers=1``.
     """
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
     import multiprocessing
 
     if workers < 1:
@@ -140,18 +156,18 @@ def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), de
     pooled = [s for s in suite if s not in done] if workers > 1 else []
     if pooled:
         # spawn, not fork: a forked torch (threads, CUDA) can deadlock
-        with ProcessPoolExecutor(min(workers, len(pooled)), multiprocessing.get_context("spawn"),
-                                 initializer=_one_thread) as pool:
-            futures = {pool.submit(run_scene, name, seed, config, device, methods): (name, seed) for name, seed in pooled}
-            for name, seed in (s for s in suite if s not in futures.values()):
-                results[(name, seed)] = run_scene(name, seed, config, device, methods, done.get((name, seed)))
+        with ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=_one_thread) as pool:
+            futures = {s: [pool.submit(run_scene, *s, config, device, half) for half in _halves(methods)]
+                       for s in pooled}
+            for s in (s for s in suite if s not in futures):
+                results[s] = run_scene(*s, config, device, methods, done.get(s))
                 bar.update()
-            for future in as_completed(futures):
-                results[futures[future]] = future.result()
+            for s, parts in futures.items():
+                results[s] = _joined([f.result() for f in parts], methods)
                 bar.update()
     else:
-        for name, seed in suite:
-            results[(name, seed)] = run_scene(name, seed, config, device, methods, done.get((name, seed)))
+        for s in suite:
+            results[s] = run_scene(*s, config, device, methods, done.get(s))
             bar.update()
     bar.close()
     return [results[s] for s in suite]

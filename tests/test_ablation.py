@@ -68,10 +68,12 @@ def test_worker_processes_give_the_same_numbers(fresh):
     scene = gm.load_saved_scene(SCENE[0])
     done = {SCENE: {"mast3r-sfm": gm.run(scene, "mast3r-sfm", CONFIG)}}
     other = ("orbit-small-outliers", 1)
-    here = ablation.run_scene(*other, CONFIG, methods=("mast3r-sfm",))
-    runs = ablation.run_ablation([SCENE, other], CONFIG, progress=False, done=done, workers=2, methods=("mast3r-sfm",))
+    two = ("mast3r-sfm", "mast3r-sfm+gvp")   # a half without GVP and one with it, each in a worker
+    here = ablation.run_scene(*other, CONFIG, methods=two)
+    runs = ablation.run_ablation([SCENE, other], CONFIG, progress=False, done=done, workers=2, methods=two)
     assert [(r.name, r.seed) for r in runs] == [SCENE, other]                # the suite's order
-    assert runs[0].metrics["mast3r-sfm"] == fresh.metrics["mast3r-sfm"]      # seed 0: the done run, here
-    assert runs[1].metrics == here.metrics and runs[1].final_error == here.final_error   # seed 1: in a worker
+    assert runs[0].metrics == {m: fresh.metrics[m] for m in two}             # seed 0: here, from the done run
+    assert runs[1].metrics == here.metrics and runs[1].final_error == here.final_error   # seed 1: two workers
+    assert list(runs[1].metrics) == list(two)
     with pytest.raises(ConfigError, match="workers must be at least 1"):
         ablation.run_ablation([SCENE], CONFIG, workers=0)
