@@ -3,7 +3,7 @@
 ``gmsfm_lite.cli.build_parser`` adds it with ``cli_real.add_commands(sub)``::
 
     gmsfm-lite predict IMAGES_OR_DATASET --frontend classical --out scene.npz [--max-side 640]
-                       [--intrinsics guess|gt|FOCAL] [--mix-in OTHER_DATASET --mix-count 3]
+                       [--intrinsics auto|guess|gt|FOCAL] [--mix-in OTHER_DATASET --mix-count 3]
     gmsfm-lite predict MAST3R_RUN --frontend mast3r --out scene.npz [--gt-dataset DATASET]
 
 The dataset kind is detected (:func:`gmsfm_lite.datasets.detect_dataset`): a
@@ -24,13 +24,13 @@ from .errors import ConfigError
 
 
 def _intrinsics_arg(text: str):
-    """``--intrinsics``: 'guess', 'gt' or a focal length in pixels (finite, > 0)."""
-    if text in ("guess", "gt"):
+    """``--intrinsics``: 'auto', 'guess', 'gt' or a focal length in pixels (finite, > 0)."""
+    if text in ("auto", "guess", "gt"):
         return text
     try:
         return number(float, 0, low_open=True)(text)
     except argparse.ArgumentTypeError as exc:
-        raise argparse.ArgumentTypeError(f"'guess', 'gt' or a focal length in pixels: {exc}") from None
+        raise argparse.ArgumentTypeError(f"'auto', 'guess', 'gt' or a focal length in pixels: {exc}") from None
 
 
 def _cmd_predict(args) -> int:
@@ -71,7 +71,8 @@ def _cmd_predict(args) -> int:
     write_scene(_with_warnings(result.scene, notes), out)
     t = result.timings
     print(f"wrote {out}: features {t['features']:.1f} s, matching {t['matching']:.1f} s, "
-          f"geometry {t['geometry']:.1f} s, total {t['total']:.1f} s")
+          f"{'focal ' + format(t['focal'], '.1f') + ' s, ' if 'focal' in t else ''}geometry {t['geometry']:.1f} s, "
+          f"total {t['total']:.1f} s")
     print(f"intrinsics the pointmaps assume: {result.intrinsics_source}")
     print(result.scene.summary())
     return 0
@@ -100,9 +101,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--max-side", type=number(int, 32), default=640,
                    help="working resolution: longest image side in pixels (default 640)")
     p.add_argument("--max-keypoints", type=number(int, 8), default=2048, help="SIFT keypoints per view (default 2048)")
-    p.add_argument("--intrinsics", type=_intrinsics_arg, default="guess",
-                   help="what the pointmaps assume: 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x "
-                        "longest side; default), "
+    p.add_argument("--intrinsics", type=_intrinsics_arg, default="auto",
+                   help="what the pointmaps assume: 'auto' (focal estimated from the images, with the guess as "
+                        "prior; default), 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x longest side), "
                         "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
     p.add_argument("--max-images", type=number(int, 1), default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")

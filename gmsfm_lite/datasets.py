@@ -299,6 +299,30 @@ def exif_focal_px(path: str | os.PathLike) -> float | None:
     return f35 * math.hypot(w, h) / FILM_DIAGONAL_MM if f35 > 0 else None
 
 
+def exif_camera(path: str | os.PathLike) -> str | None:
+    """The camera an image file says took it — EXIF Make, Model and FocalLength — or None.
+
+    Two files with different answers may have different focal lengths (another
+    camera, or a zoom setting); files with the same answer are taken to share one.
+    """
+    try:
+        from PIL import Image
+
+        with Image.open(str(path)) as im:
+            exif = im.getexif()
+            make, model = exif.get(0x010F), exif.get(0x0110)
+            focal = exif.get_ifd(0x8769).get(0x920A)  # Exif IFD, FocalLength (mm)
+    except Exception:  # no Pillow, or a file it cannot parse: no camera known
+        return None
+    parts = [str(x).strip() for x in (make, model) if x]
+    if focal is not None:
+        try:
+            parts.append(f"{float(focal):g} mm")
+        except (TypeError, ValueError, ZeroDivisionError):
+            pass
+    return " ".join(parts) or None
+
+
 def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     """Intrinsics (3, 3) of an image resized by ``(sx, sy)``, centre-of-pixel origin.
 

@@ -41,7 +41,8 @@ REQUIRED_KEYS = (
 )
 #: upper bound of kp_conf and match_conf, far above MASt3R's (tens to hundreds)
 MAX_CONFIDENCE = 1e12
-OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths", "frontend_warnings")
+OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths", "frontend_warnings",
+                 "intrinsics_K", "intrinsics_source")
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +88,8 @@ class Scene:
     gt_outlier: np.ndarray | None = None
     image_paths: np.ndarray | None = None
     frontend_warnings: np.ndarray | None = None
+    intrinsics_K: np.ndarray | None = None
+    intrinsics_source: np.ndarray | None = None
 
     def __post_init__(self):
         arrays = validate_scene_arrays({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
@@ -206,6 +209,8 @@ class Scene:
             gt_outlier=pick(self.gt_outlier),
             image_paths=pick(self.image_paths),
             frontend_warnings=self.frontend_warnings,
+            intrinsics_K=pick(self.intrinsics_K),
+            intrinsics_source=pick(self.intrinsics_source),
         )
 
     def summary(self) -> str:
@@ -484,4 +489,14 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
         fw = _as_str("frontend_warnings", arrays["frontend_warnings"])
         _check_shape("frontend_warnings", fw, (None,))
         out["frontend_warnings"] = fw
+    if arrays.get("intrinsics_K") is not None:
+        iK = _as_float("intrinsics_K", arrays["intrinsics_K"])
+        _check_shape("intrinsics_K", iK, (n, 3, 3))
+        if (iK[:, 0, 0] <= 0).any() or (iK[:, 1, 1] <= 0).any():
+            raise SceneFormatError("intrinsics_K", "focal lengths must be > 0")
+        out["intrinsics_K"] = iK
+    if arrays.get("intrinsics_source") is not None:
+        src = _as_str("intrinsics_source", arrays["intrinsics_source"])
+        _check_shape("intrinsics_source", src, (n,))
+        out["intrinsics_source"] = src
     return out

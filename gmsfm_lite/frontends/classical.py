@@ -25,9 +25,10 @@ confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
    distance ratio falls from the threshold to 0, times a density weight that turns
    SIFT's texture-dependent match counts into MASt3R's grid-seeded ones.
 
-The camera intrinsics the pointmaps assume are a guess (the EXIF 35 mm-equivalent
-focal where the file has one, else ``1.2 max(W, H)``; principal point at the image
-centre) unless calibration is given. Everything is
+The camera intrinsics the pointmaps assume are estimated from the images by default
+(``intrinsics="auto"``, :mod:`.focal`: after matching, before triangulation), with a
+guess as the prior (the EXIF 35 mm-equivalent focal where the file has one, else
+``1.2 max(W, H)``; principal point at the image centre), unless calibration is given. Everything is
 deterministic: descriptor distances are exact integers (the same matches whatever
 order a BLAS sums in) and RANSAC runs with fixed seeds.
 """
@@ -41,10 +42,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..datasets import ImageSet, exif_focal_px, scale_intrinsics
+from ..datasets import ImageSet, exif_camera, exif_focal_px, scale_intrinsics
 from ..errors import ConfigError, DatasetError, GmsfmWarning
 from ..geometry import intrinsics_matrix
 from ..scene import Scene
+from .focal import FocalEstimate, FocalSearchConfig, estimate_focal
+
+
+INTRINSICS_MODES = ("auto", "guess", "gt")
 
 
 @dataclass(frozen=True)
@@ -56,10 +61,13 @@ class ClassicalConfig:
             set's own size). 640 keeps SIFT on a CPU fast and is close to MASt3R's 512.
         max_keypoints: SIFT keypoints kept per view (strongest responses).
         ratio: Lowe's ratio-test threshold on descriptor distances.
-        intrinsics: ``"guess"`` (focal from the file's EXIF 35 mm-equivalent focal length
+        intrinsics: ``"auto"`` (the focal estimated from the images, :mod:`.focal`, with the
+            guess below as its prior; one focal per camera that EXIF tells apart),
+            ``"guess"`` (focal from the file's EXIF 35 mm-equivalent focal length
             where it has one, else ``focal_guess * max(W, H)``; centred principal point)
             or ``"gt"`` (the image set's true intrinsics). :func:`predict_scene`
             also takes an explicit focal or K.
+        focal_search: settings of the focal estimate of ``"auto"``.
         focal_guess: the guess as a multiple of the longest image side (1.2 ≈ a 45°
             field of view across the longest side, a common default of SfM tools).
         min_geometry_matches: pairs with fewer matches are not used for depth.
@@ -77,7 +85,7 @@ class ClassicalConfig:
     max_side: int | None = 640
     max_keypoints: int = 2048
     ratio: float = 0.8
-    intrinsics: str = "guess"
+    intrinsics: str = "auto"
     focal_guess: float = 1.2
     min_geometry_matches: int = 30
     min_geometry_inliers: int = 20
@@ -87,6 +95,7 @@ class ClassicalConfig:
     density_weight_range: tuple[float, float] = (1.0 / 3.0, 3.0)
     seed: int = 0
     match_budget: int = 8_000_000
+    focal_search: FocalSearchConfig = FocalSearchConfig()
 
     def __post_init__(self):
         if self.max_side is not None and self.max_side < 32:
@@ -95,8 +104,8 @@ class ClassicalConfig:
             raise ConfigError(f"max_keypoints must be >= 8, got {self.max_keypoints}")
         if not 0.0 < self.ratio < 1.0:
             raise ConfigError(f"ratio must lie in (0, 1), got {self.ratio}")
-        if self.intrinsics not in ("guess", "gt"):
-            raise ConfigError(f"intrinsics must be 'guess' or 'gt', got {self.intrinsics!r}")
+        if self.intrinsics not in INTRINSICS_MODES:
+            raise ConfigError(f"intrinsics must be one of {INTRINSICS_MODES}, got {self.intrinsics!r}")
         if self.focal_guess <= 0:
             raise ConfigError(f"focal_guess must be > 0, got {self.focal_guess}")
         if self.min_geometry_inliers < 8 or self.min_geometry_matches < self.min_geometry_inliers:
@@ -116,6 +125,9 @@ class ClassicalResult:
         scene: the scene (validated).
         K: (N, 3, 3) intrinsics the pointmaps assume (working resolution).
         intrinsics_source: where ``K`` came from (e.g. "EXIF 35 mm-equivalent focal for 8 of 10 views, ...").
+        view_sources: (N,) str, the same per view.
+        focal_estimates: with ``intrinsics="auto"``, one :class:`~.focal.FocalEstimate` per camera
+            (``{camera label: estimate}``); else empty.
         n_features: (N,) SIFT keypoints detected per view.
         pair_geometry_inliers: (P,) triangulated inliers of each scene pair (0: no
             depth from that pair), aligned with ``scene.pair_index``.
@@ -128,9 +140,11 @@ class ClassicalResult:
     scene: Scene
     K: np.ndarray
     intrinsics_source: str
+    view_sources: np.ndarray
     n_features: np.ndarray
     pair_geometry_inliers: np.ndarray
     pair_inlier_confidence: np.ndarray
+    focal_estimates: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
 
 
@@ -149,12 +163,13 @@ def _working_intrinsics(imageset: ImageSet, spec, config: ClassicalConfig) -> tu
 
     ``spec``: None (use ``config.intrinsics``), ``"guess"``, ``"gt"``, a focal length
     (pixels of the image *files*), or K as (3, 3) or (N, 3, 3) in file pixels.
+    ``"auto"`` gives the guess here: it is the prior of :func:`_estimate_intrinsics`.
     """
     n = imageset.n_views
     if spec is None:
         spec = config.intrinsics
     if isinstance(spec, str):
-        if spec == "guess":
+        if spec in ("guess", "auto"):
             K = guess_intrinsics(imageset.image_sizes, config.focal_guess)
             exif = np.array([exif_focal_px(path) or np.nan for path in imageset.paths], dtype=np.float64)
             has = np.isfinite(exif)
@@ -168,7 +183,7 @@ def _working_intrinsics(imageset: ImageSet, spec, config: ClassicalConfig) -> tu
             if imageset.gt_K is None:
                 raise ConfigError(f"intrinsics='gt' but {imageset.source or 'the image set'} has no true intrinsics")
             return imageset.gt_K.copy(), "ground truth"
-        raise ConfigError(f"intrinsics must be 'guess', 'gt', a focal or K matrices, got {spec!r}")
+        raise ConfigError(f"intrinsics must be 'auto', 'guess', 'gt', a focal or K matrices, got {spec!r}")
     a = np.asarray(spec, dtype=np.float64)
     sx, sy = imageset.scales.T
     if a.ndim == 0:
@@ -188,6 +203,49 @@ def _working_intrinsics(imageset: ImageSet, spec, config: ClassicalConfig) -> tu
     if not np.isfinite(K_file).all() or (K_file[:, 0, 0] <= 0).any() or (K_file[:, 1, 1] <= 0).any():
         raise ConfigError("given intrinsics must be finite with positive focal lengths")
     return np.stack([scale_intrinsics(K, x, y) for K, x, y in zip(K_file, sx, sy)]), label
+
+
+def camera_groups(imageset: ImageSet) -> dict[str, np.ndarray]:
+    """Views that share one camera: ``{label: views (n,)}``, by file size and EXIF camera.
+
+    Views whose files have the same size and the same EXIF Make, Model and FocalLength
+    (or no EXIF at all) form one group; EXIF saying the cameras differ splits them.
+    """
+    keys = []
+    for v, path in enumerate(imageset.paths):
+        w, h = (int(x) for x in imageset.original_sizes[v])
+        keys.append(f"{w}x{h}" + (f", {cam}" if (cam := exif_camera(path)) else ""))
+    return {key: np.array([v for v, k in enumerate(keys) if k == key]) for key in dict.fromkeys(keys)}
+
+
+def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: str, feats, matches,
+                         config: ClassicalConfig, progress: bool):
+    """``intrinsics="auto"``: one focal per camera group, estimated from its views' matches.
+
+    The prior (EXIF or the guess, ``K_prior``) centres each group's sweep; a group the
+    images cannot decide (fewer than 3 views, too few tracks) keeps it. The principal
+    point stays at the image centre. Returns ``(K (N, 3, 3), label, view_sources (N,), {group: estimate})``.
+    """
+    K = K_prior.copy()
+    sources = np.empty(imageset.n_views, dtype=object)
+    estimates: dict[str, FocalEstimate] = {}
+    labels = []
+    groups = camera_groups(imageset)
+    for key, views in groups.items():
+        prior = float(np.median(0.5 * (K_prior[views, 0, 0] + K_prior[views, 1, 1])))
+        est = estimate_focal([f[0] for f in feats], matches, imageset.image_sizes, prior, config.focal_search,
+                             views=views.tolist(), progress=progress)
+        estimates[key] = est
+        file_focal = est.focal / float(np.median(imageset.scales[views].mean(1)))
+        if est.decided:
+            K[views, 0, 0] = K[views, 1, 1] = est.focal
+            text = (f"estimated from the images: {est.focal:.1f} px ({file_focal:.1f} px in the files; sweep and bundle "
+                    f"adjustment of {len(est.views)} views; prior {prior:.1f} px: {prior_label})")
+        else:
+            text = f"prior kept, {prior:.1f} px ({prior_label}): the images could not decide ({est.note})"
+        sources[views] = text
+        labels.append(text if len(groups) == 1 else f"camera {key} ({len(views)} views): {text}")
+    return K, "; ".join(labels), sources.astype(str), estimates
 
 
 # ----------------------------------------------------------------------------- features
@@ -497,6 +555,15 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     t0 = time.perf_counter()
     matches = match_all_pairs(feats, config.ratio, config.match_budget, progress)
     timings["matching"] = time.perf_counter() - t0
+    view_sources = np.full(images.n_views, intrinsics_source)
+    focal_estimates: dict[str, FocalEstimate] = {}
+    spec = config.intrinsics if intrinsics is None else intrinsics
+    if isinstance(spec, str) and spec == "auto":
+        # the pointmaps are triangulated below, after the estimate: they lie on its rays
+        t0 = time.perf_counter()
+        K, intrinsics_source, view_sources, focal_estimates = _estimate_intrinsics(
+            images, K, intrinsics_source, feats, matches, config, progress)
+        timings["focal"] = time.perf_counter() - t0
 
     # density weight per pair: SIFT finds more keypoints in richer texture, MASt3R seeds
     # a fixed grid; dividing by the keypoint count puts match counts on the grid's scale
@@ -564,11 +631,13 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
         match_kp=np.concatenate(match_kp).reshape(-1, 2) if match_kp else np.zeros((0, 2), np.int64),
         match_conf=np.concatenate(match_conf) if match_conf else np.zeros(0),
         gt_K=images.gt_K, gt_cam_from_world=images.gt_cam_from_world, gt_points3d=images.gt_points3d,
-        gt_outlier=images.gt_outlier, image_paths=image_paths,
+        gt_outlier=images.gt_outlier, image_paths=image_paths, intrinsics_K=K,
+        intrinsics_source=view_sources,
     )
     timings["total"] = time.perf_counter() - t_start
-    return ClassicalResult(scene=scene, K=K, intrinsics_source=intrinsics_source, n_features=n_feat,
-                           pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf, timings=timings)
+    return ClassicalResult(scene=scene, K=K, intrinsics_source=intrinsics_source, view_sources=view_sources,
+                           n_features=n_feat, pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
+                           focal_estimates=focal_estimates, timings=timings)
 
 
 def predict_scene(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
@@ -578,7 +647,7 @@ def predict_scene(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     Args:
         imageset: the images (:mod:`gmsfm_lite.datasets`); read at ``config.max_side``.
         config: :class:`ClassicalConfig`.
-        intrinsics: what the pointmaps assume — None (``config.intrinsics``), ``"guess"``,
+        intrinsics: what the pointmaps assume — None (``config.intrinsics``), ``"auto"``, ``"guess"``,
             ``"gt"``, a focal length in pixels of the image files, or K as (3, 3) or
             (N, 3, 3) in pixels of the files (rescaled to the working size).
         scene_path: the file the scene will be written to; ``image_paths`` are made

@@ -1,0 +1,578 @@
+"""The focal length from the images alone: a sweep of starting focals, each scored by a short bundle adjustment.
+
+The classical front end triangulates its pointmaps under an assumed camera, so it
+must know the focal before it makes them. Without calibration or EXIF the focal
+is unknown, and the guess (1.2 x the long side) can be 2x off (templeRing: 768 px
+for 1520). This module estimates one focal shared by a set of views, from the
+features and matches the front end has already computed:
+
+1. **Views.** The ``max_views`` best-connected views: start from the pair with the
+   most matches, then add the view with the most matches to the views chosen so far.
+2. **Tracks.** Fundamental-matrix RANSAC on every pair among them (focal-free), and
+   tracks by union-find over the inlier matches; a track that holds two keypoints of
+   one view is dropped (it joins different points).
+3. **Sweep.** For each starting focal ``f0 = prior x factor`` (9 log-spaced over 0.4x
+   to 4x of the prior): an incremental reconstruction under ``f0`` (five-point essential
+   matrix of a seed pair, PnP of the others, triangulation), then a bundle adjustment
+   of poses, points and the shared log focal (Huber loss, ``scipy.optimize.least_squares``),
+   then the outliers removed and a second bundle adjustment.
+4. **Score.** The number of track observations (over all tracks, reconstructed or not)
+   that the result explains within ``inlier_px``; the best-scoring start gives the
+   focal. Its ties are broken by the median reprojection error.
+
+Why a sweep and a bundle adjustment rather than a formula: the pairwise
+self-calibrations (Bougnoux, Kruppa, Mendonça–Cipolla) are degenerate when the
+optical axes meet in one point, as on a turntable (``docs/real-images.md`` has the
+measurements), while a reconstruction of several views is not; and a bundle
+adjustment started 2x off can fall into a wrong basin, which the sweep's other
+starts avoid. The principal point stays at the image centre (most cameras put it
+within a few pixels of it, and it is poorly constrained).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ConfigError
+
+
+@dataclass(frozen=True)
+class FocalSearchConfig:
+    """Settings of :func:`estimate_focal` (general defaults, not tuned to a scene).
+
+    Attributes:
+        max_views: views in the reconstruction that scores a focal.
+        start_factors: starting focals as multiples of the prior.
+        max_tracks: the longest tracks kept (time grows with the observations).
+        min_matches: pairs with fewer matches are not used.
+        ransac_px: fundamental-matrix RANSAC threshold (pixels).
+        inlier_px: a reprojection within this counts as explained (pixels).
+        min_pnp_inliers: a view is registered with at least this many PnP inliers.
+        ba_iterations: Levenberg–Marquardt iterations per bundle adjustment.
+        refine_steps: golden-section fits between the best start's neighbours.
+        focal_range: the estimate is clipped to this range of multiples of the long image side.
+        seed: RANSAC seed.
+    """
+
+    max_views: int = 12
+    start_factors: tuple[float, ...] = tuple(float(x) for x in np.geomspace(0.4, 4.0, 9))
+    max_tracks: int = 3000
+    min_matches: int = 30
+    ransac_px: float = 1.0
+    inlier_px: float = 2.0
+    min_pnp_inliers: int = 15
+    ba_iterations: int = 15
+    refine_steps: int = 8
+    focal_range: tuple[float, float] = (0.2, 20.0)
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.max_views < 3:
+            raise ConfigError(f"max_views must be >= 3 (two views do not fix a focal), got {self.max_views}")
+        if not self.start_factors or min(self.start_factors) <= 0:
+            raise ConfigError(f"start_factors must be positive, got {self.start_factors}")
+        if self.ransac_px <= 0 or self.inlier_px <= 0:
+            raise ConfigError("ransac_px and inlier_px must be > 0")
+
+
+@dataclass
+class FocalEstimate:
+    """What :func:`estimate_focal` found (all focals in working pixels).
+
+    Attributes:
+        focal: the estimate (the prior when the images could not decide, see ``decided``).
+        prior: the focal the sweep was centred on.
+        decided: whether the images decided it (False: too few views or tracks).
+        views: (V,) views of the scoring reconstruction.
+        starts: (S,) the sweep's focals.
+        costs: (S,) truncated reprojection cost of each (see ``_Reconstruction.score``).
+        explained: (S,) track observations explained within ``inlier_px``.
+        n_observations: track observations in all.
+        refined: (E, 2) every focal of the golden-section search and the sweep's best, with its cost.
+        note: why the images could not decide, or "".
+    """
+
+    focal: float
+    prior: float
+    decided: bool
+    views: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    starts: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    explained: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    n_observations: int = 0
+    refined: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    note: str = ""
+
+
+# ----------------------------------------------------------------------------- views and tracks
+
+
+def select_views(n_views: int, match_counts: dict, max_views: int, min_matches: int) -> list[int]:
+    """The best-connected views: the pair with most matches, then greedily the view with most matches to them.
+
+    ``match_counts``: ``{(i, j): m}``. Pairs below ``min_matches`` do not count. Ties go to the lower index.
+    """
+    strong = {p: m for p, m in match_counts.items() if m >= min_matches}
+    if not strong:
+        return []
+    i, j = max(sorted(strong), key=lambda p: strong[p])
+    chosen = [i, j]
+    link = np.zeros(n_views)
+    for (a, b), m in strong.items():
+        if a in chosen and b not in chosen:
+            link[b] += m
+        if b in chosen and a not in chosen:
+            link[a] += m
+    link[chosen] = -1
+    while len(chosen) < max_views and link.max() > 0:
+        v = int(np.argmax(link))
+        chosen.append(v)
+        link[v] = -1
+        for (a, b), m in strong.items():
+            if a == v and link[b] >= 0:
+                link[b] += m
+            if b == v and link[a] >= 0:
+                link[a] += m
+    return sorted(chosen)
+
+
+def build_tracks(views: list[int], kp_xy: list[np.ndarray], matches: dict, config: FocalSearchConfig):
+    """Tracks over ``views`` from the fundamental-matrix inliers of their pairs.
+
+    Returns ``(obs_track (O,), obs_view (O,), obs_xy (O, 2))``: one row per observation,
+    with track ids 0..T-1 and view positions 0..V-1 in ``views``; tracks of at least 2 views.
+    """
+    import cv2
+
+    pos = {v: k for k, v in enumerate(views)}
+    base = np.concatenate([[0], np.cumsum([len(kp_xy[v]) for v in views])])
+    parent = np.arange(base[-1])
+
+    def find(x):
+        root = x
+        while parent[root] != root:
+            root = parent[root]
+        while parent[x] != root:
+            parent[x], x = root, parent[x]
+        return root
+
+    for (i, j), (a, b, _) in sorted(matches.items()):
+        if i not in pos or j not in pos or len(a) < config.min_matches:
+            continue
+        cv2.setRNGSeed(config.seed)
+        try:
+            F, mask = cv2.findFundamentalMat(kp_xy[i][a], kp_xy[j][b], cv2.USAC_MAGSAC, config.ransac_px, 0.999, 10000)
+        except cv2.error:
+            continue
+        if F is None or mask is None:
+            continue
+        for ka, kb in zip(a[mask.ravel() > 0], b[mask.ravel() > 0]):
+            ra, rb = find(base[pos[i]] + ka), find(base[pos[j]] + kb)
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([find(x) for x in range(base[-1])], dtype=np.int64)
+    view_of = np.repeat(np.arange(len(views)), np.diff(base))
+    size = np.bincount(roots, minlength=base[-1])
+    # a track with two keypoints of one view joins different points: drop it
+    per_view = np.unique(np.column_stack([roots, view_of]), axis=0)
+    distinct = np.bincount(per_view[:, 0], minlength=base[-1])
+    keep = (size[roots] >= 2) & (distinct[roots] == size[roots])
+    _, track = np.unique(roots[keep], return_inverse=True)
+    xy = np.concatenate([kp_xy[v] for v in views]).reshape(-1, 2)[keep]
+    view_of = view_of[keep]
+    length = np.bincount(track)
+    if len(length) > config.max_tracks:  # the longest tracks constrain the focal most; the rest cost time
+        chosen = np.sort(np.argsort(-length, kind="stable")[: config.max_tracks])
+        remap = np.full(len(length), -1)
+        remap[chosen] = np.arange(len(chosen))
+        sel = remap[track] >= 0
+        track, view_of, xy = remap[track[sel]], view_of[sel], xy[sel]
+    return track.astype(np.int64), view_of, xy
+
+
+# ----------------------------------------------------------------------------- one reconstruction
+
+
+def _K(f: float, size) -> np.ndarray:
+    w, h = size
+    return np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def _to_camera(rvec: np.ndarray, t: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Camera-frame points (n, 3) of world points X (n, 3) for axis-angle rvec (n, 3), t (n, 3) (Rodrigues)."""
+    theta = np.linalg.norm(rvec, axis=1, keepdims=True)
+    k = rvec / np.maximum(theta, 1e-12)
+    cos, sin = np.cos(theta), np.sin(theta)
+    return X * cos + np.cross(k, X) * sin + k * (k * X).sum(1, keepdims=True) * (1 - cos) + t
+
+
+def _project(rvec: np.ndarray, t: np.ndarray, X: np.ndarray, f: float, c: np.ndarray) -> np.ndarray:
+    """Pixels (n, 2) of world points X (n, 3) in cameras with axis-angle rvec (n, 3), t (n, 3)."""
+    Y = _to_camera(rvec, t, X)
+    z = np.where(np.abs(Y[:, 2:3]) < 1e-9, 1e-9, Y[:, 2:3])
+    return f * Y[:, :2] / z + c
+
+
+def _triangulate(P: list[np.ndarray], xy: list[np.ndarray]) -> np.ndarray:
+    """Linear (DLT) triangulation of one point from its pixels ``xy`` in cameras ``P`` (3, 4). (3,)"""
+    A = np.concatenate([np.stack([x[0] * p[2] - p[0], x[1] * p[2] - p[1]]) for p, x in zip(P, xy)])
+    _, _, vt = np.linalg.svd(A)
+    return vt[-1, :3] / vt[-1, 3] if abs(vt[-1, 3]) > 1e-12 else np.full(3, np.nan)
+
+
+def _huber_weights(err: np.ndarray, k: float) -> np.ndarray:
+    """IRLS weights of Huber's loss on residual norms ``err`` (n,): 1 inside ``k``, ``k / err`` outside."""
+    return np.where(err <= k, 1.0, k / np.maximum(err, 1e-12))
+
+
+def _huber_cost(err: np.ndarray, k: float) -> float:
+    return float(np.where(err <= k, 0.5 * err ** 2, k * err - 0.5 * k * k).sum())
+
+
+def bundle_adjust_fixed_focal(R: np.ndarray, t: np.ndarray, X: np.ndarray, obs_cam: np.ndarray, obs_pt: np.ndarray,
+                              obs_xy: np.ndarray, f: float, obs_c: np.ndarray, huber_px: float, iterations: int):
+    """Levenberg–Marquardt bundle adjustment of poses and points under a fixed focal (Huber IRLS, Schur complement).
+
+    Unknowns per camera: a rotation increment (left-multiplied) and the translation;
+    per point its 3 coordinates. Every residual touches one point, so the 3 x 3 point
+    blocks are eliminated and the 6C x 6C reduced camera system is solved densely.
+    Camera 0 is held fixed (the gauge's pose); the damping takes up the scale gauge.
+
+    Args:
+        R: (C, 3, 3), t: (C, 3) cam_from_world; X: (T, 3) world points.
+        obs_cam, obs_pt: (O,) camera and point of each observation; obs_xy: (O, 2) its pixel.
+        f: focal (px); obs_c: (O, 2) principal point of each observation's camera.
+        huber_px: Huber threshold (px).
+        iterations: LM iterations.
+
+    Returns:
+        ``(R, t, X)`` refined.
+    """
+    from ..geometry import axis_angle_to_rotmat_np as axis_angle_to_rotmat
+
+    from scipy.sparse import csr_matrix
+
+    n_cam, n_pt = len(R), len(X)
+    # the (camera, point) block of each observation in the 6C x 3T coupling matrix
+    rows6 = (6 * obs_cam[:, None, None] + np.arange(6)[None, :, None]).repeat(3, 2)
+    cols3 = (3 * obs_pt[:, None, None] + np.arange(3)[None, None, :]).repeat(6, 1)
+    prow = (3 * np.arange(n_pt)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)  # 3 x 3 point blocks
+    pcol = prow.transpose(0, 2, 1)
+
+    def residuals(R, t, X):
+        Y = np.einsum("oij,oj->oi", R[obs_cam], X[obs_pt]) + t[obs_cam]
+        z = np.where(np.abs(Y[:, 2]) < 1e-9, 1e-9, Y[:, 2])
+        r = f * Y[:, :2] / z[:, None] + obs_c - obs_xy
+        return r, Y, z
+
+    r, Y, z = residuals(R, t, X)
+    cost = _huber_cost(np.linalg.norm(r, axis=1), huber_px)
+    mu = 1e-3
+    for _ in range(iterations):
+        w = _huber_weights(np.linalg.norm(r, axis=1), huber_px)
+        A = np.zeros((len(r), 2, 3))
+        A[:, 0, 0] = A[:, 1, 1] = f / z
+        A[:, 0, 2] = -f * Y[:, 0] / z ** 2
+        A[:, 1, 2] = -f * Y[:, 1] / z ** 2
+        RX = Y - t[obs_cam]
+        skew = np.zeros((len(r), 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -RX[:, 2], RX[:, 1], -RX[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = RX[:, 2], -RX[:, 1], RX[:, 0]
+        Jc = np.concatenate([-A @ skew, A], axis=2)  # (O, 2, 6): d r / d (rotation increment, t)
+        Jp = A @ R[obs_cam]  # (O, 2, 3)
+        Hcc_o = np.einsum("oki,o,okj->oij", Jc, w, Jc)
+        Hcp_o = np.einsum("oki,o,okj->oij", Jc, w, Jp)
+        Hpp = np.zeros((n_pt, 3, 3))
+        np.add.at(Hpp, obs_pt, np.einsum("oki,o,okj->oij", Jp, w, Jp))
+        Hcc = np.zeros((n_cam, 6, 6))
+        np.add.at(Hcc, obs_cam, Hcc_o)
+        gc = np.zeros((n_cam, 6))
+        np.add.at(gc, obs_cam, np.einsum("oki,o,ok->oi", Jc, w, r))
+        gp = np.zeros((n_pt, 3))
+        np.add.at(gp, obs_pt, np.einsum("oki,o,ok->oi", Jp, w, r))
+        Hcp = csr_matrix((Hcp_o.ravel(), (rows6.ravel(), cols3.ravel())), shape=(6 * n_cam, 3 * n_pt))
+        for _retry in range(8):
+            Hpp_d = Hpp + mu * (np.einsum("pii->pi", Hpp)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
+            Hpp_inv = csr_matrix((np.linalg.inv(Hpp_d).ravel(), (prow.ravel(), pcol.ravel())), shape=(3 * n_pt, 3 * n_pt))
+            HcpHi = Hcp @ Hpp_inv
+            S = -(HcpHi @ Hcp.T).toarray()
+            for c in range(n_cam):
+                S[6 * c:6 * c + 6, 6 * c:6 * c + 6] += Hcc[c] + mu * np.diag(np.diag(Hcc[c]))
+            rhs = -gc.ravel() + HcpHi @ gp.ravel()
+            try:  # camera 0 fixed: the gauge's pose
+                dc = np.concatenate([np.zeros(6), np.linalg.solve(S[6:, 6:] + 1e-12 * np.eye(len(S) - 6), rhs[6:])])
+            except np.linalg.LinAlgError:
+                mu *= 10
+                continue
+            dp = (Hpp_inv @ (-gp.ravel() - Hcp.T @ dc)).reshape(n_pt, 3)
+            dc = dc.reshape(n_cam, 6)
+            R_new = axis_angle_to_rotmat(dc[:, :3]) @ R
+            t_new, X_new = t + dc[:, 3:], X + dp
+            r_new, Y_new, z_new = residuals(R_new, t_new, X_new)
+            cost_new = _huber_cost(np.linalg.norm(r_new, axis=1), huber_px)
+            if np.isfinite(cost_new) and cost_new < cost:
+                R, t, X, r, Y, z = R_new, t_new, X_new, r_new, Y_new, z_new
+                done = cost - cost_new < 1e-6 * cost
+                cost, mu = cost_new, max(mu / 3, 1e-9)
+                break
+            mu *= 10
+        else:
+            break
+        if done:
+            break
+    return R, t, X
+
+
+class _Reconstruction:
+    """An incremental reconstruction of the sweep's views under one starting focal."""
+
+    def __init__(self, f0: float, sizes: np.ndarray, obs_track, obs_view, obs_xy, config: FocalSearchConfig):
+        self.f, self.sizes, self.config = f0, sizes, config
+        self.track, self.view, self.xy = obs_track, obs_view, obs_xy
+        self.n_tracks, self.n_views = int(obs_track.max()) + 1, len(sizes)
+        self.centre = np.column_stack([(sizes[:, 0] - 1) / 2, (sizes[:, 1] - 1) / 2])
+        self.rvec = np.full((self.n_views, 3), np.nan)
+        self.tvec = np.full((self.n_views, 3), np.nan)
+        self.X = np.full((self.n_tracks, 3), np.nan)
+        self.use = np.ones(len(obs_track), bool)  # observations not rejected as outliers
+
+    def registered(self) -> np.ndarray:
+        return np.isfinite(self.rvec).all(1)
+
+    def _P(self, v: int) -> np.ndarray:
+        import cv2
+
+        R, _ = cv2.Rodrigues(self.rvec[v])
+        return _K(self.f, self.sizes[v]) @ np.column_stack([R, self.tvec[v]])
+
+    def seed(self) -> bool:
+        """Five-point pose of the pair with the most shared tracks (and some parallax), and its points."""
+        import cv2
+
+        pairs = {}
+        by_track = {}
+        for o in range(len(self.track)):
+            by_track.setdefault(int(self.track[o]), []).append(o)
+        for obs in by_track.values():
+            for a in range(len(obs)):
+                for b in range(a + 1, len(obs)):
+                    key = tuple(sorted((int(self.view[obs[a]]), int(self.view[obs[b]]))))
+                    pairs.setdefault(key, []).append((obs[a], obs[b]) if self.view[obs[a]] == key[0] else (obs[b], obs[a]))
+        best = None
+        for (i, j), rows in sorted(pairs.items(), key=lambda kv: -len(kv[1]))[:6]:
+            rows = np.array(rows)
+            if len(rows) < 30:
+                continue
+            Ki, Kj = _K(self.f, self.sizes[i]), _K(self.f, self.sizes[j])
+            na = cv2.undistortPoints(self.xy[rows[:, 0]].reshape(-1, 1, 2), Ki, None).reshape(-1, 2)
+            nb = cv2.undistortPoints(self.xy[rows[:, 1]].reshape(-1, 1, 2), Kj, None).reshape(-1, 2)
+            cv2.setRNGSeed(self.config.seed)
+            E, mask = cv2.findEssentialMat(na, nb, np.eye(3), cv2.RANSAC, 0.999, self.config.ransac_px / self.f)
+            if E is None or E.shape != (3, 3):
+                continue
+            n_in, R, t, mask = cv2.recoverPose(E, na, nb, np.eye(3), mask=mask)
+            # median parallax angle of the inlier rays: a pair without parallax cannot seed
+            inl = mask.ravel() > 0
+            ra = np.column_stack([na[inl], np.ones(inl.sum())])
+            rb = np.column_stack([nb[inl], np.ones(inl.sum())]) @ R  # rays of j in i's frame
+            cos = (ra * rb).sum(1) / np.linalg.norm(ra, axis=1) / np.linalg.norm(rb, axis=1)
+            angle = float(np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))))
+            score = n_in * min(1.0, angle / 4.0)
+            if best is None or score > best[0]:
+                best = (score, i, j, R, t)
+        if best is None:
+            return False
+        _, i, j, R, t = best
+        self.rvec[i], self.tvec[i] = 0.0, 0.0
+        self.rvec[j], self.tvec[j] = cv2.Rodrigues(R)[0].ravel(), t.ravel()
+        self.triangulate()
+        return np.isfinite(self.X).all(1).sum() >= 20
+
+    def triangulate(self) -> None:
+        """Points for tracks with at least 2 registered observations and none yet."""
+        reg = self.registered()
+        P = {v: self._P(v) for v in np.flatnonzero(reg)}
+        ok = self.use & reg[self.view]
+        counts = np.bincount(self.track[ok], minlength=self.n_tracks)
+        todo = np.flatnonzero((counts >= 2) & ~np.isfinite(self.X).all(1))
+        rows_of = {t: [] for t in todo.tolist()}
+        for o in np.flatnonzero(ok & np.isin(self.track, todo)):
+            rows_of[int(self.track[o])].append(o)
+        for t, rows in rows_of.items():
+            X = _triangulate([P[int(self.view[o])] for o in rows], [self.xy[o] for o in rows])
+            if np.isfinite(X).all():
+                err = self.errors(np.array(rows), X[None].repeat(len(rows), 0))
+                if np.all(err < 4 * self.config.inlier_px):
+                    self.X[t] = X
+
+    def errors(self, rows: np.ndarray, X: np.ndarray | None = None) -> np.ndarray:
+        """Reprojection errors (px) of observations ``rows`` (inf where a view or point is missing)."""
+        X = self.X[self.track[rows]] if X is None else X
+        v = self.view[rows]
+        uv = _project(self.rvec[v], self.tvec[v], X, self.f, self.centre[v])
+        depth = _to_camera(self.rvec[v], self.tvec[v], X)[:, 2]
+        err = np.linalg.norm(uv - self.xy[rows], axis=1)
+        with np.errstate(invalid="ignore"):  # NaN: a view or point not reconstructed
+            # a point behind its camera is not explained, however close its projection
+            return np.where(np.isfinite(err) & (depth > 0), err, np.inf)
+
+    def register_next(self) -> bool:
+        """PnP of the unregistered view that sees the most reconstructed points."""
+        import cv2
+
+        reg = self.registered()
+        has_X = np.isfinite(self.X).all(1)
+        cand = self.use & ~reg[self.view] & has_X[self.track]
+        if not cand.any():
+            return False
+        counts = np.bincount(self.view[cand], minlength=self.n_views)
+        v = int(np.argmax(counts))
+        if counts[v] < self.config.min_pnp_inliers:
+            return False
+        rows = np.flatnonzero(cand & (self.view == v))
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(self.X[self.track[rows]], self.xy[rows], _K(self.f, self.sizes[v]),
+                                                 None, iterationsCount=500, reprojectionError=2 * self.config.inlier_px,
+                                                 confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
+        if not ok or inl is None or len(inl) < self.config.min_pnp_inliers:
+            self.use[rows] = False  # this view cannot be placed under this focal; do not try it again
+            return True
+        self.rvec[v], self.tvec[v] = rvec.ravel(), tvec.ravel()
+        self.triangulate()
+        return True
+
+    def bundle_adjust(self, iterations: int | None = None) -> None:
+        """Poses and points under the fixed focal: :func:`bundle_adjust_fixed_focal` on the current state."""
+        reg = self.registered()
+        has_X = np.isfinite(self.X).all(1)
+        rows = np.flatnonzero(self.use & reg[self.view] & has_X[self.track])
+        if len(rows) < 20:
+            return
+        import cv2
+
+        views = np.flatnonzero(reg)
+        R = np.stack([cv2.Rodrigues(self.rvec[v])[0] for v in views])
+        vpos = np.full(self.n_views, -1)
+        vpos[views] = np.arange(len(views))
+        tracks, tpos = np.unique(self.track[rows], return_inverse=True)
+        R, t, X = bundle_adjust_fixed_focal(R, self.tvec[views].copy(), self.X[tracks].copy(), vpos[self.view[rows]],
+                                            tpos, self.xy[rows], self.f, self.centre[self.view[rows]],
+                                            self.config.inlier_px, iterations or self.config.ba_iterations)
+        self.rvec[views] = np.stack([cv2.Rodrigues(r)[0].ravel() for r in R])
+        self.tvec[views], self.X[tracks] = t, X
+
+    def reject_outliers(self) -> None:
+        """Drop observations reprojecting beyond ``4 inlier_px``, and the points left with fewer than 2."""
+        rows = np.flatnonzero(self.use & np.isfinite(self.X[self.track]).all(1) & self.registered()[self.view])
+        bad = rows[self.errors(rows) > 4 * self.config.inlier_px]
+        self.use[bad] = False
+        counts = np.bincount(self.track[self.use & self.registered()[self.view]], minlength=self.n_tracks)
+        self.X[counts < 2] = np.nan
+
+    def run(self) -> None:
+        if not self.seed():
+            return
+        while self.register_next():
+            if self.registered().sum() % 3 == 0:  # intermediate adjustments keep PnP on track
+                self.bundle_adjust(5)
+        self.bundle_adjust()
+        self.reject_outliers()
+        self.triangulate()
+        self.bundle_adjust()
+
+    def score(self) -> tuple[float, int]:
+        """(truncated cost, observations explained within ``inlier_px``) over every track observation.
+
+        The cost is the mean of ``min(e, 2 inlier_px)²`` over all observations, an observation of
+        a view or point this reconstruction lacks counting as the cap: so reconstructions
+        under different focals, which register different views and points, stay comparable.
+        """
+        err = self.errors(np.arange(len(self.track)))
+        cap = 2 * self.config.inlier_px
+        return float(np.mean(np.minimum(err, cap) ** 2)), int((err < self.config.inlier_px).sum())
+
+    def refocus(self, f: float) -> "_Reconstruction":
+        """A copy under focal ``f``, bundle-adjusted from this reconstruction's poses and points."""
+        out = copy.copy(self)
+        out.f = float(f)
+        out.rvec, out.tvec, out.X, out.use = self.rvec.copy(), self.tvec.copy(), self.X.copy(), self.use.copy()
+        out.bundle_adjust()
+        return out
+
+
+# ----------------------------------------------------------------------------- the estimator
+
+
+def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarray, prior: float,
+                   config: FocalSearchConfig = FocalSearchConfig(), views: list[int] | None = None,
+                   progress: bool = False) -> FocalEstimate:
+    """One focal (working pixels) shared by the views, from their matches (see the module docstring).
+
+    Args:
+        kp_xy: per view (K_v, 2) keypoint pixels.
+        matches: ``{(i, j): (a (m,), b (m,), r (m,))}`` local keypoint indices (as
+            :func:`~gmsfm_lite.frontends.classical.match_all_pairs` returns).
+        image_sizes: (N, 2) working sizes (W, H).
+        prior: the focal the sweep is centred on (EXIF, or the guess), working pixels.
+        views: restrict to these views (e.g. one camera of several); None: all.
+        progress: a tqdm bar over the starts.
+    """
+    from tqdm.auto import tqdm
+
+    sizes = np.asarray(image_sizes, dtype=np.float64).reshape(-1, 2)
+    allowed = set(range(len(kp_xy)) if views is None else (int(v) for v in views))
+    counts = {p: len(m[0]) for p, m in matches.items() if p[0] in allowed and p[1] in allowed}
+    chosen = select_views(len(kp_xy), counts, config.max_views, config.min_matches)
+    if len(chosen) < 3:
+        return FocalEstimate(prior, prior, False, note=f"only {len(chosen)} views are matched well enough")
+    track, view, xy = build_tracks(chosen, kp_xy, matches, config)
+    if len(track) == 0 or track.max() < 50:
+        return FocalEstimate(prior, prior, False, views=np.array(chosen),
+                             note=f"too few tracks ({0 if len(track) == 0 else int(track.max()) + 1})")
+    starts = np.array([prior * s for s in config.start_factors])
+    costs, explained = np.zeros(len(starts)), np.zeros(len(starts), np.int64)
+    recs = []
+    bar = tqdm(total=len(starts) + config.refine_steps, desc="focal sweep", unit="fit", disable=not progress)
+    for s, f0 in enumerate(starts):
+        rec = _Reconstruction(float(f0), sizes[chosen], track, view, xy, config)
+        rec.run()
+        recs.append(rec)
+        costs[s], explained[s] = rec.score()
+        bar.update()
+    best = int(np.argmin(costs))
+    # golden-section search on log f between the best start's neighbours, each fit warm-started
+    # from the best start's reconstruction (the cost of a fixed-focal fit is smooth in f)
+    lo_f = math.log(starts[max(best - 1, 0)])
+    hi_f = math.log(starts[min(best + 1, len(starts) - 1)])
+    base = recs[best]
+    tried = {float(starts[best]): costs[best]}
+
+    def cost_at(logf: float) -> float:
+        value = base.refocus(math.exp(logf)).score()[0]
+        tried[math.exp(logf)] = value
+        bar.update()
+        return value
+
+    golden = (math.sqrt(5) - 1) / 2
+    a, b = lo_f, hi_f
+    c, d = b - golden * (b - a), a + golden * (b - a)
+    fc, fd = cost_at(c), cost_at(d)
+    for _ in range(max(config.refine_steps - 2, 0)):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - golden * (b - a)
+            fc = cost_at(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + golden * (b - a)
+            fd = cost_at(d)
+    bar.close()
+    focal = min(tried, key=tried.get)
+    long_side = float(sizes[chosen].max())
+    lo, hi = config.focal_range
+    focal = float(np.clip(focal, lo * long_side, hi * long_side))
+    return FocalEstimate(focal, prior, bool(explained[best] > 0), np.array(chosen), starts, costs, explained,
+                         len(track), refined=np.array(sorted(tried.items())))
