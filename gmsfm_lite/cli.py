@@ -178,8 +178,10 @@ def _add_compare_options(p) -> None:
 
     p.add_argument("--methods", nargs="+", default=["mast3r-sfm", "g-mast3r-sfm"], choices=sorted(METHODS))
     p.add_argument("--no-colmap", action="store_true", help="skip the COLMAP baseline")
-    p.add_argument("--intrinsics", choices=["gt", "guess"], default="gt",
-                   help="gt: front end and COLMAP use the true intrinsics; guess: 1.2 x image size / COLMAP self-calibrates")
+    p.add_argument("--intrinsics", choices=["both", "gt", "auto", "guess"], default="both",
+                   help="gt: front end and COLMAP use the true intrinsics; auto: our focal from the images beside "
+                        "COLMAP's own prior and refinement (uncalibrated); both (default): gt, then auto; "
+                        "guess: 1.2 x image size / COLMAP self-calibrates")
     p.add_argument("--max-side", type=number(int, 32), default=640,
                    help="working resolution, longest side in px (default 640)")
     p.add_argument("--workdir", default=".colmap-work",

@@ -24,6 +24,17 @@ from .metrics import pose_metrics, pruning_precision_recall
 from .pipeline import PipelineConfig, run
 
 METRIC_KEYS = ("rre_mean", "rte_mean", "auc5", "sfm_rate")
+COMPARE_INTRINSICS = ("gt", "auto", "guess", "both")
+
+
+def _focal_row(K: np.ndarray, images: ImageSet, source: str) -> dict:
+    """The median focal (working px) a run assumed, its source and, with ground truth, its relative error."""
+    f = float(np.median(0.5 * (K[:, 0, 0] + K[:, 1, 1])))
+    out = {"focal_px": f, "source": source}
+    if images.gt_K is not None:
+        gt = float(np.median(0.5 * (images.gt_K[:, 0, 0] + images.gt_K[:, 1, 1])))
+        out.update(gt_focal_px=gt, rel_error=f / gt - 1)
+    return out
 
 
 def _metrics(cam_from_world, registered, images: ImageSet) -> dict:
@@ -47,13 +58,27 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         methods: pipeline methods to run on the classical scene.
         colmap: also run COLMAP (needs pycolmap).
         intrinsics: "gt" — the front end and COLMAP both use the true intrinsics;
-            "guess" — the front end assumes 1.2 x the image size, COLMAP calibrates itself.
+            "auto" — the front end estimates the focal from the images, COLMAP calibrates
+            itself from its own default prior (the uncalibrated case);
+            "guess" — the front end assumes the guess, COLMAP calibrates itself;
+            "both" — "gt" and then "auto", rows named ``"METHOD (gt K)"`` and ``"METHOD (auto)"``
+            (COLMAP's: ``"colmap (gt K)"``, ``"colmap (own prior)"``).
         keep_results: also keep each method's ``RunResult`` (``row["result"]``) and the classical
             scene (``row["scene"]``), and COLMAP's ``Reconstruction`` (``row["reconstruction"]``), e.g.
             for :mod:`~gmsfm_lite.scene3d`; such rows are not JSON (reports leave it off).
     """
     if images.gt_cam_from_world is None:
         raise ConfigError("comparing methods needs a dataset with ground-truth poses")
+    if intrinsics not in COMPARE_INTRINSICS:
+        raise ConfigError(f"intrinsics must be one of {COMPARE_INTRINSICS}, got {intrinsics!r}")
+    if intrinsics == "both":
+        args = dict(methods=methods, colmap=colmap, frontend=frontend, config=config, workdir=workdir, device=device,
+                    progress=progress, keep_results=keep_results)
+        rows = {}
+        for mode, ours, theirs in (("gt", "gt K", "gt K"), ("auto", "auto", "own prior")):
+            for name, row in compare_imageset(images, intrinsics=mode, **args).items():
+                rows[f"{name} ({theirs if name == 'colmap' else ours})"] = row
+        return rows
     images = images.downscaled(frontend.max_side)
     rows = {}
     t0 = time.perf_counter()
@@ -68,6 +93,7 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         if images.gt_outlier is not None and images.gt_outlier.any():
             p, r = pruning_precision_recall(recon.pruned, images.gt_outlier)
             row["pruning"] = {"precision": p, "recall": r, "pruned": int(recon.pruned.sum())}
+        row["focal"] = _focal_row(front.K, images, front.intrinsics_source)
         if keep_results:
             row.update(result=result, scene=front.scene)
         rows[method] = row
@@ -79,20 +105,27 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         rows["colmap"] = {"metrics": _metrics(c.reconstruction.cam_from_world, c.reconstruction.registered, images),
                           "registered": int(c.reconstruction.n_registered), "n_views": images.n_views,
                           "seconds": c.seconds["total"]}
+        reg = c.reconstruction.registered
+        if reg.any():
+            rows["colmap"]["focal"] = _focal_row(c.reconstruction.K[reg], images.subset(np.flatnonzero(reg)),
+                                                 "ground truth" if intrinsics == "gt" else "COLMAP's own prior, refined")
         if keep_results:
             rows["colmap"]["reconstruction"] = c.reconstruction
     return rows
 
 
 def table(rows: dict, protocol: str = "paper") -> str:
-    """A markdown table of RRE, RTE, AUC@5, SfM rate, registered views and wall time."""
-    lines = ["| method | RRE ° (median) | RTE ° (median) | AUC@5 | SfM rate % | registered | time s |",
-             "|---|---|---|---|---|---|---|"]
+    """A markdown table of RRE, RTE, AUC@5, SfM rate, registered views, the focal used and wall time."""
+    lines = ["| method | RRE ° (median) | RTE ° (median) | AUC@5 | SfM rate % | registered | focal px (error) | time s |",
+             "|---|---|---|---|---|---|---|---|"]
     for method, row in rows.items():
         m = row["metrics"].get(protocol, row["metrics"]["paper"])
+        focal = row.get("focal")
+        ftext = "" if focal is None else f"{focal['focal_px']:.0f}" + (
+            f" ({100 * focal['rel_error']:+.1f} %)" if "rel_error" in focal else "")
         lines.append(f"| {method} | {m['rre_mean']:.3f} ({m['rre_median']:.3f}) | {m['rte_mean']:.3f} "
                      f"({m['rte_median']:.3f}) | {m['auc5']:.1f} | {m['sfm_rate']:.0f} | "
-                     f"{row['registered']}/{row['n_views']} | {row['seconds']:.1f} |")
+                     f"{row['registered']}/{row['n_views']} | {ftext} | {row['seconds']:.1f} |")
     return "\n".join(lines)
 
 

@@ -38,6 +38,8 @@ Decisions the paper leaves open (each is a parameter; docs/gvp.md has the measur
 * **A graph of one community** scores 0 (nothing to be separated from) and is kept.
 * **Never everything**: if every community scores above the threshold, the largest
   (most views, then most internal edge weight) is kept.
+* **No dead end**: if no pair passes the edge threshold, it is halved until the
+  strongest pair does (``fallback_threshold``); the result's ``fallback`` says so.
 * RANSAC: OpenCV's USAC_MAGSAC with a 2 px threshold. At 1 px, with keypoint noise
   of 0.7 px per image, a fifth of the true matches are lost (docs/gvp.md).
 * **Relative pose** from F and the pointmap focals: both ``K_j^T F K_i`` and the
@@ -51,7 +53,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 
 import cv2
 import networkx as nx
@@ -59,7 +62,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .correspondences import Correspondences
-from .errors import ConfigError, ReconstructionError
+from .errors import ConfigError, GmsfmWarning, ReconstructionError
 from .pointmaps import intrinsics_from_scene
 from .scene import Scene
 
@@ -361,6 +364,7 @@ class GVPResult:
         scores: (C,) separation scores.
         pruned_communities: indices of the removed communities.
         kept, pruned: (N,) bool.
+        fallback: what :func:`gvp` did because no pair passed the threshold, or None.
     """
 
     config: GVPConfig
@@ -376,6 +380,7 @@ class GVPResult:
     kept: np.ndarray
     pruned: np.ndarray
     seconds: dict = field(default_factory=dict)
+    fallback: str | None = None
 
     def correspondences(self, scene: Scene) -> Correspondences:
         """The matches the optimisers use after GVP: inliers of graph edges between kept views."""
@@ -456,15 +461,41 @@ def gvp_from_verification(scene: Scene, verification: Verification, config: GVPC
                      seconds={"verification": verification.seconds, "graph": time.perf_counter() - t0})
 
 
+def fallback_threshold(pair_sums: np.ndarray, threshold: float) -> float:
+    """The edge threshold when no pair sums above ``threshold``: halved until the strongest pair is an edge.
+
+    Halving keeps the threshold a simple fraction of the paper's (1/2, 1/4, ...), so that the
+    pairs that become edges are the strongest few, not every pair with a verified match.
+    Raises :class:`ReconstructionError` when no pair has a verified match at all.
+    """
+    best = float(np.max(pair_sums, initial=0.0))
+    if best <= 0:
+        raise ReconstructionError("GVP: no pair has a single geometrically verified match: the views share "
+                                  "nothing the front end could match; check the images or the front end")
+    while not best > threshold:
+        threshold /= 2
+    return threshold
+
+
 def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -> GVPResult:
-    """Graph-based View Pruning of a scene (verification, graph, Louvain, layout, Eq. 3)."""
+    """Graph-based View Pruning of a scene (verification, graph, Louvain, layout, Eq. 3).
+
+    No dead end: when no pair's verified sum exceeds ``conf_threshold``, the threshold
+    is lowered (:func:`fallback_threshold`), a :class:`GmsfmWarning` says so, and the
+    result's ``fallback`` names it (``report.json`` repeats it).
+    """
     verification = verify_pairs(scene, config, progress)
+    fallback = None
     if not (verification.inlier_conf > config.conf_threshold).any():
-        raise ReconstructionError(
-            f"GVP: no pair has verified matches summing to more than {config.conf_threshold:g} "
-            f"(best: {verification.inlier_conf.max(initial=0):.0f}); lower conf_threshold (run --conf-threshold) "
-            "or check the front end")
-    return gvp_from_verification(scene, verification, config)
+        lowered = fallback_threshold(verification.inlier_conf, config.conf_threshold)
+        fallback = (f"no pair's verified matches sum to more than {config.conf_threshold:g} (best: "
+                    f"{verification.inlier_conf.max():.0f}); GVP used the threshold {lowered:g} instead "
+                    "(halved until the strongest pair is an edge)")
+        warnings.warn(f"GVP: {fallback}", GmsfmWarning, stacklevel=2)
+        config = replace(config, conf_threshold=lowered)
+    result = gvp_from_verification(scene, verification, config)
+    result.fallback = fallback
+    return result
 
 
 def random_groups(sizes: list[int], views: np.ndarray, pair_index: np.ndarray, pair_conf: np.ndarray,

@@ -26,7 +26,22 @@ def run_report(result, scene) -> dict:
     }
     if result.gvp is not None:
         report["gvp"] = gvp_report(result.gvp, names)
+    if scene.intrinsics_K is not None:
+        report["intrinsics"] = intrinsics_report(scene)
     return report
+
+
+def intrinsics_report(scene) -> dict:
+    """The focal the front end's pointmaps assume, where it came from, and its error where the truth is known."""
+    f = 0.5 * (scene.intrinsics_K[:, 0, 0] + scene.intrinsics_K[:, 1, 1])
+    out = {"focal_px_median": float(np.median(f)), "focal_px": [float(x) for x in f],
+           "source": sorted(set(scene.intrinsics_source.tolist())) if scene.intrinsics_source is not None else None}
+    if scene.gt_K is not None:
+        gt = 0.5 * (scene.gt_K[:, 0, 0] + scene.gt_K[:, 1, 1])
+        err = f / gt - 1
+        out.update(gt_focal_px_median=float(np.median(gt)), focal_rel_error_median=float(np.median(err)),
+                   focal_rel_error_max_abs=float(np.abs(err).max()))
+    return out
 
 
 def gvp_report(g, names) -> dict:
@@ -39,4 +54,5 @@ def gvp_report(g, names) -> dict:
         "scores": [float(x) for x in g.scores],
         "pruned_communities": [int(c) for c in g.pruned_communities],
         "verification_s": round(float(g.verification.seconds), 4),
+        "fallback": g.fallback,
     }

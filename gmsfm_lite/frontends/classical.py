@@ -22,8 +22,11 @@ confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
    view's median depth, with low confidence (MASt3R regresses a depth everywhere).
 4. **Confidences**: ``kp_conf = 1 + (number of agreeing pairs, at most 9)``
    (1.5 interpolated, 1 fallback); ``match_conf`` grows from 1 to 5 as the ratio-test
-   distance ratio falls from the threshold to 0, times a density weight that turns
-   SIFT's texture-dependent match counts into MASt3R's grid-seeded ones.
+   distance ratio falls from the threshold to 0, times a per-pair factor: for a pair with
+   two-view geometry, the one that makes its inliers sum to what the MASt3R emulator's
+   pairs of the same coverage of the views sum to (one confidence scale for GVP's 1,000);
+   for the others, a density weight that turns SIFT's texture-dependent match counts
+   into MASt3R's grid-seeded ones.
 
 The camera intrinsics the pointmaps assume are estimated from the images by default
 (``intrinsics="auto"``, :mod:`.focal`: after matching, before triangulation), with a
@@ -68,6 +71,11 @@ class ClassicalConfig:
             or ``"gt"`` (the image set's true intrinsics). :func:`predict_scene`
             also takes an explicit focal or K.
         focal_search: settings of the focal estimate of ``"auto"``.
+        coverage_sum: ``(A, γ)``: a pair with two-view geometry has its match confidences
+            scaled so that they sum, over its triangulated inliers, to ``A · coverage^γ``
+            (:func:`pair_coverage`) — what the MASt3R emulator's verified pairs of that
+            coverage sum to (fitted on the GVP suite's scenes, docs/gvp.md). None: no scaling.
+        coverage_grid: cells along the long and the short image side for :func:`pair_coverage`.
         focal_guess: the guess as a multiple of the longest image side (1.2 ≈ a 45°
             field of view across the longest side, a common default of SfM tools).
         min_geometry_matches: pairs with fewer matches are not used for depth.
@@ -76,7 +84,8 @@ class ClassicalConfig:
         min_triangulation_deg: points seen under a smaller angle give no depth
             (their depth is too uncertain).
         reference_keypoints: the keypoint count that makes the density weight 1
-            (the emulator's 1,536, half of MASt3R's 3,072 grid cells); None: weight 1.
+            (the emulator's 1,536, half of MASt3R's 3,072 grid cells); None: weight 1. The density
+            weight stays on pairs without two-view geometry (``coverage_sum`` sets the others).
         density_weight_range: bounds of the density weight.
         seed: base seed of the RANSAC runs.
         match_budget: similarity-matrix entries computed at once (memory bound).
@@ -96,6 +105,8 @@ class ClassicalConfig:
     seed: int = 0
     match_budget: int = 8_000_000
     focal_search: FocalSearchConfig = FocalSearchConfig()
+    coverage_sum: tuple[float, float] | None = (3285.0, 1.63)
+    coverage_grid: tuple[int, int] = (16, 12)
 
     def __post_init__(self):
         if self.max_side is not None and self.max_side < 32:
@@ -126,13 +137,15 @@ class ClassicalResult:
         K: (N, 3, 3) intrinsics the pointmaps assume (working resolution).
         intrinsics_source: where ``K`` came from (e.g. "EXIF 35 mm-equivalent focal for 8 of 10 views, ...").
         view_sources: (N,) str, the same per view.
+        pair_coverage: (P,) share of the two views the pair's triangulated inliers cover
+            (:func:`pair_coverage`; 0 without two-view geometry).
         focal_estimates: with ``intrinsics="auto"``, one :class:`~.focal.FocalEstimate` per camera
             (``{camera label: estimate}``); else empty.
         n_features: (N,) SIFT keypoints detected per view.
         pair_geometry_inliers: (P,) triangulated inliers of each scene pair (0: no
             depth from that pair), aligned with ``scene.pair_index``.
         pair_inlier_confidence: (P,) sum of ``match_conf`` over those inliers — a
-            proxy of what GVP's verification will sum (used to check calibration).
+            proxy of what GVP's verification will sum (``coverage_sum`` applied).
         timings: seconds per step (``features``, ``matching``, ``geometry``,
             ``fusion``, ``total``).
     """
@@ -141,6 +154,7 @@ class ClassicalResult:
     K: np.ndarray
     intrinsics_source: str
     view_sources: np.ndarray
+    pair_coverage: np.ndarray
     n_features: np.ndarray
     pair_geometry_inliers: np.ndarray
     pair_inlier_confidence: np.ndarray
@@ -534,6 +548,23 @@ def _warn_featureless_and_duplicates(images: ImageSet, feats) -> None:
         first.setdefault(key, v)
 
 
+def grid_cells(xy: np.ndarray, image_size, grid: tuple[int, int]) -> np.ndarray:
+    """The cells (unique ids) of a ``grid`` (cells along the long side, along the short side) that hold points xy (n, 2)."""
+    w, h = (float(x) for x in image_size)
+    gx, gy = grid if w >= h else grid[::-1]
+    cx = np.clip((np.asarray(xy)[:, 0] + 0.5) / w * gx, 0, gx - 1).astype(np.int64)
+    cy = np.clip((np.asarray(xy)[:, 1] + 0.5) / h * gy, 0, gy - 1).astype(np.int64)
+    return np.unique(cx * gy + cy)
+
+
+def pair_coverage(xy_i: np.ndarray, xy_j: np.ndarray, cells_i: int, cells_j: int, sizes, grid) -> float:
+    """How much of the two views a pair's inliers cover: the mean over both views of
+    (grid cells holding an inlier) / (grid cells holding any keypoint of the view)."""
+    ci = len(grid_cells(xy_i, sizes[0], grid)) / max(cells_i, 1)
+    cj = len(grid_cells(xy_j, sizes[1], grid)) / max(cells_j, 1)
+    return 0.5 * (ci + cj)
+
+
 def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
                   scene_path=None, progress: bool = True) -> ClassicalResult:
     """The classical front end on ``imageset``, with diagnostics (see :func:`predict_scene`)."""
@@ -580,6 +611,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     records: list[list] = [[] for _ in range(images.n_views)]
     inliers = np.zeros(len(pairs), np.int64)
     inlier_conf = np.zeros(len(pairs))
+    inlier_rows: dict[int, np.ndarray] = {}
     for p, (i, j) in enumerate(tqdm(pairs, desc="two-view geometry", unit="pair", disable=not progress)):
         a, b, _ = matches[(i, j)]
         if len(a) < config.min_geometry_matches:
@@ -592,8 +624,26 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
         records[i].append((a[rows], z_i))
         records[j].append((b[rows], z_j))
         inliers[p] = len(rows)
+        inlier_rows[p] = rows
         inlier_conf[p] = conf[(i, j)][rows].sum()
     timings["geometry"] = time.perf_counter() - t0
+    coverage = np.zeros(len(pairs))
+    if config.coverage_sum is not None:
+        # MASt3R's matches fill the overlap whatever the viewpoint change; SIFT's thin out with it.
+        # A pair with two-view geometry therefore gets the summed confidence MASt3R's emulator gives
+        # a pair whose verified matches cover as much of the views (docs/gvp.md has the measurement)
+        scale_a, power = config.coverage_sum
+        view_cells = [len(grid_cells(f[0], images.image_sizes[v], config.coverage_grid)) for v, f in enumerate(feats)]
+        for p, (i, j) in enumerate(pairs):
+            if not inliers[p]:
+                continue
+            a, b, _ = matches[(i, j)]
+            rows = inlier_rows[p]
+            coverage[p] = pair_coverage(feats[i][0][a[rows]], feats[j][0][b[rows]], view_cells[i], view_cells[j],
+                                        images.image_sizes[[i, j]], config.coverage_grid)
+            factor = scale_a * coverage[p] ** power / inlier_conf[p]
+            conf[(i, j)] = conf[(i, j)] * factor
+            inlier_conf[p] *= factor
 
     t0 = time.perf_counter()
     # keep the keypoints that take part in a match: the others carry nothing for the pipeline
@@ -636,7 +686,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     )
     timings["total"] = time.perf_counter() - t_start
     return ClassicalResult(scene=scene, K=K, intrinsics_source=intrinsics_source, view_sources=view_sources,
-                           n_features=n_feat, pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
+                           pair_coverage=coverage, n_features=n_feat, pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
                            focal_estimates=focal_estimates, timings=timings)
 
 
