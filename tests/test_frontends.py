@@ -134,8 +134,12 @@ def test_classical_scene_keeps_ground_truth_and_paths(planes, tmp_path):
     assert back.n_views == 3 and back.gt_points3d is None and back.gt_outlier is None
     np.testing.assert_allclose(back.gt_cam_from_world, images.gt_cam_from_world[:3])
     assert (out.parent / back.image_paths[0]).resolve() == Path(images.paths[0]).resolve()
-    # without intrinsics the pointmaps assume the guess
-    np.testing.assert_allclose(focals_from_scene(back), 1.2 * W, rtol=1e-6)
+    # without intrinsics the focal is estimated from the images, from the guess 1.2 W = 384 px (28 % off);
+    # the pointmaps lie on its rays and the scene file records it
+    f = focals_from_scene(back)
+    assert np.all(np.abs(f / F - 1) < 0.03), f
+    np.testing.assert_allclose(back.intrinsics_K[:, 0, 0], f, rtol=1e-6)
+    assert back.intrinsics_source[0].startswith("estimated from the images")
 
 
 def test_classical_front_end_is_deterministic(planes):
@@ -210,7 +214,7 @@ def test_fusion_brings_pairs_to_one_scale():
 @pytest.fixture(scope="module")
 def lund(shared_data):
     images = load_dataset(shared_data / "colmap" / "lund_door")
-    return images, run_classical(images, FAST, progress=False)
+    return images, run_classical(images, FAST, intrinsics="guess", progress=False)
 
 
 def test_lund_door_gives_a_valid_scene_with_matches_for_every_pair(lund):
@@ -224,11 +228,10 @@ def test_lund_door_gives_a_valid_scene_with_matches_for_every_pair(lund):
 
 
 def test_lund_door_pointmap_focal_is_plausible(lund):
-    """The guess 1.2 x 320 = 384 px is within 10 % of the true 402 px focal.
+    """With ``intrinsics="guess"``, the EXIF focal (382 px) is within 10 % of the true 402 px focal.
 
-    The classical front end does not estimate the focal (docs/real-images.md): its
-    pointmaps lie on the rays of the guessed camera, so focals_from_scene reads the
-    guess back. 1.2 x the long side is right within ~5 % for lund_door's lens; 10 %
+    The pointmaps lie on the rays of the assumed camera, so focals_from_scene reads the
+    guess back (``"auto"``, the default, estimates it: tests/test_focal.py). 1.2 x the long side is right within ~5 % for lund_door's lens; 10 %
     leaves room, while a pointmap built on wrong rays (e.g. the pixel offsets lost)
     would be off by far more.
     """
@@ -257,17 +260,18 @@ def test_lund_door_pointmaps_agree_with_the_true_geometry(lund):
 
 
 def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
-    """The density weight puts the 1000 of GVP between good pairs and pairs that share nothing.
+    """The coverage calibration puts the 1000 of GVP between good pairs and pairs that share nothing.
 
     Five lund_door views with two templeRing views mixed in: pairs inside lund_door
     (3-17 degrees apart) sum far above 1000 over their geometric inliers, every pair
-    of a lund_door and a templeRing view far below; on five neighbouring templeRing views, pairs 7.6
-    degrees apart pass and pairs 30 degrees apart do not.
+    of a lund_door and a templeRing view far below; on five neighbouring templeRing views,
+    every pair sums to the emulator's sum at its coverage, ``3285 coverage^1.63``, and
+    the sums fall as the views move apart (7.6 to 30 degrees).
     """
     lund = load_dataset(shared_data / "colmap" / "lund_door").subset(range(5))
     temple = load_dataset(shared_data / "middlebury" / "templeRing")
     mixed = lund.with_foreign_views(temple, 2)
-    r = run_classical(mixed, FAST, progress=False)
+    r = run_classical(mixed, FAST, intrinsics="guess", progress=False)
     s = r.scene
     assert s.gt_outlier.tolist() == [False] * 5 + [True] * 2 and np.isnan(s.gt_cam_from_world[5:]).all()
     flags = s.gt_outlier[s.pair_index]
@@ -276,11 +280,15 @@ def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
     assert np.max(r.pair_inlier_confidence[foreign]) < 200
     assert s.matches_per_pair()[foreign].min() >= 1  # wrong matches are kept, as MASt3R keeps them
 
-    ring = run_classical(temple.subset(range(5)), ClassicalConfig(max_keypoints=1024), progress=False)
+    ring = run_classical(temple.subset(range(5)), ClassicalConfig(max_keypoints=1024), intrinsics="guess",
+                         progress=False)
     lookup = ring.scene.pair_lookup()
-    conf = ring.pair_inlier_confidence
+    conf, cover = ring.pair_inlier_confidence, ring.pair_coverage
+    assert (ring.pair_geometry_inliers > 0).all()
+    np.testing.assert_allclose(conf, 3285.0 * cover ** 1.63, rtol=1e-9)
     assert min(conf[lookup[(k, k + 1)]] for k in range(4)) > 1000  # 7.6 degrees apart
-    assert conf[lookup[(0, 4)]] < 1000  # 30 degrees apart
+    by_step = [np.mean([cover[lookup[(k, k + d)]] for k in range(5 - d)]) for d in range(1, 5)]
+    assert by_step == sorted(by_step, reverse=True) and by_step[0] > 0.8 > by_step[-1]  # less overlap further apart
 
 
 # ----------------------------------------------------------------------------- MASt3R adapter
@@ -410,7 +418,10 @@ def test_predict_command_writes_a_scene(planes, tmp_path, capsys):
     scene = read_scene(out)
     assert scene.n_views == 3 and scene.gt_K is None and scene.image_paths.tolist()[0] == "imgs/view0.png"
     printed = capsys.readouterr().out
-    assert "wrote" in printed and "intrinsics the pointmaps assume: guess (1.2 x max side)" in printed
+    # the default is --intrinsics auto: the focal estimated from the images, its source printed
+    assert "wrote" in printed and "intrinsics the pointmaps assume: estimated from the images" in printed
+    assert "prior 384.0 px: guess (1.2 x max side)" in printed
+    assert read_scene(out).intrinsics_source[0].startswith("estimated from the images")
     with pytest.raises(GmsfmError, match="exists"):
         args.func(args)
 

@@ -4,9 +4,9 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from gmsfm_lite.errors import ConfigError
+from gmsfm_lite.errors import ConfigError, GmsfmWarning, ReconstructionError
 from gmsfm_lite.gvp import (
-    GVPConfig, communities_of, gvp, layout_scale, prune, random_groups, scene_graph, separation_scores,
+    GVPConfig, communities_of, fallback_threshold, gvp, layout_scale, prune, random_groups, scene_graph, separation_scores,
     spring_positions, verify_pair,
 )
 from gmsfm_lite.pointmaps import intrinsics_from_scene
@@ -136,6 +136,25 @@ def test_same_seed_same_gvp(outlier_scene):
 def test_clean_scene_keeps_every_view():
     scene, _ = synthesize(preset("orbit-small", nonoverlap_matches=True), seed=1)
     assert not gvp(scene).pruned.any()
+
+
+def test_no_edge_above_the_threshold_is_no_dead_end():
+    """A clean scene whose pairs all sum below 1000 (confidences / 20): GVP halves the threshold, says so, keeps every view."""
+    scene, _ = synthesize(preset("orbit-small"), seed=1)
+    weak = scene.replace(match_conf=scene.match_conf / 20)
+    with pytest.warns(GmsfmWarning, match="used the threshold"):
+        result = gvp(weak)
+    best = result.verification.inlier_conf.max()
+    assert best < 1000 and result.config.conf_threshold < best <= 2 * result.config.conf_threshold
+    assert result.fallback is not None and "1000" in result.fallback
+    assert result.graph.number_of_edges() > 0 and not result.pruned.any()
+    assert gvp(scene).fallback is None  # the paper's threshold where something passes it
+    assert fallback_threshold(np.array([0.0, 300.0]), 1000.0) == 250.0
+
+
+def test_no_verified_match_at_all_is_one_clear_error():
+    with pytest.raises(ReconstructionError, match="not a single geometrically verified match"):
+        fallback_threshold(np.zeros(3), 1000.0)
 
 
 def test_config_is_checked():

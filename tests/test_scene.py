@@ -51,6 +51,22 @@ def test_numpy_written_scene_loads(tmp_path):
     assert scene.gt_K is None
 
 
+def test_intrinsics_keys_round_trip_and_are_checked(tmp_path):
+    """The optional intrinsics_K / intrinsics_source (what the pointmaps assume); files without them still load."""
+    arrays = numpy_only_scene_arrays()
+    K = np.tile(np.array([[500.0, 0, 31.5], [0, 500.0, 23.5], [0, 0, 1]]), (3, 1, 1))
+    scene = read_scene(save(tmp_path, {**arrays, "intrinsics_K": K,
+                                       "intrinsics_source": np.array(["estimated from the images"] * 3)}))
+    np.testing.assert_array_equal(scene.intrinsics_K, K)
+    back = read_scene(save(tmp_path, scene.to_arrays()))
+    assert back.intrinsics_source.tolist() == ["estimated from the images"] * 3
+    assert read_scene(save(tmp_path, arrays)).intrinsics_K is None
+    with pytest.raises(SceneFormatError, match="intrinsics_K"):
+        read_scene(save(tmp_path, {**arrays, "intrinsics_K": K[:2]}))
+    with pytest.raises(SceneFormatError, match="intrinsics_K"):
+        read_scene(save(tmp_path, {**arrays, "intrinsics_K": -K}))
+
+
 def test_other_writers_dtypes_are_accepted(tmp_path):
     # programs in other languages write bytes strings, 32-bit integers and float32
     arrays = numpy_only_scene_arrays()

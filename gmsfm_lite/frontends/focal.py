@@ -12,21 +12,28 @@ features and matches the front end has already computed:
    tracks by union-find over the inlier matches; a track that holds two keypoints of
    one view is dropped (it joins different points).
 3. **Sweep.** For each starting focal ``f0 = prior x factor`` (9 log-spaced over 0.4x
-   to 4x of the prior): an incremental reconstruction under ``f0`` (five-point essential
-   matrix of a seed pair, PnP of the others, triangulation), then a bundle adjustment
-   of poses, points and the shared log focal (Huber loss, ``scipy.optimize.least_squares``),
-   then the outliers removed and a second bundle adjustment.
-4. **Score.** The number of track observations (over all tracks, reconstructed or not)
-   that the result explains within ``inlier_px``; the best-scoring start gives the
-   focal. Its ties are broken by the median reprojection error.
+   to 4x of the prior): an incremental reconstruction under ``f0`` held fixed
+   (five-point essential matrix of a seed pair, PnP of the others, triangulation,
+   Levenberg–Marquardt bundle adjustments of poses and points, Huber loss), the
+   outliers removed, a last adjustment.
+4. **Score.** A truncated reprojection cost over *every* track observation (one not
+   reconstructed counts as the cap), comparable across focals. A golden-section
+   search on log f between the best start's neighbours refines it, each fit warm-
+   started from the best start's reconstruction.
+5. **Principal point.** Held at the image centre. ``principal_sigma`` frees focal and
+   principal point in a last fit (a Gaussian prior holds the latter near the centre);
+   measured on 12 views it moved the principal point *away* from the truth on both
+   templeRing (to 13 px from the centre, 33 px from the truth) and lund_door (10 px),
+   so it is off by default.
 
 Why a sweep and a bundle adjustment rather than a formula: the pairwise
 self-calibrations (Bougnoux, Kruppa, Mendonça–Cipolla) are degenerate when the
 optical axes meet in one point, as on a turntable (``docs/real-images.md`` has the
 measurements), while a reconstruction of several views is not; and a bundle
-adjustment started 2x off can fall into a wrong basin, which the sweep's other
-starts avoid. The principal point stays at the image centre (most cameras put it
-within a few pixels of it, and it is poorly constrained).
+adjustment with the focal free, started 2x off, hardly moves it: the cost is flat
+along a valley where focal, poses and points change together (docs/real-images.md
+has the measurement), while a fit with the focal *held* at each candidate measures
+the cost along that valley directly.
 """
 
 from __future__ import annotations
@@ -54,6 +61,9 @@ class FocalSearchConfig:
         min_pnp_inliers: a view is registered with at least this many PnP inliers.
         ba_iterations: Levenberg–Marquardt iterations per bundle adjustment.
         refine_steps: golden-section fits between the best start's neighbours.
+        principal_sigma: a last fit frees the focal and the principal point, with a Gaussian prior
+            of this width (a fraction of the long image side, e.g. 0.05) holding the latter near the
+            image centre; None (default, see the module docstring): the principal point stays at the centre.
         focal_range: the estimate is clipped to this range of multiples of the long image side.
         seed: RANSAC seed.
     """
@@ -67,6 +77,7 @@ class FocalSearchConfig:
     min_pnp_inliers: int = 15
     ba_iterations: int = 15
     refine_steps: int = 8
+    principal_sigma: float | None = None
     focal_range: tuple[float, float] = (0.2, 20.0)
     seed: int = 0
 
@@ -93,6 +104,7 @@ class FocalEstimate:
         explained: (S,) track observations explained within ``inlier_px``.
         n_observations: track observations in all.
         refined: (E, 2) every focal of the golden-section search and the sweep's best, with its cost.
+        principal_point: (2,) the principal point of the final fit (None: held at the image centre).
         note: why the images could not decide, or "".
     """
 
@@ -105,6 +117,7 @@ class FocalEstimate:
     explained: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     n_observations: int = 0
     refined: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    principal_point: np.ndarray | None = None
     note: str = ""
 
 
@@ -233,13 +246,18 @@ def _huber_cost(err: np.ndarray, k: float) -> float:
     return float(np.where(err <= k, 0.5 * err ** 2, k * err - 0.5 * k * k).sum())
 
 
-def bundle_adjust_fixed_focal(R: np.ndarray, t: np.ndarray, X: np.ndarray, obs_cam: np.ndarray, obs_pt: np.ndarray,
-                              obs_xy: np.ndarray, f: float, obs_c: np.ndarray, huber_px: float, iterations: int):
-    """Levenberg–Marquardt bundle adjustment of poses and points under a fixed focal (Huber IRLS, Schur complement).
+def bundle_adjust(R: np.ndarray, t: np.ndarray, X: np.ndarray, obs_cam: np.ndarray, obs_pt: np.ndarray,
+                  obs_xy: np.ndarray, f: float, obs_c: np.ndarray, huber_px: float, iterations: int,
+                  principal_sigma: float | None = None):
+    """Levenberg–Marquardt bundle adjustment (Huber IRLS, Schur complement).
 
     Unknowns per camera: a rotation increment (left-multiplied) and the translation;
-    per point its 3 coordinates. Every residual touches one point, so the 3 x 3 point
-    blocks are eliminated and the 6C x 6C reduced camera system is solved densely.
+    per point its 3 coordinates; with ``principal_sigma`` also the shared focal and
+    principal point (one camera: ``obs_c`` must then be the same for every
+    observation), the principal point held near its start by a Gaussian prior of that
+    width (px) — it is weakly constrained, and the prior keeps it from wandering
+    where the views cannot tell. Every residual touches one point, so the 3 x 3
+    point blocks are eliminated and the reduced camera system is solved densely.
     Camera 0 is held fixed (the gauge's pose); the damping takes up the scale gauge.
 
     Args:
@@ -248,29 +266,43 @@ def bundle_adjust_fixed_focal(R: np.ndarray, t: np.ndarray, X: np.ndarray, obs_c
         f: focal (px); obs_c: (O, 2) principal point of each observation's camera.
         huber_px: Huber threshold (px).
         iterations: LM iterations.
+        principal_sigma: None (intrinsics fixed) or the prior's width on the principal point (px).
 
     Returns:
-        ``(R, t, X)`` refined.
+        ``(R, t, X, f, c (2,) or None)`` refined.
     """
+    free = principal_sigma is not None
+    if free and not np.allclose(obs_c, obs_c[0]):
+        raise ConfigError("refining the intrinsics needs one camera (one principal point) for every observation")
+    c0 = obs_c[0].copy()
+    c = c0.copy()
     from ..geometry import axis_angle_to_rotmat_np as axis_angle_to_rotmat
 
     from scipy.sparse import csr_matrix
 
     n_cam, n_pt = len(R), len(X)
-    # the (camera, point) block of each observation in the 6C x 3T coupling matrix
+    n_k = 3 if free else 0  # focal, cx, cy after the cameras' unknowns
+    n_c = 6 * n_cam + n_k
+    # the (camera, point) block of each observation in the n_c x 3T coupling matrix
     rows6 = (6 * obs_cam[:, None, None] + np.arange(6)[None, :, None]).repeat(3, 2)
     cols3 = (3 * obs_pt[:, None, None] + np.arange(3)[None, None, :]).repeat(6, 1)
+    rows_k = np.broadcast_to(6 * n_cam + np.arange(3)[None, :, None], (len(obs_pt), 3, 3))
+    cols_k = (3 * obs_pt[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1)
     prow = (3 * np.arange(n_pt)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)  # 3 x 3 point blocks
     pcol = prow.transpose(0, 2, 1)
 
-    def residuals(R, t, X):
+    def residuals(R, t, X, f, c):
         Y = np.einsum("oij,oj->oi", R[obs_cam], X[obs_pt]) + t[obs_cam]
         z = np.where(np.abs(Y[:, 2]) < 1e-9, 1e-9, Y[:, 2])
-        r = f * Y[:, :2] / z[:, None] + obs_c - obs_xy
+        r = f * Y[:, :2] / z[:, None] + (c if free else obs_c) - obs_xy
         return r, Y, z
 
-    r, Y, z = residuals(R, t, X)
-    cost = _huber_cost(np.linalg.norm(r, axis=1), huber_px)
+    def total(r, c):
+        prior = 0.5 * float(((c - c0) ** 2).sum()) / principal_sigma ** 2 if free else 0.0
+        return _huber_cost(np.linalg.norm(r, axis=1), huber_px) + prior
+
+    r, Y, z = residuals(R, t, X, f, c)
+    cost = total(r, c)
     mu = 1e-3
     for _ in range(iterations):
         w = _huber_weights(np.linalg.norm(r, axis=1), huber_px)
@@ -294,28 +326,46 @@ def bundle_adjust_fixed_focal(R: np.ndarray, t: np.ndarray, X: np.ndarray, obs_c
         np.add.at(gc, obs_cam, np.einsum("oki,o,ok->oi", Jc, w, r))
         gp = np.zeros((n_pt, 3))
         np.add.at(gp, obs_pt, np.einsum("oki,o,ok->oi", Jp, w, r))
-        Hcp = csr_matrix((Hcp_o.ravel(), (rows6.ravel(), cols3.ravel())), shape=(6 * n_cam, 3 * n_pt))
+        H_cam = np.zeros((n_c, n_c))
+        for k in range(n_cam):
+            H_cam[6 * k:6 * k + 6, 6 * k:6 * k + 6] = Hcc[k]
+        g_cam = np.concatenate([gc.ravel(), np.zeros(n_k)])
+        coupling = [(Hcp_o.ravel(), rows6.ravel(), cols3.ravel())]
+        if free:
+            Jk = np.zeros((len(r), 2, 3))  # d r / d (f, cx, cy)
+            Jk[:, :, 0] = Y[:, :2] / z[:, None]
+            Jk[:, 0, 1] = Jk[:, 1, 2] = 1.0
+            kk = slice(6 * n_cam, n_c)
+            H_cam[kk, kk] = np.einsum("oki,o,okj->ij", Jk, w, Jk) + np.diag([0.0, 1.0, 1.0]) / principal_sigma ** 2
+            cross = np.zeros((n_cam, 6, 3))
+            np.add.at(cross, obs_cam, np.einsum("oki,o,okj->oij", Jc, w, Jk))
+            H_cam[:6 * n_cam, kk] = cross.reshape(6 * n_cam, 3)
+            H_cam[kk, :6 * n_cam] = H_cam[:6 * n_cam, kk].T
+            g_cam[kk] = np.einsum("oki,o,ok->i", Jk, w, r) + np.concatenate([[0.0], (c - c0) / principal_sigma ** 2])
+            coupling.append((np.einsum("oki,o,okj->oij", Jk, w, Jp).ravel(), rows_k.ravel(), cols_k.ravel()))
+        data, rows_, cols_ = (np.concatenate(x) for x in zip(*coupling))
+        Hcp = csr_matrix((data, (rows_, cols_)), shape=(n_c, 3 * n_pt))
         for _retry in range(8):
             Hpp_d = Hpp + mu * (np.einsum("pii->pi", Hpp)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
             Hpp_inv = csr_matrix((np.linalg.inv(Hpp_d).ravel(), (prow.ravel(), pcol.ravel())), shape=(3 * n_pt, 3 * n_pt))
             HcpHi = Hcp @ Hpp_inv
-            S = -(HcpHi @ Hcp.T).toarray()
-            for c in range(n_cam):
-                S[6 * c:6 * c + 6, 6 * c:6 * c + 6] += Hcc[c] + mu * np.diag(np.diag(Hcc[c]))
-            rhs = -gc.ravel() + HcpHi @ gp.ravel()
+            S = H_cam + mu * np.diag(np.diag(H_cam)) - (HcpHi @ Hcp.T).toarray()
+            rhs = -g_cam + HcpHi @ gp.ravel()
             try:  # camera 0 fixed: the gauge's pose
-                dc = np.concatenate([np.zeros(6), np.linalg.solve(S[6:, 6:] + 1e-12 * np.eye(len(S) - 6), rhs[6:])])
+                dc = np.concatenate([np.zeros(6), np.linalg.solve(S[6:, 6:] + 1e-12 * np.eye(n_c - 6), rhs[6:])])
             except np.linalg.LinAlgError:
                 mu *= 10
                 continue
             dp = (Hpp_inv @ (-gp.ravel() - Hcp.T @ dc)).reshape(n_pt, 3)
-            dc = dc.reshape(n_cam, 6)
+            dk = dc[6 * n_cam:]
+            dc = dc[:6 * n_cam].reshape(n_cam, 6)
             R_new = axis_angle_to_rotmat(dc[:, :3]) @ R
             t_new, X_new = t + dc[:, 3:], X + dp
-            r_new, Y_new, z_new = residuals(R_new, t_new, X_new)
-            cost_new = _huber_cost(np.linalg.norm(r_new, axis=1), huber_px)
-            if np.isfinite(cost_new) and cost_new < cost:
-                R, t, X, r, Y, z = R_new, t_new, X_new, r_new, Y_new, z_new
+            f_new, c_new = (f + dk[0], c + dk[1:]) if free else (f, c)
+            r_new, Y_new, z_new = residuals(R_new, t_new, X_new, f_new, c_new)
+            cost_new = total(r_new, c_new)
+            if np.isfinite(cost_new) and cost_new < cost and f_new > 0:
+                R, t, X, r, Y, z, f, c = R_new, t_new, X_new, r_new, Y_new, z_new, f_new, c_new
                 done = cost - cost_new < 1e-6 * cost
                 cost, mu = cost_new, max(mu / 3, 1e-9)
                 break
@@ -324,7 +374,7 @@ def bundle_adjust_fixed_focal(R: np.ndarray, t: np.ndarray, X: np.ndarray, obs_c
             break
         if done:
             break
-    return R, t, X
+    return R, t, X, f, (c if free else None)
 
 
 class _Reconstruction:
@@ -444,8 +494,8 @@ class _Reconstruction:
         self.triangulate()
         return True
 
-    def bundle_adjust(self, iterations: int | None = None) -> None:
-        """Poses and points under the fixed focal: :func:`bundle_adjust_fixed_focal` on the current state."""
+    def bundle_adjust(self, iterations: int | None = None, principal_sigma: float | None = None) -> None:
+        """:func:`bundle_adjust` on the current state: poses and points, with ``principal_sigma`` the intrinsics too."""
         reg = self.registered()
         has_X = np.isfinite(self.X).all(1)
         rows = np.flatnonzero(self.use & reg[self.view] & has_X[self.track])
@@ -458,11 +508,13 @@ class _Reconstruction:
         vpos = np.full(self.n_views, -1)
         vpos[views] = np.arange(len(views))
         tracks, tpos = np.unique(self.track[rows], return_inverse=True)
-        R, t, X = bundle_adjust_fixed_focal(R, self.tvec[views].copy(), self.X[tracks].copy(), vpos[self.view[rows]],
-                                            tpos, self.xy[rows], self.f, self.centre[self.view[rows]],
-                                            self.config.inlier_px, iterations or self.config.ba_iterations)
+        R, t, X, f, c = bundle_adjust(R, self.tvec[views].copy(), self.X[tracks].copy(), vpos[self.view[rows]], tpos,
+                                      self.xy[rows], self.f, self.centre[self.view[rows]], self.config.inlier_px,
+                                      iterations or self.config.ba_iterations, principal_sigma)
         self.rvec[views] = np.stack([cv2.Rodrigues(r)[0].ravel() for r in R])
-        self.tvec[views], self.X[tracks] = t, X
+        self.tvec[views], self.X[tracks], self.f = t, X, f
+        if c is not None:
+            self.centre[:] = c
 
     def reject_outliers(self) -> None:
         """Drop observations reprojecting beyond ``4 inlier_px``, and the points left with fewer than 2."""
@@ -570,9 +622,14 @@ def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarr
             d = a + golden * (b - a)
             fd = cost_at(d)
     bar.close()
-    focal = min(tried, key=tried.get)
     long_side = float(sizes[chosen].max())
+    final = base.refocus(min(tried, key=tried.get))
+    principal = None
+    if config.principal_sigma is not None and np.allclose(sizes[chosen], sizes[chosen][0]):
+        # last, the focal and the principal point free, from the best fixed-focal fit
+        final.bundle_adjust(2 * config.ba_iterations, principal_sigma=config.principal_sigma * long_side)
+        principal = final.centre[0].copy()
     lo, hi = config.focal_range
-    focal = float(np.clip(focal, lo * long_side, hi * long_side))
+    focal = float(np.clip(final.f, lo * long_side, hi * long_side))
     return FocalEstimate(focal, prior, bool(explained[best] > 0), np.array(chosen), starts, costs, explained,
-                         len(track), refined=np.array(sorted(tried.items())))
+                         len(track), refined=np.array(sorted(tried.items())), principal_point=principal)
