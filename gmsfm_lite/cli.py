@@ -173,15 +173,15 @@ def _cmd_eth3d(args) -> int:
     return 0
 
 
-def _add_compare_options(p) -> None:
+def _add_compare_options(p, intrinsics_default: str) -> None:
     from .pipeline import METHODS
 
     p.add_argument("--methods", nargs="+", default=["mast3r-sfm", "g-mast3r-sfm"], choices=sorted(METHODS))
     p.add_argument("--no-colmap", action="store_true", help="skip the COLMAP baseline")
-    p.add_argument("--intrinsics", choices=["both", "gt", "auto", "guess"], default="both",
+    p.add_argument("--intrinsics", choices=["both", "gt", "auto", "guess"], default=intrinsics_default,
                    help="gt: front end and COLMAP use the true intrinsics; auto: our focal from the images beside "
-                        "COLMAP's own prior and refinement (uncalibrated); both (default): gt, then auto; "
-                        "guess: 1.2 x image size / COLMAP self-calibrates")
+                        "COLMAP's own prior and refinement (uncalibrated); both: gt, then auto; "
+                        f"guess: 1.2 x image size / COLMAP self-calibrates (default {intrinsics_default})")
     p.add_argument("--max-side", type=number(int, 32), default=640,
                    help="working resolution, longest side in px (default 640)")
     p.add_argument("--workdir", default=".colmap-work",
@@ -264,7 +264,7 @@ def build_parser() -> Parser:
                    help="more images: every second one (paper protocol)")
     p.add_argument("--mix-in", help="another dataset whose views are mixed in as planted outliers")
     p.add_argument("--mix-count", type=number(int, 1), default=3, help="how many views to mix in (default 3)")
-    _add_compare_options(p)
+    _add_compare_options(p, "both")  # the calibrated pair and the uncalibrated one
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("eth3d", help="the paper's ETH3D protocol over the scenes under --root (Table 1 style)")
@@ -272,7 +272,7 @@ def build_parser() -> Parser:
     p.add_argument("--scenes", nargs="+", help="scene names (default: every scene found)")
     p.add_argument("--out", help="write eth3d.md and eth3d.json here")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output directory")
-    _add_compare_options(p)
+    _add_compare_options(p, "gt")  # the paper's Table 1: calibrated
     p.set_defaults(func=_cmd_eth3d)
 
     p = sub.add_parser("demo", help="the quick-start demo: the methods on saved synthetic scenes")

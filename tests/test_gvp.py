@@ -139,7 +139,11 @@ def test_clean_scene_keeps_every_view():
 
 
 def test_no_edge_above_the_threshold_is_no_dead_end():
-    """A clean scene whose pairs all sum below 1000 (confidences / 20): GVP halves the threshold, says so, keeps every view."""
+    """A clean scene whose pairs all sum below 1000 (confidences / 20): GVP halves the threshold and says so.
+
+    The lowered threshold (125) keeps the graph of the strong pairs: 9 of the 10 views stay,
+    the one pruned is the arc's end view with a single strong neighbour (docs/gvp.md, "Limits").
+    """
     scene, _ = synthesize(preset("orbit-small"), seed=1)
     weak = scene.replace(match_conf=scene.match_conf / 20)
     with pytest.warns(GmsfmWarning, match="used the threshold"):
@@ -147,7 +151,9 @@ def test_no_edge_above_the_threshold_is_no_dead_end():
     best = result.verification.inlier_conf.max()
     assert best < 1000 and result.config.conf_threshold < best <= 2 * result.config.conf_threshold
     assert result.fallback is not None and "1000" in result.fallback
-    assert result.graph.number_of_edges() > 0 and not result.pruned.any()
+    assert result.graph.number_of_edges() > 0 and result.pruned.sum() <= 1
+    explicit = gvp(weak, GVPConfig(conf_threshold=result.config.conf_threshold))
+    assert explicit.fallback is None and np.array_equal(explicit.pruned, result.pruned)
     assert gvp(scene).fallback is None  # the paper's threshold where something passes it
     assert fallback_threshold(np.array([0.0, 300.0]), 1000.0) == 250.0
 

@@ -421,12 +421,17 @@ class _Reconstruction:
             na = cv2.undistortPoints(self.xy[rows[:, 0]].reshape(-1, 1, 2), Ki, None).reshape(-1, 2)
             nb = cv2.undistortPoints(self.xy[rows[:, 1]].reshape(-1, 1, 2), Kj, None).reshape(-1, 2)
             cv2.setRNGSeed(self.config.seed)
-            E, mask = cv2.findEssentialMat(na, nb, np.eye(3), cv2.RANSAC, 0.999, self.config.ransac_px / self.f)
-            if E is None or E.shape != (3, 3):
+            try:
+                E, mask = cv2.findEssentialMat(na, nb, np.eye(3), cv2.RANSAC, 0.999, self.config.ransac_px / self.f)
+                if E is None or E.shape != (3, 3):
+                    continue
+                n_in, R, t, mask = cv2.recoverPose(E, na, nb, np.eye(3), mask=mask)
+            except cv2.error:  # OpenCV asserts on degenerate pairs (the same picture twice: no parallax)
                 continue
-            n_in, R, t, mask = cv2.recoverPose(E, na, nb, np.eye(3), mask=mask)
             # median parallax angle of the inlier rays: a pair without parallax cannot seed
             inl = mask.ravel() > 0
+            if inl.sum() < 5:
+                continue
             ra = np.column_stack([na[inl], np.ones(inl.sum())])
             rb = np.column_stack([nb[inl], np.ones(inl.sum())]) @ R  # rays of j in i's frame
             cos = (ra * rb).sum(1) / np.linalg.norm(ra, axis=1) / np.linalg.norm(rb, axis=1)
@@ -484,9 +489,13 @@ class _Reconstruction:
         if counts[v] < self.config.min_pnp_inliers:
             return False
         rows = np.flatnonzero(cand & (self.view == v))
-        ok, rvec, tvec, inl = cv2.solvePnPRansac(self.X[self.track[rows]], self.xy[rows], _K(self.f, self.sizes[v]),
-                                                 None, iterationsCount=500, reprojectionError=2 * self.config.inlier_px,
-                                                 confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
+        try:
+            ok, rvec, tvec, inl = cv2.solvePnPRansac(self.X[self.track[rows]], self.xy[rows], _K(self.f, self.sizes[v]),
+                                                     None, iterationsCount=500,
+                                                     reprojectionError=2 * self.config.inlier_px, confidence=0.999,
+                                                     flags=cv2.SOLVEPNP_EPNP)
+        except cv2.error:  # degenerate point configurations
+            ok, inl = False, None
         if not ok or inl is None or len(inl) < self.config.min_pnp_inliers:
             self.use[rows] = False  # this view cannot be placed under this focal; do not try it again
             return True
