@@ -19,7 +19,8 @@ features and matches the front end has already computed:
 4. **Score.** A truncated reprojection cost over *every* track observation (one not
    reconstructed counts as the cap), comparable across focals. A golden-section
    search on log f between the best start's neighbours refines it, each fit warm-
-   started from the best start's reconstruction.
+   started from the best start's reconstruction, and one more fit at the vertex of a
+   parabola through the best three goes below the search's resolution.
 5. **Principal point.** Held at the image centre. ``principal_sigma`` frees focal and
    principal point in a last fit (a Gaussian prior holds the latter near the centre);
    measured on 12 views it moved the principal point *away* from the truth on both
@@ -596,7 +597,7 @@ def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarr
     starts = np.array([prior * s for s in config.start_factors])
     costs, explained = np.zeros(len(starts)), np.zeros(len(starts), np.int64)
     recs = []
-    bar = tqdm(total=len(starts) + config.refine_steps, desc="focal sweep", unit="fit", disable=not progress)
+    bar = tqdm(total=len(starts) + config.refine_steps + 1, desc="focal sweep", unit="fit", disable=not progress)
     for s, f0 in enumerate(starts):
         rec = _Reconstruction(float(f0), sizes[chosen], track, view, xy, config)
         rec.run()
@@ -630,6 +631,15 @@ def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarr
             a, c, fc = c, d, fd
             d = a + golden * (b - a)
             fd = cost_at(d)
+    # a parabola in log f through the best fit and its two neighbours: below the search's resolution
+    logs = np.log(np.array(sorted(tried)))
+    values = np.array([tried[f] for f in sorted(tried)])
+    k = int(np.argmin(values))
+    if 0 < k < len(logs) - 1:
+        x, y = logs[k - 1:k + 2], values[k - 1:k + 2]
+        curve = np.polyfit(x, y, 2)
+        if curve[0] > 0 and x[0] < -curve[1] / (2 * curve[0]) < x[2]:
+            cost_at(-curve[1] / (2 * curve[0]))
     bar.close()
     long_side = float(sizes[chosen].max())
     final = base.refocus(min(tried, key=tried.get))
