@@ -140,6 +140,12 @@ def test_classical_scene_keeps_ground_truth_and_paths(planes, tmp_path):
     assert np.all(np.abs(f / F - 1) < 0.03), f
     np.testing.assert_allclose(back.intrinsics_K[:, 0, 0], f, rtol=1e-6)
     assert back.intrinsics_source[0].startswith("estimated from the images")
+    # run's report.json: the focal, its source and its error against the ground truth
+    from gmsfm_lite.report import intrinsics_report
+
+    report = intrinsics_report(back)
+    assert report["source"] == [back.intrinsics_source[0]]
+    assert report["focal_rel_error_median"] == pytest.approx(np.median(f) / F - 1)
 
 
 def test_classical_front_end_is_deterministic(planes):
@@ -265,7 +271,7 @@ def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
     Five lund_door views with two templeRing views mixed in: pairs inside lund_door
     (3-17 degrees apart) sum far above 1000 over their geometric inliers, every pair
     of a lund_door and a templeRing view far below; on five neighbouring templeRing views,
-    every pair sums to the emulator's sum at its coverage, ``3285 coverage^1.63``, and
+    every pair sums to the emulator's sum at its coverage, ``3307 coverage^1.65``, and
     the sums fall as the views move apart (7.6 to 30 degrees).
     """
     lund = load_dataset(shared_data / "colmap" / "lund_door").subset(range(5))
@@ -285,7 +291,7 @@ def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
     lookup = ring.scene.pair_lookup()
     conf, cover = ring.pair_inlier_confidence, ring.pair_coverage
     assert (ring.pair_geometry_inliers > 0).all()
-    np.testing.assert_allclose(conf, 3285.0 * cover ** 1.63, rtol=1e-9)
+    np.testing.assert_allclose(conf, 3307.0 * cover ** 1.65, rtol=1e-9)
     assert min(conf[lookup[(k, k + 1)]] for k in range(4)) > 1000  # 7.6 degrees apart
     by_step = [np.mean([cover[lookup[(k, k + d)]] for k in range(5 - d)]) for d in range(1, 5)]
     assert by_step == sorted(by_step, reverse=True) and by_step[0] > 0.8 > by_step[-1]  # less overlap further apart

@@ -105,7 +105,7 @@ class ClassicalConfig:
     seed: int = 0
     match_budget: int = 8_000_000
     focal_search: FocalSearchConfig = FocalSearchConfig()
-    coverage_sum: tuple[float, float] | None = (3285.0, 1.63)
+    coverage_sum: tuple[float, float] | None = (3307.0, 1.65)
     coverage_grid: tuple[int, int] = (16, 12)
 
     def __post_init__(self):
