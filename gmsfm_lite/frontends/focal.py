@@ -24,7 +24,7 @@ features and matches the front end has already computed:
 5. **Principal point.** Held at the image centre. ``principal_sigma`` frees focal and
    principal point in a last fit (a Gaussian prior holds the latter near the centre);
    measured on 12 views it moved the principal point *away* from the truth on both
-   templeRing (to 13 px from the centre, 33 px from the truth) and lund_door (10 px),
+   templeRing (25 px from the centre, 33 px from the truth) and lund_door (10 px),
    so it is off by default.
 
 Why a sweep and a bundle adjustment rather than a formula: the pairwise
@@ -642,13 +642,13 @@ def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarr
             cost_at(-curve[1] / (2 * curve[0]))
     bar.close()
     long_side = float(sizes[chosen].max())
-    final = base.refocus(min(tried, key=tried.get))
-    principal = None
+    focal, principal = min(tried, key=tried.get), None
     if config.principal_sigma is not None and np.allclose(sizes[chosen], sizes[chosen][0]):
         # last, the focal and the principal point free, from the best fixed-focal fit
+        final = base.refocus(focal)
         final.bundle_adjust(2 * config.ba_iterations, principal_sigma=config.principal_sigma * long_side)
-        principal = final.centre[0].copy()
+        focal, principal = final.f, final.centre[0].copy()
     lo, hi = config.focal_range
-    focal = float(np.clip(final.f, lo * long_side, hi * long_side))
+    focal = float(np.clip(focal, lo * long_side, hi * long_side))
     return FocalEstimate(focal, prior, bool(explained[best] > 0), np.array(chosen), starts, costs, explained,
                          len(track), refined=np.array(sorted(tried.items())), principal_point=principal)
