@@ -17,7 +17,7 @@ import pytest
 from gmsfm_lite import widgets as gw
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
-CHECKED = ("01", "02", "03", "04", "05", "06")  # notebooks whose every item has a test below
+CHECKED = ("01", "02", "03", "04", "05", "06", "07")  # notebooks whose every item has a test below
 
 
 def try_this_items(path: Path) -> list[int]:
@@ -434,3 +434,84 @@ def test_06_5_each_protocol_can_be_gamed_its_own_way(runs06):
     assert base["paper"]["sfm_rate"] == 100 and base["paper"]["auc5"] < 5   # registering everything: full SfM rate
     assert ours["paper"]["sfm_rate"] < 100 == ours["scene_views"]["sfm_rate"]  # pruning costs only the paper's
     assert ours["scene_views"]["auc5"] > ours["paper"]["auc5"]
+
+
+# ----------------------------------------------------------------------------- notebook 07 (real images)
+
+SIDE07 = 480  # notebook 07's working size
+GVP_THRESHOLD = 1000.0  # the paper's edge threshold
+
+
+@pytest.fixture(scope="module")
+def real07(shared_data):
+    from gmsfm_lite import datasets
+
+    temple_all = datasets.load_dataset(shared_data / "middlebury" / "templeRing", max_side=SIDE07)
+    lund = datasets.load_dataset(shared_data / "colmap" / "lund_door", max_side=SIDE07)
+    return temple_all, lund
+
+
+def _gvp_on(images, **config):
+    from gmsfm_lite.frontends.classical import ClassicalConfig, run_classical
+    from gmsfm_lite.gvp import gvp
+
+    front = run_classical(images, ClassicalConfig(max_side=SIDE07, **config), intrinsics="gt", progress=False)
+    return front.scene, gvp(front.scene)
+
+
+def test_07_1_the_guess_is_half_of_templering_and_close_on_lund_door_from_exif(real07):
+    import gmsfm_lite as gm
+    from gmsfm_lite.frontends.classical import ClassicalConfig, run_classical
+
+    temple_all, lund = real07
+    ratio = {}
+    for name, images in (("temple", temple_all.subset(range(12, 16))), ("lund", lund.subset(range(4)))):
+        front = run_classical(images, ClassicalConfig(max_side=SIDE07), intrinsics="guess", progress=False)
+        ratio[name] = gm.intrinsics_from_scene(front.scene)[:, 0, 0].mean() / images.gt_K[:, 0, 0].mean()
+        ratio[name + " source"] = front.intrinsics_source
+    assert 0.45 < ratio["temple"] < 0.55 and "EXIF" not in ratio["temple source"]
+    assert 0.9 < ratio["lund"] < 1.1 and "EXIF" in ratio["lund source"]
+
+
+def test_07_2_another_slice_prunes_five_temple_views_with_the_door(real07):
+    import gmsfm_lite as gm
+
+    temple_all, lund = real07
+    images = temple_all.subset(range(12)).with_foreign_views(lund, 3)
+    scene, result = _gvp_on(images)
+    pruned_temple = result.pruned & ~images.gt_outlier
+    assert pruned_temple.sum() == 5 and result.pruned[images.gt_outlier].all()
+    weak = result.verification.inlier_conf[scene.pair_lookup()[(4, 5)]]          # templeR0005-templeR0006
+    assert weak < GVP_THRESHOLD / 10
+    assert gm.pruning_precision_recall(result.pruned, images.gt_outlier)[1] == 1.0
+
+
+def test_07_3_the_keypoint_budget_hardly_moves_the_calibrated_sums(real07):
+    temple_all, lund = real07
+    images = temple_all.subset(range(12, 24)).with_foreign_views(lund, 3)
+    sums, pruned = {}, {}
+    for k in (2048, 512):
+        scene, result = _gvp_on(images, max_keypoints=k)
+        neighbours = [scene.pair_lookup()[(v, v + 1)] for v in range(11)]
+        sums[k] = np.median(result.verification.inlier_conf[neighbours])
+        pruned[k] = np.flatnonzero(result.pruned).tolist()
+    assert abs(sums[512] / sums[2048] - 1) < 0.1                    # "hardly change"
+    assert pruned[512] == pruned[2048] == np.flatnonzero(images.gt_outlier).tolist()
+
+
+def test_07_4_six_door_views_form_one_community_and_are_all_pruned(real07):
+    import gmsfm_lite as gm
+
+    temple_all, lund = real07
+    images = temple_all.subset(range(12, 24)).with_foreign_views(lund, 6)
+    _, result = _gvp_on(images)
+    door = set(np.flatnonzero(images.gt_outlier))
+    assert any(set(c) == door for c in result.communities)
+    assert gm.pruning_precision_recall(result.pruned, images.gt_outlier) == (1.0, 1.0)
+
+
+def test_07_5_five_images_at_most_keeps_every_third():
+    from gmsfm_lite import datasets
+
+    kept = datasets.eth3d_subsample(12, 5)
+    assert kept.tolist() == [0, 3, 6, 9] and len(datasets.eth3d_subsample(12, 6)) == 6
