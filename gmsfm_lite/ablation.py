@@ -139,9 +139,9 @@ def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), de
         done: ``{(name, seed): {method: RunResult}}`` — runs already made (see :func:`run_scene`).
         methods: which of :data:`ALL_METHODS` to run on every scene.
         workers: processes that run at once (1: everything here, one scene after another).
-            With more, each scene without ``done`` runs is split in two — the methods with GVP
-            and those without, which share nothing — and the halves go to a pool of
-            ``workers`` processes, while the scenes with ``done`` runs finish here meanwhile.
+            With more, each scene is split in two — the methods with GVP and those without,
+            which share nothing — and the halves go to a pool of ``workers`` processes, the
+            halves with the most left to run first (a half's ``done`` runs travel with it).
             Every run is deterministic, so the numbers are the same as with ``workers=1``.
     """
     from concurrent.futures import ProcessPoolExecutor
@@ -153,17 +153,15 @@ def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), de
     suite = [tuple(s) for s in suite]
     results: dict[tuple, SceneRuns] = {}
     bar = tqdm(total=len(suite), desc="ablation", disable=not progress)
-    pooled = [s for s in suite if s not in done] if workers > 1 else []
-    if pooled:
+    if workers > 1:
+        tasks = [(s, half, {m: r for m, r in done.get(s, {}).items() if m in half} or None)
+                 for s in suite for half in _halves(methods)]
+        tasks.sort(key=lambda task: -(len(task[1]) - len(task[2] or ())))   # the most work first
         # spawn, not fork: a forked torch (threads, CUDA) can deadlock
         with ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=_one_thread) as pool:
-            futures = {s: [pool.submit(run_scene, *s, config, device, half) for half in _halves(methods)]
-                       for s in pooled}
-            for s in (s for s in suite if s not in futures):
-                results[s] = run_scene(*s, config, device, methods, done.get(s))
-                bar.update()
-            for s, parts in futures.items():
-                results[s] = _joined([f.result() for f in parts], methods)
+            futures = [(s, pool.submit(run_scene, *s, config, device, half, half_done)) for s, half, half_done in tasks]
+            for s in suite:
+                results[s] = _joined([f.result() for t, f in futures if t == s], methods)
                 bar.update()
     else:
         for s in suite:

@@ -447,6 +447,29 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
 # ----------------------------------------------------------------------------- notebook 05
 
 
+_SINGLE_STAGE: dict = {}
+
+
+def _single_stage(scene, corr: Correspondences, alignment: AlignmentResult, iterations: int):
+    """Single-stage BA from ``alignment``, remembered per (scene, matches, start, iterations).
+
+    It does not depend on MSO's k, l and delta, so the MSO panel computes it once per i_max,
+    not on every move of those knobs. Entries hold weak references to the inputs, so a new
+    object that reuses a dead one's id never meets its result.
+    """
+    import weakref
+
+    key = (id(scene), id(corr), id(alignment), iterations)
+    hit = _SINGLE_STAGE.get(key)
+    if hit is not None and all(ref() is obj for ref, obj in zip(hit[0], (scene, corr, alignment))):
+        return hit[1]
+    result, _ = bundle_adjust(scene, corr, alignment, BAConfig(iterations=iterations))
+    if len(_SINGLE_STAGE) >= 8:  # a few settings of one notebook
+        _SINGLE_STAGE.pop(next(iter(_SINGLE_STAGE)))
+    _SINGLE_STAGE[key] = (tuple(weakref.ref(obj) for obj in (scene, corr, alignment)), result)
+    return result
+
+
 def mso_panel(scene, corr: Correspondences, alignment: AlignmentResult, groups, graph, k: int = 5, l: int = 10,
               delta: float = 0.01, i_max: int = 300, compare: bool = True) -> PanelResult:
     """Notebook 05: MSO (Local, Neighbor, Global) with these stopping knobs, against single-stage BA.
@@ -475,9 +498,7 @@ def mso_panel(scene, corr: Correspondences, alignment: AlignmentResult, groups, 
     cam, focal, depth = start_from_alignment(scene, alignment)
     adjuster = BundleAdjuster(scene, corr, cam, focal, depth, views)
     trace = multi_stage_optimize(adjuster, plan, config)
-    single = None
-    if compare:
-        single, _ = bundle_adjust(scene, corr, alignment, BAConfig(iterations=int(i_max)))
+    single = _single_stage(scene, corr, alignment, int(i_max)) if compare else None
     seconds = time.perf_counter() - t0
     gt = scene.gt_cam_from_world
     nan = float("nan")

@@ -265,6 +265,24 @@ def test_mso_panel_spends_the_budget_and_compares(small_outliers, capsys):
     assert nervous["n_runs"] > alone["n_runs"]
 
 
+def test_mso_panel_runs_single_stage_ba_once_per_budget(small_outliers, monkeypatch):
+    import dataclasses
+
+    import gmsfm_lite.widgets as widgets
+
+    scene, result, corr, ga, groups = small_outliers
+    calls = []
+    real = widgets.bundle_adjust
+    monkeypatch.setattr(widgets, "bundle_adjust", lambda *a, **k: calls.append(k) or real(*a, **k))
+    first = gw.mso_panel(scene, corr, ga, groups, result.graph, i_max=40)
+    again = gw.mso_panel(scene, corr, ga, groups, result.graph, k=3, delta=0.05, i_max=40)   # k, l, delta: reused
+    assert len(calls) == 1 and again["single_final"] == first["single_final"]
+    gw.mso_panel(scene, corr, ga, groups, result.graph, i_max=50)                   # another budget: run
+    other_start = dataclasses.replace(ga)                                            # another start object: run
+    gw.mso_panel(scene, corr, other_start, groups, result.graph, i_max=40)
+    assert len(calls) == 3
+
+
 def test_auc_panel_is_the_metric_and_follows_the_protocol():
     from gmsfm_lite.metrics import auc
 
