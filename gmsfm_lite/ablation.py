@@ -27,10 +27,9 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .alignment import global_alignment
-from .correspondences import Correspondences
 from .errors import ConfigError
 from .metrics import evaluate
-from .pipeline import METHODS, PipelineConfig, RunResult, finish, prepare, refine
+from .pipeline import METHODS, PipelineConfig, RunResult, finish, optimiser_inputs, prepare, refine
 from .synthetic import preset, synthesize
 
 #: (preset, seed) of the suites: scenes with planted sky views and non-overlap matches.
@@ -81,10 +80,7 @@ def run_scene(name: str, seed: int, config: PipelineConfig = PipelineConfig(), d
         if method not in METHODS or result.method != method or len(result.reconstruction.cam_from_world) != scene.n_views:
             raise ConfigError(f"done[{method!r}] is not a {method!r} run of {name} seed {seed} "
                               f"({scene.n_views} views)")
-        if result.gvp is not None:
-            shared[True] = (result.gvp, result.gvp.correspondences(scene), result.gvp.pruned, result.alignment)
-        else:
-            shared[False] = (None, Correspondences.from_scene(scene), np.zeros(scene.n_views, bool), result.alignment)
+        shared[result.gvp is not None] = (result.gvp, *optimiser_inputs(scene, result.gvp), result.alignment)
     metrics, final, seconds, traces, mso_runs = {}, {}, {}, {}, []
     for method in methods:
         spec = METHODS[method]
@@ -122,12 +118,13 @@ def _halves(methods) -> list[tuple]:
 
 def _joined(parts: list[SceneRuns], methods) -> SceneRuns:
     """One scene's :class:`SceneRuns` from the runs of its halves, in the order of ``methods``."""
-    merged = {key: {m: v for part in parts for m, v in getattr(part, key).items()}
-              for key in ("metrics", "final_error", "seconds", "traces")}
+    def joined(key: str) -> dict:
+        values = {m: v for part in parts for m, v in getattr(part, key).items()}
+        return {m: values[m] for m in methods}
+
     mso_runs = next((part.mso_runs for part in parts if "g-mast3r-sfm" in part.metrics), [])
-    return SceneRuns(parts[0].name, parts[0].seed, *({m: merged[key][m] for m in methods}
-                                                     for key in ("metrics", "final_error", "seconds", "traces")),
-                     mso_runs)
+    return SceneRuns(parts[0].name, parts[0].seed, joined("metrics"), joined("final_error"), joined("seconds"),
+                     joined("traces"), mso_runs)
 
 
 def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), device=None,

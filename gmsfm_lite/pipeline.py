@@ -126,10 +126,20 @@ def prepare(scene: Scene, spec: MethodSpec, config: PipelineConfig, progress: bo
     Returns ``(gvp_result or None, correspondences, pruned (N,) bool, seconds)``.
     """
     t0 = time.perf_counter()
-    if spec.gvp:
-        gvp_result = gvp(scene, config.gvp, progress=progress)
-        return gvp_result, gvp_result.correspondences(scene), gvp_result.pruned, time.perf_counter() - t0
-    return None, Correspondences.from_scene(scene), np.zeros(scene.n_views, bool), 0.0
+    gvp_result = gvp(scene, config.gvp, progress=progress) if spec.gvp else None
+    seconds = time.perf_counter() - t0 if spec.gvp else 0.0
+    return (gvp_result, *optimiser_inputs(scene, gvp_result), seconds)
+
+
+def optimiser_inputs(scene: Scene, gvp_result: GVPResult | None) -> tuple[Correspondences, np.ndarray]:
+    """What the optimisers see after GVP (or without it): ``(correspondences, pruned (N,) bool)``.
+
+    With GVP: the verified matches of the graph's edges and the pruned views; without:
+    every match, nothing pruned.
+    """
+    if gvp_result is not None:
+        return gvp_result.correspondences(scene), gvp_result.pruned
+    return Correspondences.from_scene(scene), np.zeros(scene.n_views, bool)
 
 
 def refine(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, corr, alignment,

@@ -280,18 +280,28 @@ def test_03_5_bundle_adjustment_does_not_repair_the_identity_start(panel03):
 # ----------------------------------------------------------------------------- notebook 05
 
 
+def mso_start(scene):
+    """Notebook 05 §1: GVP, GA on the kept views and verified matches, the kept communities' aligned views.
+
+    Returns ``(gvp_result, corr, alignment, groups)``.
+    """
+    import gmsfm_lite as gm
+    from gmsfm_lite.gvp import gvp
+
+    result = gvp(scene)
+    corr = result.correspondences(scene)
+    ga = gm.global_alignment(scene, corr)
+    return result, corr, ga, [[v for v in c if ga.aligned[v]] for c in result.kept_communities()]
+
+
 @pytest.fixture(scope="module")
 def mso05():
     """notebook 05's start on orbit-outliers (GVP, GA on the kept views, the kept communities) and its
     MSO panel, memoised by knobs; ``compare=False`` unless asked (single-stage BA depends on i_max only)."""
     import gmsfm_lite as gm
-    from gmsfm_lite.gvp import gvp
 
     scene = gm.load_saved_scene("orbit-outliers")
-    result = gvp(scene)
-    corr = result.correspondences(scene)
-    ga = gm.global_alignment(scene, corr)
-    groups = [[v for v in c if ga.aligned[v]] for c in result.kept_communities()]
+    result, corr, ga, groups = mso_start(scene)
     panel = memoised(lambda groups=None, compare=False, **knobs: gw.mso_panel(
         scene, corr, ga, groups if groups is not None else panel.groups, result.graph, compare=compare, **knobs))
     panel.scene, panel.result, panel.corr, panel.ga, panel.groups = scene, result, corr, ga, groups
@@ -322,13 +332,9 @@ def test_05_3_a_bigger_budget_buys_cycles_and_closes_the_gap(mso05):
 
 def test_05_4_on_a_noisier_scene_e_rep_and_rre_disagree_on_who_wins():
     import gmsfm_lite as gm
-    from gmsfm_lite.gvp import gvp
 
     scene, _ = gm.synthesize(gm.preset("orbit-outliers", pixel_noise=2.0), seed=0)
-    result = gvp(scene)
-    corr = result.correspondences(scene)
-    ga = gm.global_alignment(scene, corr)
-    groups = [[v for v in c if ga.aligned[v]] for c in result.kept_communities()]
+    result, corr, ga, groups = mso_start(scene)
     r = gw.mso_panel(scene, corr, ga, groups, result.graph, i_max=500)
     assert r["mso_final"] > r["single_final"] and r["rre_mso"] < r["rre_single"]
 

@@ -179,9 +179,8 @@ def error_against_time(runs: Mapping[str, object], *, title: str | None = "e_rep
     fig, ax = _axes(ax, figsize)
     palette = [COLORS["scene"], COLORS["outlier"], COLORS["true"], "black"]
     for k, (label, run) in enumerate(runs.items()):
-        errors = list(run.error_history[1:]) + [run.final_error]
         t = np.r_[0.0, np.asarray(run.step_seconds, float)]
-        e = np.r_[run.error_history[0] if run.error_history else run.final_error, errors][:len(t)]
+        e = np.r_[np.asarray(run.error_history, float), run.final_error]   # before each step, then the end
         few = len(t) <= 60
         ax.plot(t, e, color=palette[k % len(palette)], linewidth=1.6, marker="o" if few else None, markersize=3,
                 label=f"{label}: {len(t) - 1} steps, {t[-1]:.1f} s, last {e[-1]:.4g} px", gid=f"time-{label}")
