@@ -13,7 +13,7 @@ from .bundle_adjustment import BAConfig, BAResult, BundleAdjuster, bundle_adjust
 from .correspondences import Correspondences
 from .errors import ConfigError, DatasetError, GmsfmError, OutputExistsError, ReconstructionError, SceneFormatError
 from .metrics import auc, evaluate, pair_errors, point_cloud_metrics, pose_metrics, pruning_precision_recall
-from .pipeline import METHODS, PipelineConfig, RunResult, run
+from .pipeline import METHODS, PipelineConfig, RunResult, run, run_methods
 from .pointmaps import focal_from_pointmap, focals_from_scene, intrinsics_from_pointmap, intrinsics_from_scene
 from .reconstruction import Reconstruction
 from .scene import Scene, read_scene, scene_from_arrays, write_scene
@@ -25,7 +25,7 @@ __all__ = [
     "Correspondences", "focal_from_pointmap", "focals_from_scene", "intrinsics_from_pointmap", "intrinsics_from_scene",
     "AlignmentConfig", "AlignmentResult", "global_alignment",
     "BAConfig", "BAResult", "BundleAdjuster", "bundle_adjust", "start_from_alignment",
-    "METHODS", "PipelineConfig", "RunResult", "run", "Reconstruction",
+    "METHODS", "PipelineConfig", "RunResult", "run", "run_methods", "Reconstruction",
     "auc", "evaluate", "pair_errors", "pose_metrics", "point_cloud_metrics", "pruning_precision_recall",
     "GmsfmError", "SceneFormatError", "ConfigError", "ReconstructionError", "OutputExistsError", "DatasetError",
 ]

@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 from .alignment import global_alignment
 from .errors import ConfigError
 from .metrics import evaluate
+from .parallel import map_in_workers
 from .pipeline import METHODS, PipelineConfig, RunResult, finish, optimiser_inputs, prepare, refine
 from .synthetic import preset, synthesize
 
@@ -104,13 +105,6 @@ def run_scene(name: str, seed: int, config: PipelineConfig = PipelineConfig(), d
     return SceneRuns(name, seed, metrics, final, seconds, traces, mso_runs)
 
 
-def _one_thread() -> None:
-    """Worker start-up: one torch thread per process (the processes are the parallelism)."""
-    import torch
-
-    torch.set_num_threads(1)
-
-
 def _halves(methods) -> list[tuple]:
     """The methods split by whether they use GVP: the two halves share nothing but the scene."""
     return [h for h in (tuple(m for m in methods if not METHODS[m].gvp), tuple(m for m in methods if METHODS[m].gvp)) if h]
@@ -137,14 +131,12 @@ def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), de
         methods: which of :data:`ALL_METHODS` to run on every scene.
         workers: processes that run at once (1: everything here, one scene after another).
             With more, each scene is split in two — the methods with GVP and those without,
-            which share nothing — and the halves go to a pool of ``workers`` processes, the
-            halves with the most left to run first (a half's ``done`` runs travel with it).
-            Every run is deterministic, so the numbers are the same as with ``workers=1``.
+            which share nothing — and the halves go to the session's pool of ``workers``
+            processes (:func:`~gmsfm_lite.parallel.worker_pool`), the halves with the most left
+            to run first (a half's ``done`` runs travel with it). Every run is deterministic,
+            so the numbers are the same as with ``workers=1``.
     """
-    from concurrent.futures import ProcessPoolExecutor
-    import multiprocessing
-
-    if workers < 1:
+    if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers must be at least 1, got {workers}")
     done = done or {}
     suite = [tuple(s) for s in suite]
@@ -154,12 +146,11 @@ def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), de
         tasks = [(s, half, {m: r for m, r in done.get(s, {}).items() if m in half} or None)
                  for s in suite for half in _halves(methods)]
         tasks.sort(key=lambda task: -(len(task[1]) - len(task[2] or ())))   # the most work first
-        # spawn, not fork: a forked torch (threads, CUDA) can deadlock
-        with ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=_one_thread) as pool:
-            futures = [(s, pool.submit(run_scene, *s, config, device, half, half_done)) for s, half, half_done in tasks]
-            for s in suite:
-                results[s] = _joined([f.result() for t, f in futures if t == s], methods)
-                bar.update()
+        parts = map_in_workers(run_scene, [(*s, config, device, half, half_done) for s, half, half_done in tasks],
+                               workers)
+        for s in suite:
+            results[s] = _joined([part for (t, *_), part in zip(tasks, parts) if t == s], methods)
+            bar.update()
     else:
         for s in suite:
             results[s] = run_scene(*s, config, device, methods, done.get(s))

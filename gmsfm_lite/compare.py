@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -50,7 +51,7 @@ def _metrics(cam_from_world, registered, images: ImageSet) -> dict:
 def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm"), colmap: bool = True,
                      intrinsics: str = "gt", frontend: ClassicalConfig = ClassicalConfig(),
                      config: PipelineConfig = PipelineConfig(), workdir=None, device=None,
-                     progress: bool = False, keep_results: bool = False) -> dict:
+                     progress: bool = False, keep_results: bool = False, workers: int = 1) -> dict:
     """Every method on one image set with ground truth. Returns ``{method: row}``.
 
     Args:
@@ -66,6 +67,10 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         keep_results: also keep each method's ``RunResult`` (``row["result"]``) and the classical
             scene (``row["scene"]``), and COLMAP's ``Reconstruction`` (``row["reconstruction"]``), e.g.
             for :mod:`~gmsfm_lite.scene3d`; such rows are not JSON (reports leave it off).
+        workers: 1 — one run after another, COLMAP on every core; 2 or more — COLMAP runs on a
+            thread beside our methods with ``workers - 1`` threads of its own. Our rows do not
+            change (COLMAP's may, with its thread count); each row's ``seconds`` is then wall time
+            while the other runs share the CPU.
     """
     if images.gt_cam_from_world is None:
         raise ConfigError("comparing methods needs a dataset with ground-truth poses")
@@ -73,13 +78,28 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         raise ConfigError(f"intrinsics must be one of {COMPARE_INTRINSICS}, got {intrinsics!r}")
     if intrinsics == "both":
         args = dict(methods=methods, colmap=colmap, frontend=frontend, config=config, workdir=workdir, device=device,
-                    progress=progress, keep_results=keep_results)
+                    progress=progress, keep_results=keep_results, workers=workers)
         rows = {}
         for mode, ours, theirs in (("gt", "gt K", "gt K"), ("auto", "auto", "own prior")):
             for name, row in compare_imageset(images, intrinsics=mode, **args).items():
                 rows[f"{name} ({theirs if name == 'colmap' else ours})"] = row
         return rows
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ConfigError(f"workers must be a whole number >= 1, got {workers!r}")
     images = images.downscaled(frontend.max_side)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # pycolmap releases the GIL, so a thread is enough to put COLMAP on the other core
+        beside = pool.submit(_colmap_row, images, intrinsics, workdir, workers - 1, keep_results) \
+            if colmap and workers > 1 else None
+        rows = _our_rows(images, methods, intrinsics, frontend, config, device, progress, keep_results)
+        if colmap:
+            rows["colmap"] = beside.result() if beside is not None else \
+                _colmap_row(images, intrinsics, workdir, -1, keep_results)
+    return rows
+
+
+def _our_rows(images, methods, intrinsics, frontend, config, device, progress, keep_results) -> dict:
+    """The classical front end once, then each method on its scene."""
     rows = {}
     t0 = time.perf_counter()
     front = run_classical(images, replace(frontend, max_side=None), intrinsics=intrinsics, progress=progress)
@@ -97,21 +117,25 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
         if keep_results:
             row.update(result=result, scene=front.scene)
         rows[method] = row
-    if colmap:
-        from .colmap_baseline import run_colmap
-
-        work = Path(workdir) if workdir is not None else Path.cwd() / ".colmap-work"
-        c = run_colmap(images, work, intrinsics="gt" if intrinsics == "gt" else "auto")
-        rows["colmap"] = {"metrics": _metrics(c.reconstruction.cam_from_world, c.reconstruction.registered, images),
-                          "registered": int(c.reconstruction.n_registered), "n_views": images.n_views,
-                          "seconds": c.seconds["total"]}
-        reg = c.reconstruction.registered
-        if reg.any():
-            rows["colmap"]["focal"] = _focal_row(c.reconstruction.K[reg], images.subset(np.flatnonzero(reg)),
-                                                 "ground truth" if intrinsics == "gt" else "COLMAP's own prior, refined")
-        if keep_results:
-            rows["colmap"]["reconstruction"] = c.reconstruction
     return rows
+
+
+def _colmap_row(images, intrinsics, workdir, num_threads, keep_results) -> dict:
+    """COLMAP on the same images: its true pinhole cameras held ("gt") or its own default prior, refined."""
+    from .colmap_baseline import run_colmap
+
+    work = Path(workdir) if workdir is not None else Path.cwd() / ".colmap-work"
+    c = run_colmap(images, work, intrinsics="gt" if intrinsics == "gt" else "auto", num_threads=num_threads)
+    row = {"metrics": _metrics(c.reconstruction.cam_from_world, c.reconstruction.registered, images),
+           "registered": int(c.reconstruction.n_registered), "n_views": images.n_views,
+           "seconds": c.seconds["total"]}
+    reg = c.reconstruction.registered
+    if reg.any():
+        row["focal"] = _focal_row(c.reconstruction.K[reg], images.subset(np.flatnonzero(reg)),
+                                  "ground truth" if intrinsics == "gt" else "COLMAP's own prior, refined")
+    if keep_results:
+        row["reconstruction"] = c.reconstruction
+    return row
 
 
 def table(rows: dict, protocol: str = "paper") -> str:

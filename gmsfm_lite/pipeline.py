@@ -199,6 +199,27 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
                      solver={"global_alignment": alignment.solver, "bundle_adjustment": adjuster.config.solver})
 
 
+def run_methods(scene: Scene, methods, config: PipelineConfig = PipelineConfig(), device=None,
+                workers: int = 1) -> dict[str, RunResult]:
+    """:func:`run` for each of ``methods`` on ``scene``: ``{method: RunResult}``, in the order given.
+
+    ``workers`` >= 2 runs the methods at once in the session's worker processes
+    (:mod:`~gmsfm_lite.parallel`, one torch thread each); the results are the same as one
+    after another, and each run's ``timings`` are its own wall time.
+    """
+    methods = list(methods)
+    for method in methods:
+        if method not in METHODS:
+            raise ConfigError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers must be at least 1, got {workers!r}")
+    if workers == 1 or len(methods) == 1:
+        return {m: run(scene, m, config, device) for m in methods}
+    from .parallel import map_in_workers
+
+    return dict(zip(methods, map_in_workers(run, [(scene, m, config, device) for m in methods], workers)))
+
+
 def finish(scene: Scene, alignment: AlignmentResult, adjuster: BundleAdjuster, pruned: np.ndarray) -> Reconstruction:
     """Step 4: the reconstruction — registered = aligned and not pruned; points from tracks."""
     registered = alignment.aligned & ~pruned

@@ -97,6 +97,7 @@ def test_no_numeric_option_takes_plain_int_or_float():
     (["predict", "I", "--mix-count", "0"], "--mix-count"),
     (["compare", "D", "--max-images", "0"], "--max-images"),
     (["compare", "D", "--device", "cuda:7"], "--device"),
+    (["compare", "D", "--workers", "0"], "--workers"),
 ])
 def test_bad_option_is_one_line_naming_the_flag(tmp_path, capsys, argv, flag):
     out = tmp_path / ("o.npz" if argv[0] in ("synth", "predict") else "o")

@@ -8,6 +8,8 @@ import pytest
 from gmsfm_lite.cli import main
 from gmsfm_lite.compare import compare_imageset, table
 from gmsfm_lite.datasets import load_dataset, write_eth3d_layout
+from gmsfm_lite.errors import ConfigError
+from gmsfm_lite.frontends.classical import ClassicalConfig
 
 
 @pytest.fixture(scope="module")
@@ -27,6 +29,19 @@ def test_compare_lists_every_method_with_its_metrics(lund, tmp_path):
     ours = rows["g-mast3r-sfm"]  # keep_results: what a 3D view of each method needs
     assert ours["result"].reconstruction.n_registered == 12 and ours["scene"].n_views == 12
     assert rows["colmap"]["reconstruction"].n_registered == 12
+
+
+def test_colmap_beside_our_methods_changes_none_of_our_numbers(lund, tmp_path):
+    pytest.importorskip("pycolmap", reason="pycolmap not installed (pip install gmsfm-lite[colmap])")
+    few = lund.subset(range(0, 12, 2))
+    args = dict(methods=("mast3r-sfm",), frontend=ClassicalConfig(max_side=240, max_keypoints=512))
+    one = compare_imageset(few, workdir=tmp_path / "one", **args)
+    two = compare_imageset(few, workdir=tmp_path / "two", workers=2, **args)
+    assert list(two) == ["mast3r-sfm", "colmap"]
+    assert two["mast3r-sfm"]["metrics"] == one["mast3r-sfm"]["metrics"]
+    assert two["colmap"]["registered"] == 6 and two["colmap"]["metrics"]["paper"]["auc5"] > 80
+    with pytest.raises(ConfigError, match="workers"):
+        compare_imageset(few, workers=0, **args)
 
 
 def test_eth3d_layout_runs_end_to_end_through_the_cli(lund, tmp_path, capsys):

@@ -1,0 +1,67 @@
+"""Worker processes for runs that share nothing: started once, reused by every call.
+
+A worker is a fresh Python (``spawn``: a forked torch with live threads can deadlock)
+that imports torch and gmsfm-lite, about 3 s on a laptop CPU. A notebook that runs the
+methods of section 1 and then an ablation pays that once, not once per cell: the pool
+for a given number of workers lives until the interpreter exits. Every worker runs torch
+on one thread — the processes are the parallelism — and every run is deterministic, so
+a result does not depend on which worker made it.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+from .errors import ConfigError
+
+_pools: dict[int, ProcessPoolExecutor] = {}
+
+
+def _one_thread() -> None:
+    """Worker start-up: one torch thread per process; Ctrl-C is the parent's to handle."""
+    import signal
+
+    import torch
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # else every idle worker prints a traceback
+    torch.set_num_threads(1)
+
+
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """The session's pool of ``workers`` processes (made on first use; a broken one is replaced)."""
+    if not (isinstance(workers, int) and workers >= 2):
+        raise ConfigError(f"a worker pool needs at least 2 workers, got {workers!r}")
+    pool = _pools.get(workers)
+    if pool is None or getattr(pool, "_broken", False):
+        pool = ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=_one_thread)
+        _pools[workers] = pool
+    return pool
+
+
+def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
+    """``[fn(*args) for args in calls]``, the calls spread over :func:`worker_pool` (in the order given).
+
+    ``fn`` and its arguments travel to the workers by pickle, so ``fn`` must be a
+    module-level function. A worker that dies (e.g. killed for memory) raises
+    ``BrokenProcessPool`` here, and the next call starts a fresh pool.
+    """
+    futures = [worker_pool(workers).submit(fn, *args) for args in calls]
+    try:
+        return [f.result() for f in futures]
+    except BrokenProcessPool:
+        _pools.pop(workers, None)
+        raise
+    except BaseException:  # e.g. Ctrl-C in a notebook: drop what has not started
+        for f in futures:
+            f.cancel()
+        raise
+
+
+@atexit.register
+def _shut_down() -> None:
+    for pool in _pools.values():
+        pool.shutdown(wait=False, cancel_futures=True)
+    _pools.clear()
