@@ -142,7 +142,7 @@ def _cmd_compare(args) -> int:
     rows = compare_dataset(args.dataset, max_side=args.max_side, max_images=args.max_images, mix_in=args.mix_in,
                            mix_count=args.mix_count, methods=args.methods, colmap=not args.no_colmap,
                            intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
-                           progress=not args.quiet, workers=args.workers)
+                           progress=not args.quiet, workers=args.workers, config=_solver_config(args))
     print(table(rows))
     if any("scene_views" in r["metrics"] for r in rows.values()):
         print("\nscene views only (without the mixed-in views):")
@@ -165,7 +165,7 @@ def _cmd_eth3d(args) -> int:
 
     report = eth3d(args.root, args.scenes, max_side=args.max_side, out_dir=args.out, methods=args.methods,
                    colmap=not args.no_colmap, intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
-                   progress=not args.quiet, workers=args.workers)
+                   progress=not args.quiet, workers=args.workers, config=_solver_config(args))
     print(f"{len(report['scenes'])} scene(s): {', '.join(report['scenes'])}")
     print(table(report["mean"]))
     if args.out:
@@ -186,6 +186,7 @@ def _add_compare_options(p, intrinsics_default: str) -> None:
                    help="working resolution, longest side in px (default 640)")
     p.add_argument("--workdir", default=".colmap-work",
                    help="COLMAP scratch folder, replaced on each run (default ./.colmap-work)")
+    _add_solver_options(p)
     p.add_argument("--workers", type=number(int, 1), default=1,
                    help="2 or more: COLMAP runs beside our methods with WORKERS - 1 threads (default 1: one "
                         "after another); our results do not change")

@@ -109,7 +109,8 @@ def _our_rows(images, methods, intrinsics, frontend, config, device, progress, k
         recon = result.reconstruction
         row = {"metrics": _metrics(recon.cam_from_world, recon.registered, images),
                "registered": int(recon.n_registered), "n_views": images.n_views,
-               "seconds": front_seconds + result.timings["total"], "frontend_seconds": front_seconds}
+               "seconds": front_seconds + result.timings["total"], "frontend_seconds": front_seconds,
+               "solver": result.solver}
         if images.gt_outlier is not None and images.gt_outlier.any():
             p, r = pruning_precision_recall(recon.pruned, images.gt_outlier)
             row["pruning"] = {"precision": p, "recall": r, "pruned": int(recon.pruned.sum())}
