@@ -40,7 +40,7 @@ def _pycolmap():
 
 
 def run_colmap(images: ImageSet, workdir, *, intrinsics: str = "auto", max_features: int = 8192,
-               num_threads: int = -1, seed: int = 0) -> ColmapRun:
+               num_threads: int = -1, seed: int = 0, log: bool = True) -> ColmapRun:
     """COLMAP SfM (SIFT, exhaustive matching, incremental mapping) on ``images``.
 
     Args:
@@ -51,6 +51,7 @@ def run_colmap(images: ImageSet, workdir, *, intrinsics: str = "auto", max_featu
         max_features: SIFT features per image.
         num_threads: COLMAP threads (-1: all cores).
         seed: COLMAP's random seed.
+        log: False silences COLMAP's own log (thousands of lines on a large set) but its errors.
     """
     pycolmap = _pycolmap()
     if intrinsics not in ("auto", "gt"):
@@ -69,6 +70,16 @@ def run_colmap(images: ImageSet, workdir, *, intrinsics: str = "auto", max_featu
         name = f"{v:05d}.png"  # COLMAP keys images by file name: ours are unique and safe
         cv2.imwrite(str(image_dir / name), images.read_image(v))
         files.append(name)
+    level = pycolmap.logging.minloglevel
+    if not log:
+        pycolmap.logging.minloglevel = 2  # glog: errors only
+    try:
+        return _run(pycolmap, images, work, image_dir, files, intrinsics, max_features, num_threads, seed)
+    finally:
+        pycolmap.logging.minloglevel = level
+
+
+def _run(pycolmap, images, work, image_dir, files, intrinsics, max_features, num_threads, seed) -> ColmapRun:
     seconds = {}
     t0 = time.perf_counter()
     reader = pycolmap.ImageReaderOptions()

@@ -89,12 +89,12 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
     images = images.downscaled(frontend.max_side)
     with ThreadPoolExecutor(max_workers=1) as pool:
         # pycolmap releases the GIL, so a thread is enough to put COLMAP on the other core
-        beside = pool.submit(_colmap_row, images, intrinsics, workdir, workers - 1, keep_results) \
+        beside = pool.submit(_colmap_row, images, intrinsics, workdir, workers - 1, keep_results, progress) \
             if colmap and workers > 1 else None
         rows = _our_rows(images, methods, intrinsics, frontend, config, device, progress, keep_results)
         if colmap:
             rows["colmap"] = beside.result() if beside is not None else \
-                _colmap_row(images, intrinsics, workdir, -1, keep_results)
+                _colmap_row(images, intrinsics, workdir, -1, keep_results, progress)
     return rows
 
 
@@ -121,12 +121,12 @@ def _our_rows(images, methods, intrinsics, frontend, config, device, progress, k
     return rows
 
 
-def _colmap_row(images, intrinsics, workdir, num_threads, keep_results) -> dict:
+def _colmap_row(images, intrinsics, workdir, num_threads, keep_results, log) -> dict:
     """COLMAP on the same images: its true pinhole cameras held ("gt") or its own default prior, refined."""
     from .colmap_baseline import run_colmap
 
     work = Path(workdir) if workdir is not None else Path.cwd() / ".colmap-work"
-    c = run_colmap(images, work, intrinsics="gt" if intrinsics == "gt" else "auto", num_threads=num_threads)
+    c = run_colmap(images, work, intrinsics="gt" if intrinsics == "gt" else "auto", num_threads=num_threads, log=log)
     row = {"metrics": _metrics(c.reconstruction.cam_from_world, c.reconstruction.registered, images),
            "registered": int(c.reconstruction.n_registered), "n_views": images.n_views,
            "seconds": c.seconds["total"]}

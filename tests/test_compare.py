@@ -31,7 +31,7 @@ def test_compare_lists_every_method_with_its_metrics(lund, tmp_path):
     assert rows["colmap"]["reconstruction"].n_registered == 12
 
 
-def test_colmap_beside_our_methods_changes_none_of_our_numbers(lund, tmp_path):
+def test_colmap_beside_our_methods_changes_none_of_our_numbers(lund, tmp_path, capfd):
     pytest.importorskip("pycolmap", reason="pycolmap not installed (pip install gmsfm-lite[colmap])")
     few = lund.subset(range(0, 12, 2))
     args = dict(methods=("mast3r-sfm",), frontend=ClassicalConfig(max_side=240, max_keypoints=512))
@@ -40,6 +40,7 @@ def test_colmap_beside_our_methods_changes_none_of_our_numbers(lund, tmp_path):
     assert list(two) == ["mast3r-sfm", "colmap"]
     assert two["mast3r-sfm"]["metrics"] == one["mast3r-sfm"]["metrics"]
     assert two["colmap"]["registered"] == 6 and two["colmap"]["metrics"]["paper"]["auc5"] > 80
+    assert "Registering image" not in capfd.readouterr().err   # no progress asked: COLMAP's own log is off too
     with pytest.raises(ConfigError, match="workers"):
         compare_imageset(few, workers=0, **args)
 
