@@ -50,6 +50,13 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "exclusive: runs with no other test item running at the same time")
 
 
+def pytest_unconfigure(config):
+    global _LOCKS
+    for handle in _LOCKS or ():
+        handle.close()
+    _LOCKS = None
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     import fcntl
