@@ -137,7 +137,7 @@ def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), de
             so the numbers are the same as with ``workers=1``.
     """
     if not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers must be at least 1, got {workers}")
+        raise ConfigError(f"workers must be at least 1, got {workers!r}")
     done = done or {}
     suite = [tuple(s) for s in suite]
     results: dict[tuple, SceneRuns] = {}

@@ -85,7 +85,7 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
                 rows[f"{name} ({theirs if name == 'colmap' else ours})"] = row
         return rows
     if not (isinstance(workers, int) and workers >= 1):
-        raise ConfigError(f"workers must be a whole number >= 1, got {workers!r}")
+        raise ConfigError(f"workers must be at least 1, got {workers!r}")
     images = images.downscaled(frontend.max_side)
     with ThreadPoolExecutor(max_workers=1) as pool:
         # pycolmap releases the GIL, so a thread is enough to put COLMAP on the other core
