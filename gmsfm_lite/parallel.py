@@ -15,7 +15,7 @@ import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
-from .errors import ConfigError
+from .errors import ConfigError, GmsfmError
 
 _pools: dict[int, ProcessPoolExecutor] = {}
 
@@ -45,15 +45,18 @@ def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
     """``[fn(*args) for args in calls]``, the calls spread over :func:`worker_pool` (in the order given).
 
     ``fn`` and its arguments travel to the workers by pickle, so ``fn`` must be a
-    module-level function. A worker that dies (e.g. killed for memory) raises
-    ``BrokenProcessPool`` here, and the next call starts a fresh pool.
+    module-level function. A worker that dies raises :class:`~gmsfm_lite.errors.GmsfmError`
+    saying so, and the next call starts a fresh pool.
     """
     futures = [worker_pool(workers).submit(fn, *args) for args in calls]
     try:
         return [f.result() for f in futures]
     except BrokenProcessPool:
         _pools.pop(workers, None)
-        raise
+        raise GmsfmError(
+            "a worker process died before it finished: killed for memory, or started by a script whose "
+            "top level does the work (spawned workers import the script again: put its work under "
+            "`if __name__ == \"__main__\":`), or run with workers=1") from None
     except BaseException:  # e.g. Ctrl-C in a notebook: drop what has not started
         for f in futures:
             f.cancel()

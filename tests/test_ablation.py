@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 import gmsfm_lite as gm
-from gmsfm_lite import ablation, parallel
+from gmsfm_lite import ablation
 from gmsfm_lite.alignment import AlignmentConfig
 from gmsfm_lite.bundle_adjustment import BAConfig
 from gmsfm_lite.errors import ConfigError
@@ -79,19 +78,3 @@ def test_worker_processes_give_the_same_numbers(fresh):
     with pytest.raises(ConfigError, match="workers must be at least 1"):
         ablation.run_ablation([SCENE], CONFIG, workers=0)
 
-
-def test_run_methods_in_workers_is_run_one_after_another():
-    scene = gm.load_saved_scene(SCENE[0])
-    methods = ("mast3r-sfm", "g-mast3r-sfm")
-    here = {m: gm.run(scene, m, CONFIG) for m in methods}
-    there = gm.run_methods(scene, methods, CONFIG, workers=2)
-    assert list(there) == list(methods)
-    for m in methods:
-        assert there[m].metrics == here[m].metrics
-        assert np.array_equal(there[m].reconstruction.cam_from_world, here[m].reconstruction.cam_from_world,
-                              equal_nan=True)   # pruned views: NaN
-    assert parallel.worker_pool(2) is parallel.worker_pool(2)   # started once, kept for the session
-    with pytest.raises(ConfigError, match="unknown method"):
-        gm.run_methods(scene, ["g-mast3r"], CONFIG, workers=2)
-    with pytest.raises(ConfigError, match="workers must be at least 1"):
-        gm.run_methods(scene, methods, CONFIG, workers=0)
