@@ -59,6 +59,7 @@ def _cmd_run(args) -> int:
                   inputs=[args.scene])
     print(f"{args.method}: registered {result.reconstruction.n_registered}/{scene.n_views} views, "
           f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s -> {args.out}")
+    _print_pruning(result, scene)
     _print_metrics(result.metrics)
     return 0
 
@@ -95,6 +96,22 @@ def _add_solver_options(p) -> None:
                    help="Eq. 2 (BA, MSO's stages): adam (the paper's, default) or lm (Levenberg-Marquardt)")
     p.add_argument("--ga-solver", choices=["adam", "lm"], default="adam",
                    help="Eq. 1 (global alignment): adam (default) or lm (docs/optimisation.md: why not by default)")
+
+
+def _print_pruning(result, scene) -> None:
+    """One line per community GVP pruned: its score, and whether any edge joined it to the kept views."""
+    if result.gvp is None:
+        return
+    g = result.gvp
+    for why in g.why_pruned(scene):
+        names = ", ".join(str(scene.view_names[v]) for v in why["views"][:6]) + (", ..." if len(why["views"]) > 6 else "")
+        head = f"  GVP pruned {names}: separation score {why['score']:.2f} > {g.config.separation_threshold:g}"
+        if why["edges_to_kept"]:
+            print(f"{head}; {why['edges_to_kept']} edge(s) to the kept views, but far from them in the scene graph")
+        else:
+            print(f"{head}; no edge to the kept views (best verified pair sum {why['best_sum_to_kept']:.0f}, edge "
+                  f"threshold {g.config.conf_threshold:g}): foreign views look like this, and so do views of the "
+                  "scene across a gap in coverage")
 
 
 def _print_metrics(metrics: dict) -> None:

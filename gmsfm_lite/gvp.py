@@ -395,6 +395,26 @@ class GVPResult:
         """The indices in ``communities`` of :meth:`kept_communities` (e.g. to colour them as Fig. 4 does)."""
         return [k for k in range(len(self.communities)) if k not in self.pruned_communities]
 
+    def why_pruned(self, scene: Scene) -> list[dict]:
+        """For each pruned community: its views, its Eq. 3 score, and how it hangs on the kept views.
+
+        ``edges_to_kept`` counts graph edges between the community and the kept views;
+        ``best_sum_to_kept`` is the largest verified confidence sum of any pair between them
+        (0 if no such pair has matches). A community with no edge to the kept views is cut
+        off by the threshold itself: foreign views look like that, and so do views of the
+        scene across a gap in the coverage, which no edge can join either.
+        """
+        i, j = scene.pair_index.T
+        out = []
+        for c in self.pruned_communities:
+            inside = np.zeros(scene.n_views, bool)
+            inside[self.communities[c]] = True
+            between = (inside[i] & self.kept[j]) | (inside[j] & self.kept[i])
+            out.append({"views": [int(v) for v in self.communities[c]], "score": float(self.scores[c]),
+                        "edges_to_kept": int((between & self.edge_pairs).sum()),
+                        "best_sum_to_kept": float(self.verification.inlier_conf[between].max(initial=0.0))})
+        return out
+
     def adjacent_communities(self) -> dict[int, set[int]]:
         """``Adj(C_i)``: for each community, the other communities joined to it by an edge."""
         adj: dict[int, set[int]] = {c: set() for c in range(len(self.communities))}

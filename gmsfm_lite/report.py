@@ -25,7 +25,7 @@ def run_report(result, scene) -> dict:
         "metrics": result.metrics,
     }
     if result.gvp is not None:
-        report["gvp"] = gvp_report(result.gvp, names)
+        report["gvp"] = gvp_report(result.gvp, names, scene)
     if scene.intrinsics_K is not None:
         report["intrinsics"] = intrinsics_report(scene)
     return report
@@ -44,8 +44,9 @@ def intrinsics_report(scene) -> dict:
     return out
 
 
-def gvp_report(g, names) -> dict:
-    """Communities (by view name), their Eq. 3 scores, what was pruned, the graph's size."""
+def gvp_report(g, names, scene) -> dict:
+    """Communities (by view name), their Eq. 3 scores, what was pruned and why, the graph's size."""
+    why = [{**w, "views": [str(names[v]) for v in w["views"]]} for w in g.why_pruned(scene)]
     return {
         "config": {k: v for k, v in vars(g.config).items()},
         "n_edges": int(g.graph.number_of_edges()),
@@ -53,6 +54,7 @@ def gvp_report(g, names) -> dict:
         "communities": [[str(names[v]) for v in c] for c in g.communities],
         "scores": [float(x) for x in g.scores],
         "pruned_communities": [int(c) for c in g.pruned_communities],
+        "why_pruned": why,
         "verification_s": round(float(g.verification.seconds), 4),
         "fallback": g.fallback,
     }

@@ -1,9 +1,12 @@
 """GVP: verification, scene graph, Louvain, layout, Eq. 3, pruning rules, Random groups."""
 
+import json
+
 import networkx as nx
 import numpy as np
 import pytest
 
+from gmsfm_lite.cli import main
 from gmsfm_lite.errors import ConfigError, GmsfmWarning, ReconstructionError
 from gmsfm_lite.gvp import (
     GVPConfig, communities_of, fallback_threshold, gvp, layout_scale, prune, random_groups, scene_graph, separation_scores,
@@ -182,3 +185,27 @@ def test_random_groups_match_sizes_and_follow_confidence():
     assert groups == random_groups([3, 3], np.arange(6), pairs, conf, seed=0)
     with pytest.raises(ConfigError):
         random_groups([3, 2], np.arange(6), pairs, conf)
+
+
+def test_why_pruned_tells_a_cut_off_community_from_one_with_edges(outlier_scene):
+    scene, _ = outlier_scene
+    r = gvp(scene)
+    why = r.why_pruned(scene)
+    assert sorted(v for w in why for v in w["views"]) == np.flatnonzero(scene.gt_outlier).tolist()
+    for w in why:   # the sky views: no edge to the kept views, their best pair far below the threshold
+        assert w["edges_to_kept"] == 0 and 0 < w["best_sum_to_kept"] < r.config.conf_threshold and w["score"] > 1.5
+    strict = gvp(scene, GVPConfig(separation_threshold=0.3))   # now scene communities go too, edges and all
+    joined = [w for w in strict.why_pruned(scene) if w["edges_to_kept"] > 0]
+    assert joined and all(w["best_sum_to_kept"] > strict.config.conf_threshold for w in joined)
+
+
+def test_cli_run_says_why_each_community_was_pruned(tmp_path, capsys):
+    scene_file = tmp_path / "s.npz"
+    assert main(["synth", "--preset", "orbit-small-outliers", "--seed", "0", "--out", str(scene_file)]) == 0
+    out = tmp_path / "out"
+    assert main(["run", str(scene_file), "--ga-iterations", "20", "--ba-iterations", "20", "--quiet",
+                 "--out", str(out)]) == 0
+    lines = [l for l in capsys.readouterr().out.splitlines() if "GVP pruned" in l]
+    assert len(lines) == 1 and "view_001, view_004" in lines[0] and "no edge to the kept views" in lines[0]
+    why = json.loads((out / "report.json").read_text())["gvp"]["why_pruned"]
+    assert [w["views"] for w in why] == [["view_001", "view_004"]] and why[0]["edges_to_kept"] == 0
