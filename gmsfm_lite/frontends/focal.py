@@ -46,6 +46,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError
+from ..geometry import intrinsics_matrix
+from ..pointmaps import principal_point_centre
 
 
 @dataclass(frozen=True)
@@ -209,11 +211,6 @@ def build_tracks(views: list[int], kp_xy: list[np.ndarray], matches: dict, confi
 
 
 # ----------------------------------------------------------------------------- one reconstruction
-
-
-def _K(f: float, size) -> np.ndarray:
-    w, h = size
-    return np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
 
 
 def _to_camera(rvec: np.ndarray, t: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -385,11 +382,15 @@ class _Reconstruction:
         self.f, self.sizes, self.config = f0, sizes, config
         self.track, self.view, self.xy = obs_track, obs_view, obs_xy
         self.n_tracks, self.n_views = int(obs_track.max()) + 1, len(sizes)
-        self.centre = np.column_stack([(sizes[:, 0] - 1) / 2, (sizes[:, 1] - 1) / 2])
+        self.centre = np.array([principal_point_centre(size) for size in sizes]).reshape(-1, 2)
         self.rvec = np.full((self.n_views, 3), np.nan)
         self.tvec = np.full((self.n_views, 3), np.nan)
         self.X = np.full((self.n_tracks, 3), np.nan)
         self.use = np.ones(len(obs_track), bool)  # observations not rejected as outliers
+
+    def _K(self, v: int) -> np.ndarray:
+        """Intrinsics (3, 3) of view ``v`` under the focal held: ``f``, principal point at the image centre."""
+        return intrinsics_matrix(self.f, self.f, *principal_point_centre(self.sizes[v]))
 
     def registered(self) -> np.ndarray:
         return np.isfinite(self.rvec).all(1)
@@ -398,7 +399,7 @@ class _Reconstruction:
         import cv2
 
         R, _ = cv2.Rodrigues(self.rvec[v])
-        return _K(self.f, self.sizes[v]) @ np.column_stack([R, self.tvec[v]])
+        return self._K(v) @ np.column_stack([R, self.tvec[v]])
 
     def seed(self) -> bool:
         """Five-point pose of the pair with the most shared tracks (and some parallax), and its points."""
@@ -418,7 +419,7 @@ class _Reconstruction:
             rows = np.array(rows)
             if len(rows) < 30:
                 continue
-            Ki, Kj = _K(self.f, self.sizes[i]), _K(self.f, self.sizes[j])
+            Ki, Kj = self._K(i), self._K(j)
             na = cv2.undistortPoints(self.xy[rows[:, 0]].reshape(-1, 1, 2), Ki, None).reshape(-1, 2)
             nb = cv2.undistortPoints(self.xy[rows[:, 1]].reshape(-1, 1, 2), Kj, None).reshape(-1, 2)
             cv2.setRNGSeed(self.config.seed)
@@ -491,7 +492,7 @@ class _Reconstruction:
             return False
         rows = np.flatnonzero(cand & (self.view == v))
         try:
-            ok, rvec, tvec, inl = cv2.solvePnPRansac(self.X[self.track[rows]], self.xy[rows], _K(self.f, self.sizes[v]),
+            ok, rvec, tvec, inl = cv2.solvePnPRansac(self.X[self.track[rows]], self.xy[rows], self._K(v),
                                                      None, iterationsCount=500,
                                                      reprojectionError=2 * self.config.inlier_px, confidence=0.999,
                                                      flags=cv2.SOLVEPNP_EPNP)
