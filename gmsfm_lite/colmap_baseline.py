@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,50 +71,53 @@ def run_colmap(images: ImageSet, workdir, *, intrinsics: str = "auto", max_featu
         name = f"{v:05d}.png"  # COLMAP keys images by file name: ours are unique and safe
         cv2.imwrite(str(image_dir / name), images.read_image(v))
         files.append(name)
-    level = pycolmap.logging.minloglevel
+    with _colmap_log(pycolmap, log):
+        seconds = {}
+        t0 = time.perf_counter()
+        reader = pycolmap.ImageReaderOptions()
+        mode = pycolmap.CameraMode.SINGLE
+        if intrinsics == "gt":
+            # one camera per image: views may differ in size or calibration
+            mode = pycolmap.CameraMode.PER_IMAGE
+            reader.camera_model = "PINHOLE"
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.num_threads = num_threads
+        extraction.sift.max_num_features = max_features
+        db = work / "database.db"
+        pycolmap.extract_features(db, image_dir, image_names=files, camera_mode=mode, reader_options=reader,
+                                  extraction_options=extraction, device=pycolmap.Device.cpu)
+        if intrinsics == "gt":
+            _write_known_cameras(pycolmap, db, images, files)
+        seconds["features"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        matching = pycolmap.FeatureMatchingOptions()
+        matching.num_threads = num_threads
+        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+        seconds["matching"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        options = pycolmap.IncrementalPipelineOptions()
+        options.num_threads = num_threads
+        options.random_seed = seed
+        if intrinsics == "gt":
+            options.ba_refine_focal_length = False
+            options.ba_refine_principal_point = False
+            options.ba_refine_extra_params = False
+        models = pycolmap.incremental_mapping(db, image_dir, work / "sparse", options)
+        seconds["mapping"] = time.perf_counter() - t0
+        seconds["total"] = sum(seconds.values())
+        return ColmapRun(_to_reconstruction(models, images, files), seconds)
+
+
+@contextmanager
+def _colmap_log(pycolmap, log: bool):
+    """COLMAP's own log as it is (``log``) or errors only, restored afterwards."""
+    before = pycolmap.logging.minloglevel
     if not log:
         pycolmap.logging.minloglevel = 2  # glog: errors only
     try:
-        return _run(pycolmap, images, work, image_dir, files, intrinsics, max_features, num_threads, seed)
+        yield
     finally:
-        pycolmap.logging.minloglevel = level
-
-
-def _run(pycolmap, images, work, image_dir, files, intrinsics, max_features, num_threads, seed) -> ColmapRun:
-    seconds = {}
-    t0 = time.perf_counter()
-    reader = pycolmap.ImageReaderOptions()
-    mode = pycolmap.CameraMode.SINGLE
-    if intrinsics == "gt":
-        # one camera per image: views may differ in size or calibration
-        mode = pycolmap.CameraMode.PER_IMAGE
-        reader.camera_model = "PINHOLE"
-    extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = num_threads
-    extraction.sift.max_num_features = max_features
-    db = work / "database.db"
-    pycolmap.extract_features(db, image_dir, image_names=files, camera_mode=mode, reader_options=reader,
-                              extraction_options=extraction, device=pycolmap.Device.cpu)
-    if intrinsics == "gt":
-        _write_known_cameras(pycolmap, db, images, files)
-    seconds["features"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = num_threads
-    pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
-    seconds["matching"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    options = pycolmap.IncrementalPipelineOptions()
-    options.num_threads = num_threads
-    options.random_seed = seed
-    if intrinsics == "gt":
-        options.ba_refine_focal_length = False
-        options.ba_refine_principal_point = False
-        options.ba_refine_extra_params = False
-    models = pycolmap.incremental_mapping(db, image_dir, work / "sparse", options)
-    seconds["mapping"] = time.perf_counter() - t0
-    seconds["total"] = sum(seconds.values())
-    return ColmapRun(_to_reconstruction(models, images, files), seconds)
+        pycolmap.logging.minloglevel = before
 
 
 def _write_known_cameras(pycolmap, db_path, images: ImageSet, files):
