@@ -490,9 +490,8 @@ def fallback_threshold(pair_sums: np.ndarray, threshold: float) -> float:
     """
     best = float(np.max(pair_sums, initial=0.0))
     if best <= 0:
-        raise ReconstructionError("GVP: no pair has a single geometrically verified match (not a single geometrically "
-                                  "verified match in any pair): the views share nothing the front end could match; "
-                                  "check the images or the front end")
+        raise ReconstructionError("GVP: not a single geometrically verified match in any pair: the views share "
+                                  "nothing the front end could match; check the images or the front end")
     while not best > threshold:
         threshold /= 2
     return threshold

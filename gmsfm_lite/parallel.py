@@ -48,8 +48,9 @@ def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
     module-level function. A worker that dies raises :class:`~gmsfm_lite.errors.GmsfmError`
     saying so, and the next call starts a fresh pool.
     """
-    futures = [worker_pool(workers).submit(fn, *args) for args in calls]
+    pool, futures = worker_pool(workers), []
     try:
+        futures = [pool.submit(fn, *args) for args in calls]
         return [f.result() for f in futures]
     except BrokenProcessPool:
         _pools.pop(workers, None)
