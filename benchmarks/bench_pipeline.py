@@ -21,11 +21,12 @@ import argparse
 import dataclasses
 import time
 
+import numpy as np
 import torch
 
 from gmsfm_lite.alignment import AlignmentConfig
 from gmsfm_lite.bundle_adjustment import BAConfig
-from gmsfm_lite.gvp import GVPConfig
+from gmsfm_lite.gvp import GVPConfig, verify_pairs
 from gmsfm_lite.pipeline import PipelineConfig, run
 from gmsfm_lite.synthetic import preset, synthesize
 
@@ -46,6 +47,16 @@ def main() -> None:
     print(f"scene: {scene.n_views} views, {scene.n_matches} matches (generated in {time.perf_counter() - t0:.1f} s); "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}; "
           f"GVP threshold {config.gvp.conf_threshold:.0f}")
+    threads = torch.get_num_threads()
+    seconds, results = {}, {}
+    for n in sorted({1, threads}):
+        t1 = time.perf_counter()
+        results[n] = verify_pairs(scene, config.gvp, threads=n)
+        seconds[n] = time.perf_counter() - t1
+    same = all(np.array_equal(getattr(results[1], k), getattr(results[threads], k))
+               for k in ("inlier", "inlier_conf", "n_inliers"))
+    print("GVP's pair verification: " + ", ".join(f"{n} thread(s) {s:.2f} s" for n, s in seconds.items())
+          + f" (the same result: {same})")
     print("| method | solver | total s | GVP s | GA s | BA/MSO s | final e_rep px | RRE ° (scene views) "
           "| RTE ° (scene views) | AUC@5 (paper) |")
     print("|---|---|---|---|---|---|---|---|---|---|")

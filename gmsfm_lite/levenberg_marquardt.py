@@ -190,6 +190,15 @@ def marquardt_diagonal(diag: torch.Tensor) -> torch.Tensor:
     return diag.clamp(min=1e-9 * float(diag.max()) if diag.numel() else 1.0)
 
 
+def take_columns(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x[:, index]``: (c, M), (R,) int64 -> (c, R).
+
+    ``torch.gather`` with the index broadcast over the rows: on CPU it is 4–8 times as fast as
+    ``index_select`` along dim 1, which gathers element by element (measured at R = 200k).
+    """
+    return torch.gather(x, 1, index.expand(x.shape[0], -1))
+
+
 def _segments(keys: np.ndarray) -> tuple[list[int], list[int], list[int]]:
     """(key, start, end) of each run of equal values of the sorted ``keys``."""
     if len(keys) == 0:
@@ -201,12 +210,14 @@ def _segments(keys: np.ndarray) -> tuple[list[int], list[int], list[int]]:
 
 
 def _block_sums(keys: np.ndarray, A: torch.Tensor, B: torch.Tensor, n_keys: int) -> torch.Tensor:
-    """``Σ_r A_r B_r^T`` per run of equal sorted ``keys``: (..., p, R), (..., q, R) -> (n_keys, p, q).
+    """``Σ_r A_r B_r^T`` per run of equal sorted ``keys``: ([c,] p, R), ([c,] q, R) -> (n_keys, p, q).
 
-    Leading dimensions are summed too. One matrix product per run (per view pair),
-    never a loop over rows.
+    The leading dimension c is summed too; A and B may be strided views (row slices of a
+    larger array). One matrix product per run (per view pair) and component, never a
+    loop over rows.
     """
-    A, B = A.reshape(-1, *A.shape[-2:]), B.reshape(-1, *B.shape[-2:])
+    if A.dim() == 2:
+        A, B = A[None], B[None]
     out = A.new_zeros((n_keys, A.shape[-2], B.shape[-2]))
     for key, s, e in zip(*_segments(keys)):
         for i in range(A.shape[0]):  # strided slices go to BLAS as they are; einsum would copy them
@@ -214,30 +225,30 @@ def _block_sums(keys: np.ndarray, A: torch.Tensor, B: torch.Tensor, n_keys: int)
     return out
 
 
-def camera_normal_equations(J: torch.Tensor, W: torch.Tensor, e: torch.Tensor, view_a: torch.Tensor,
-                            view_b: torch.Tensor, pair_keys: np.ndarray, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch.Tensor, pair_keys: np.ndarray,
+                            n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``J^T W J`` and ``J^T W e`` of residuals that each touch two views' 7 camera parameters.
 
     Args:
-        J: (c, 14, R) per residual component, columns 0–6 of view ``view_a``, 7–13 of ``view_b``.
-        W: (R,) IRLS weights; e: (c, R) residuals.
+        A: (c, 15 or more, R) per residual component: rows 0–13 ``√W J`` (columns 0–6 of view
+            ``view_a``, 7–13 of ``view_b``), row 14 ``√W e``; further rows are ignored.
         view_a, view_b: (R,) int64; pair_keys: (R,) numpy ``view_b N + view_a``, sorted.
 
     Returns ``H`` (N², 7, 7), the block (v, w) at ``v N + w``, and the gradient (7N,) view-major.
+    The gradient comes out of the same per-pair products as H (row 14 times rows 0–13),
+    so the rows are read once.
     """
     k = CAMERA_DOF
-    JW = J * W
-    blocks = _block_sums(pair_keys, JW, J, n * n)  # (N², 14, 14) at key b N + a
-    key = torch.arange(n * n, device=J.device)
+    blocks = _block_sums(pair_keys, A[:, :2 * k + 1], A[:, :2 * k], n * n)  # (N², 15, 14) at key b N + a
+    key = torch.arange(n * n, device=A.device)
     a, b = key % n, key // n
-    H = J.new_zeros((n * n, k, k))
+    H = A.new_zeros((n * n, k, k))
     H.index_add_(0, a * n + a, blocks[:, :k, :k])
-    H.index_add_(0, a * n + b, blocks[:, :k, k:])
-    H.index_add_(0, b * n + a, blocks[:, k:, :k])
-    H.index_add_(0, b * n + b, blocks[:, k:, k:])
-    g_rows = sum(JW[i] * e[i] for i in range(J.shape[0]))  # (14, R), without a (c, 14, R) temporary
-    g = J.new_zeros((k, n)).index_add_(1, view_a, g_rows[:k]).index_add_(1, view_b, g_rows[k:])
-    return H, g.T.reshape(-1)
+    H.index_add_(0, a * n + b, blocks[:, :k, k:2 * k])
+    H.index_add_(0, b * n + a, blocks[:, k:2 * k, :k])
+    H.index_add_(0, b * n + b, blocks[:, k:2 * k, k:2 * k])
+    g = A.new_zeros((n, k)).index_add_(0, a, blocks[:, 2 * k, :k]).index_add_(0, b, blocks[:, 2 * k, k:])
+    return H, g.reshape(-1)
 
 
 def block_diagonal(H: torch.Tensor, n: int) -> torch.Tensor:
@@ -310,10 +321,10 @@ class AlignmentProblem:
         R, c, logs = state
         rot = torch.exp(logs).index_select(0, self.kv) * R.index_select(0, self.kv).permute(1, 2, 0)  # (3, 3, Ku)
         U = (rot * self.points[None]).sum(1)  # s R P, (3, Ku)
-        X = U + c.T.index_select(1, self.kv)
-        e = X.index_select(1, self.rows.ia) - X.index_select(1, self.rows.ib)
+        X = U + take_columns(c.T, self.kv)
+        e = take_columns(X, self.rows.ia) - take_columns(X, self.rows.ib)
         r = torch.sqrt((e * e).sum(0) + 1e-20)  # as the Adam path: finite gradient at r = 0
-        return e, r, U.index_select(1, self.rows.ia), U.index_select(1, self.rows.ib)
+        return e, r, take_columns(U, self.rows.ia), take_columns(U, self.rows.ib)
 
     def cost_at(self, step):
         return robust_cost(self.residuals(self._state(step))[1], self.rows.weight, self.g)
@@ -331,16 +342,18 @@ class _AlignmentSystem:
     def __init__(self, p: AlignmentProblem):
         e, r, Ua, Ub = p.residuals(p._state())
         self.cost = self.error = robust_cost(r, p.rows.weight, p.g)
-        W = irls_weight(r, p.rows.weight, p.g, MIN_RESIDUAL_GA)
-        zero, one = torch.zeros_like(r), torch.ones_like(r)
-        J = e.new_empty((3, 14, e.shape[1]))
+        w = irls_weight(r, p.rows.weight, p.g, MIN_RESIDUAL_GA).sqrt()
+        A = e.new_zeros((3, 2 * CAMERA_DOF + 1, e.shape[1]))  # per component: √W J (14 columns), √W e
         for side, U, sign in ((0, Ua, 1.0), (1, Ub, -1.0)):
-            minus_skew = [[zero, U[2], -U[1]], [-U[2], zero, U[0]], [U[1], -U[0], zero]]  # −[U]x, row by row
+            c0, sU = side * CAMERA_DOF, (sign * w) * U
+            for i, j, u, minus in ((0, 1, 2, False), (0, 2, 1, True), (1, 0, 2, True), (1, 2, 0, False),
+                                   (2, 0, 1, False), (2, 1, 0, True)):  # −[U]x: (i, j) holds ±U_u
+                A[i, c0 + j] = -sU[u] if minus else sU[u]
             for i in range(3):
-                J[i, side * 7: side * 7 + 3] = sign * torch.stack(minus_skew[i])
-                J[i, side * 7 + 3: side * 7 + 6] = sign * torch.stack([one if j == i else zero for j in range(3)])
-                J[i, side * 7 + 6] = sign * U[i]
-        H, self.g = camera_normal_equations(J, W, e, p.rows.view_a, p.rows.view_b, p.rows.pair_keys, p.n)
+                A[i, c0 + 3 + i] = sign * w  # ∂X/∂c = I
+                A[i, c0 + 6] = sU[i]  # ∂X/∂log s = U
+        A[:, 2 * CAMERA_DOF] = w * e
+        H, self.g = camera_normal_equations(A, p.rows.view_a, p.rows.view_b, p.rows.pair_keys, p.n)
         self.H = dense_camera_system(H, p.n)
         self.D = marquardt_diagonal(block_diagonal(H, p.n))
         self.problem = p
@@ -393,7 +406,52 @@ class ReprojectionCameras(NamedTuple):
     kv: torch.Tensor
 
 
-def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, jacobian: bool = False):
+class _Projection(NamedTuple):
+    """Eq. 2's forward pass over the rows (see :func:`reprojection_residuals`), kept for the Jacobian."""
+
+    e: torch.Tensor
+    r: torch.Tensor
+    q: torch.Tensor
+    dr: torch.Tensor
+    Z: list
+    M: torch.Tensor
+    V: list
+    Y: list
+    z: torch.Tensor
+    fb: torch.Tensor
+    p_xy: tuple
+
+
+def project_rows(cams: ReprojectionCameras, rows: ReprojectionRows) -> _Projection:
+    """The forward pass of :func:`reprojection_residuals`, with what its Jacobian reuses."""
+    R, t, logf, pp, logd, xy, kv = cams
+    a, b, src = rows.view_src, rows.view_dst, rows.src
+    n = R.shape[0]
+    f = torch.exp(logf)
+    q_kp = (xy - take_columns(pp, kv)) / f.index_select(0, kv)  # (2, Ku) the rays' x, y (z = 1)
+    q = take_columns(q_kp, src)  # (2, R)
+    dr = torch.exp(logd).index_select(0, src)
+    tT = t.T.contiguous()
+    ta = take_columns(tT, a)
+    Z = [dr * q[0] - ta[0], dr * q[1] - ta[1], dr - ta[2]]  # the point in view a, minus t_a
+    M_pairs = (R[:, None] @ R.transpose(1, 2)[None]).permute(2, 3, 0, 1).reshape(9, n * n)  # at b N + a
+    M = take_columns(M_pairs, rows.pair)  # (9, R): M[3 i + j] = (R_b R_a^T)_ij
+    V = [torch.addcmul(torch.addcmul(M[3 * i] * Z[0], M[3 * i + 1], Z[1]), M[3 * i + 2], Z[2])
+         for i in range(3)]  # R_b X_a
+    tb = take_columns(tT, b)
+    Y = [V[i] + tb[i] for i in range(3)]
+    z = Y[2].clamp(min=1e-6)
+    fb = f.index_select(0, b)
+    p_xy = (Y[0] / z, Y[1] / z)
+    ppb = take_columns(pp, b)
+    e = torch.stack([rows.observed[0] - (fb * p_xy[0] + ppb[0]), rows.observed[1] - (fb * p_xy[1] + ppb[1])])
+    r = torch.sqrt(e[0] * e[0] + e[1] * e[1])
+    return _Projection(e, r, q, dr, Z, M, V, Y, z, fb, p_xy)
+
+
+def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, jacobian: bool = False,
+                           row_weight: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+                           projection: _Projection | None = None):
     """Eq. 2's residuals ``e = x_obs − π_b(X_a)`` (2, R) and, if asked, their analytic Jacobians.
 
     ``X_a = R_a^T (d q − t_a)`` is the world point of keypoint src (pixel x, depth
@@ -406,53 +464,57 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
         ∂e/∂logd = −P M d q
 
     Returns ``(e, r)`` — r (R,) the residual norms — or, with ``jacobian=True``,
-    ``(e, r, J_cam, J_depth, usable)``: J_cam (2, 14, R), its 14 columns ``[ω_a, t_a, logf_a, ω_b,
-    t_b, logf_b]`` per residual component, J_depth (2, R), and usable (R,) bool: the point lies in
-    front of view b and within ``MAX_RAY_SLOPE`` focal lengths of its axis (see below). ``tests/test_levenberg_marquardt.py`` checks them against autograd.
+    ``(e, r, A, usable)``: usable (R,) bool, the point lies in front of view b and within
+    ``MAX_RAY_SLOPE`` focal lengths of its axis (see below); A (2, 16, R), per residual
+    component the rows the normal equations are made of, each times ``√W``:
+    rows 0–13 the camera Jacobian ``[ω_a, t_a, logf_a, ω_b, t_b, logf_b]``, row 14 the
+    residual, row 15 the log-depth Jacobian. ``W = row_weight(r, usable)`` (R,), default 1.
+    Every entry of the Jacobian carries f_b / z or f_b, so the weight is applied once, to
+    those factors, not in a pass over A. ``tests/test_levenberg_marquardt.py`` checks A
+    against autograd. ``projection``: :func:`project_rows` at ``cams``, if already computed.
     """
-    R, t, logf, pp, logd, xy, kv = cams
-    a, b, src = rows.view_src, rows.view_dst, rows.src
-    n = R.shape[0]
-    f = torch.exp(logf)
-    q_kp = (xy - pp.index_select(1, kv)) / f.index_select(0, kv)  # (2, Ku) the rays' x, y (z = 1)
-    q = q_kp.index_select(1, src)  # (2, R)
-    dr = torch.exp(logd).index_select(0, src)
-    ta = t.T.index_select(1, a)
-    Z = [dr * q[0] - ta[0], dr * q[1] - ta[1], dr - ta[2]]  # the point in view a, minus t_a
-    M_pairs = (R[:, None] @ R.transpose(1, 2)[None]).permute(2, 3, 0, 1).reshape(9, n * n)  # at b N + a
-    M = M_pairs.index_select(1, rows.pair)  # (9, R): M[3 i + j] = (R_b R_a^T)_ij
-    V = [M[3 * i] * Z[0] + M[3 * i + 1] * Z[1] + M[3 * i + 2] * Z[2] for i in range(3)]  # R_b X_a
-    tb = t.T.index_select(1, b)
-    Y = [V[i] + tb[i] for i in range(3)]
-    z = Y[2].clamp(min=1e-6)
-    fb = f.index_select(0, b)
-    p_xy = (Y[0] / z, Y[1] / z)
-    ppb = pp.index_select(1, b)
-    e = torch.stack([rows.observed[0] - (fb * p_xy[0] + ppb[0]), rows.observed[1] - (fb * p_xy[1] + ppb[1])])
-    r = torch.sqrt(e[0] * e[0] + e[1] * e[1])
+    fwd = project_rows(cams, rows) if projection is None else projection
+    e, r, q, dr, Z, M, V, Y, z, fb, p_xy = fwd
     if not jacobian:
         return e, r
-    fz = fb / z
-    zero = torch.zeros_like(z)
-    J = e.new_empty((2, 14, e.shape[1]))
-    J_depth = e.new_empty((2, e.shape[1]))
-    for i in range(2):
-        P = [fz if i == 0 else zero, zero if i == 0 else fz, -fz * p_xy[i]]  # row i of ∂π/∂Y
-        PM = [fz * (M[3 * i + j] - p_xy[i] * M[6 + j]) for j in range(3)]  # row i of P M
-        J[i, 0:3] = torch.stack(_cross(Z, PM))  # −(P M)_i [Z]x = Z x (P M)_i
-        J[i, 3:6] = torch.stack(PM)
-        J[i, 6] = dr * (PM[0] * q[0] + PM[1] * q[1])
-        J[i, 7:10] = torch.stack(_cross(P, V))  # P_i [V]x = P_i x V
-        J[i, 10:13] = -torch.stack(P)
-        J[i, 13] = -fb * p_xy[i]
-        J_depth[i] = -dr * (PM[0] * q[0] + PM[1] * q[1] + PM[2])
     usable = (Y[2] > 0) & (p_xy[0].abs() < MAX_RAY_SLOPE) & (p_xy[1].abs() < MAX_RAY_SLOPE)
-    return e, r, J, J_depth, usable
+    if row_weight is not None:
+        w = row_weight(r, usable).sqrt()
+        fb = fb * w
+    fz = fb / z
+    A = e.new_empty((2, 16, e.shape[1]))
+    for i in range(2):  # each entry is written in place into its row of A: A is the big array here
+        out = A[i]
+        Pz = -fz * p_xy[i]  # row i of ∂π/∂Y: (fz, 0, Pz) for x, (0, fz, Pz) for y
+        for j in range(3):  # ∂/∂t_a = row i of P M
+            torch.mul(fz, torch.addcmul(M[3 * i + j], p_xy[i], M[6 + j], value=-1.0), out=out[3 + j])
+        PM = out[3:6]
+        _cross_into(Z, PM, out[0:3])  # ∂/∂ω_a: −(P M)_i [Z]x = Z x (P M)_i
+        PMq = torch.addcmul(PM[0] * q[0], PM[1], q[1])
+        torch.mul(PMq, dr, out=out[6])  # ∂/∂logf_a
+        _cross_into([fz, None, Pz] if i == 0 else [None, fz, Pz], V, out[7:10])  # ∂/∂ω_b: P_i [V]x = P_i x V
+        torch.neg(fz, out=out[10 + i])  # ∂/∂t_b = −P_i
+        out[11 - i].zero_()
+        torch.neg(Pz, out=out[12])
+        torch.mul(fb, p_xy[i], out=out[13]).neg_()  # ∂/∂logf_b
+        if row_weight is None:
+            out[14].copy_(e[i])
+        else:
+            torch.mul(e[i], w, out=out[14])
+        torch.add(PMq, PM[2], out=out[15]).mul_(dr).neg_()  # ∂/∂logd
+    return e, r, A, usable
 
 
-def _cross(u: list[torch.Tensor], v: list[torch.Tensor]) -> list[torch.Tensor]:
-    """Row-wise cross product of two 3-vectors given as three (R,) tensors each."""
-    return [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+def _cross_into(u: list, v, out: torch.Tensor) -> None:
+    """``out`` (3, R) = u x v row-wise; an entry of ``u`` may be None (zero), which skips its products."""
+    for k in range(3):
+        i, j = (k + 1) % 3, (k + 2) % 3  # out_k = u_i v_j − u_j v_i
+        if u[i] is None:
+            torch.mul(u[j], v[i], out=out[k]).neg_()
+        else:
+            torch.mul(u[i], v[j], out=out[k])
+            if u[j] is not None:
+                out[k].addcmul_(u[j], v[i], value=-1.0)
 
 
 class SchurStructure:
@@ -521,6 +583,8 @@ class ReprojectionProblem:
         self.camera_free = camera_free.reshape(-1)
         self.free_index = torch.nonzero(self.camera_free).squeeze(1)
         self.depth_free = depth_free.to(F64)
+        self.projection: _Projection | None = None  # project_rows at self.cams, where known
+        self._trial = None
 
     def _moved(self, step: torch.Tensor) -> ReprojectionCameras:
         n, c = self.n, self.cams
@@ -530,11 +594,17 @@ class ReprojectionProblem:
         return c._replace(R=R, t=c.t + dc[:, 3:6], logf=c.logf + dc[:, 6], logd=logd)
 
     def cost_at(self, step: torch.Tensor) -> float:
-        _, r = reprojection_residuals(self._moved(step), self.rows)
-        return robust_cost(r, self.rows.weight, self.g)
+        moved = self._moved(step)
+        projection = project_rows(moved, self.rows)
+        self._trial = (step, moved, projection)  # an accepted step is linearised next: keep its forward pass
+        return robust_cost(projection.r, self.rows.weight, self.g)
 
     def accept(self, step: torch.Tensor) -> None:
-        self.cams = self._moved(step)
+        if self._trial is not None and self._trial[0] is step:
+            _, self.cams, self.projection = self._trial
+        else:
+            self.cams, self.projection = self._moved(step), None
+        self._trial = None
 
     def linearise(self) -> "_ReprojectionSystem":
         return _ReprojectionSystem(self)
@@ -549,19 +619,26 @@ class _ReprojectionSystem:
     def __init__(self, problem: ReprojectionProblem):
         p, rows = problem, problem.rows
         n, ku, k = p.n, p.cams.logd.shape[0], CAMERA_DOF
-        e, r, J, Jd, usable = reprojection_residuals(p.cams, rows, jacobian=True)
+
+        def weight(r, usable):
+            return irls_weight(r, rows.weight, p.g, MIN_RESIDUAL_PX) * usable
+
+        e, r, A, _ = reprojection_residuals(p.cams, rows, jacobian=True, row_weight=weight, projection=p.projection)
         self.cost = robust_cost(r, rows.weight, p.g)
         self.error = float(r.mean())
-        W = irls_weight(r, rows.weight, p.g, MIN_RESIDUAL_PX) * usable
-        Jd = Jd * p.depth_free.index_select(0, rows.src)  # a held depth has no column
-        self.H, self.g_cam = camera_normal_equations(J, W, e, rows.view_src, rows.view_dst, rows.pair_keys, n)
+        A[:, 15] *= p.depth_free.index_select(0, rows.src)  # a held depth has no column
+        self.H, self.g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, rows.pair_keys, n)
         # the depth block (diagonal) and the couplings Σ_i J_i^T W J_d,i of each row
-        WJd = W * Jd  # (2, R)
-        self.H_dd = J.new_zeros(ku).index_add_(0, rows.src, (WJd * Jd).sum(0))
-        self.g_d = J.new_zeros(ku).index_add_(0, rows.src, (WJd * e).sum(0))
-        couple = J[0] * WJd[0] + J[1] * WJd[1]  # (14, R)
-        own = J.new_zeros((k, ku)).index_add_(1, rows.src, couple[:k])
-        self.entries = torch.cat([own, couple[k:]], 1)  # (7, Ku + R), see SchurStructure
+        e_w, Jd_w = A[:, 14], A[:, 15]  # √W e, √W J_d
+        self.H_dd = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * Jd_w).sum(0))
+        self.g_d = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * e_w).sum(0))
+        # the entries (see SchurStructure), with g_d of their keypoint as an 8th row: the products
+        # that sum H_cd H_dd⁻¹ H_dc's diagonal blocks then also sum the reduced right-hand side
+        ent = A.new_empty((k + 1, ku + e.shape[1]))
+        torch.addcmul(A[0, k:2 * k] * Jd_w[0], A[1, k:2 * k], Jd_w[1], out=ent[:k, ku:])  # view b's, per row
+        ent[:k, :ku] = A.new_zeros((k, ku)).index_add_(1, rows.src, torch.addcmul(A[0, :k] * Jd_w[0], A[1, :k], Jd_w[1]))
+        ent[k] = self.g_d.index_select(0, p.structure.ent_kp)
+        self.entries_and_g, self.entries = ent, ent[:k]  # (8, Ku + R), (7, Ku + R)
         self.D_cam = marquardt_diagonal(block_diagonal(self.H, n))
         self.D_d = marquardt_diagonal(self.H_dd)
         self.problem, self.n, self.ku = problem, n, ku
@@ -574,12 +651,13 @@ class _ReprojectionSystem:
         n, k, st = self.n, CAMERA_DOF, self.problem.structure
         inv_dd = self.problem.depth_free / (self.H_dd + mu * self.D_d)
         scaled = self.entries * inv_dd.index_select(0, st.ent_kp)  # (7, E): H_cd H_dd⁻¹ entry by entry
-        S = self.H - _block_sums(st.self_keys, scaled, self.entries, n * n)
-        cross = _block_sums(st.cross_keys, scaled.index_select(1, st.cross_first), self.entries.index_select(1, st.cross_second), n * n)
-        S = S - cross - cross.view(n, n, k, k).transpose(0, 1).transpose(2, 3).reshape(n * n, k, k)
+        own = _block_sums(st.self_keys, scaled, self.entries_and_g, n * n)  # (N², 7, 8)
+        cross = _block_sums(st.cross_keys, take_columns(scaled, st.cross_first),
+                            take_columns(self.entries, st.cross_second), n * n)
+        S = self.H - own[:, :, :k] - cross - cross.view(n, n, k, k).transpose(0, 1).transpose(2, 3).reshape(n * n, k, k)
         S = dense_camera_system(S, n)
-        rhs = S.new_zeros((k, n)).index_add_(1, st.ent_view, scaled * self.g_d.index_select(0, st.ent_kp))
-        return S, rhs.T.reshape(-1) - self.g_cam, inv_dd
+        rhs = own[torch.arange(n, device=S.device) * (n + 1), :, k]  # (N, 7): H_cd H_dd⁻¹ g_d, view by view
+        return S, rhs.reshape(-1) - self.g_cam, inv_dd
 
     def solve(self, mu: float):
         p, n, k, st = self.problem, self.n, CAMERA_DOF, self.problem.structure
@@ -587,7 +665,7 @@ class _ReprojectionSystem:
         dc = _solve_free(S, rhs, self.D_cam, mu, p.free_index)
         if dc is None:
             return None
-        coupled = (self.entries * dc.reshape(n, k).T.index_select(1, st.ent_view)).sum(0)  # H_dc δc, entry by entry
+        coupled = (self.entries * take_columns(dc.reshape(n, k).T, st.ent_view)).sum(0)  # H_dc δc, entry by entry
         dd = -inv_dd * (self.g_d + S.new_zeros(self.ku).index_add_(0, st.ent_kp, coupled))
         step = torch.cat([dc, dd])
         # the model's decrease, −g^T δ − ½ δ^T H δ = ½ δ^T (μ D δ − g) at the damped solution

@@ -10,7 +10,7 @@ from gmsfm_lite.cli import main
 from gmsfm_lite.errors import ConfigError, GmsfmWarning, ReconstructionError
 from gmsfm_lite.gvp import (
     GVPConfig, communities_of, fallback_threshold, gvp, layout_scale, prune, random_groups, scene_graph, separation_scores,
-    spring_positions, verify_pair,
+    spring_positions, verify_pair, verify_pairs,
 )
 from gmsfm_lite.pointmaps import intrinsics_from_scene
 from gmsfm_lite.synthetic import preset, synthesize
@@ -134,6 +134,16 @@ def test_same_seed_same_gvp(outlier_scene):
     assert a.communities == b.communities and a.pruned_communities == b.pruned_communities
     np.testing.assert_array_equal(a.verification.inlier, b.verification.inlier)
     np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_verification_is_the_same_on_any_number_of_threads(outlier_scene):
+    scene, _ = outlier_scene
+    one, three = verify_pairs(scene, threads=1), verify_pairs(scene, threads=3)
+    for name in ("inlier", "inlier_conf", "n_ransac", "n_cheirality", "n_in_image", "n_inliers"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(three, name), err_msg=name)
+    np.testing.assert_array_equal(one.cam_j_from_cam_i, three.cam_j_from_cam_i)
+    with pytest.raises(ConfigError, match="threads"):
+        verify_pairs(scene, threads=0)
 
 
 def test_clean_scene_keeps_every_view():

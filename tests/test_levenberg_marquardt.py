@@ -52,8 +52,10 @@ def test_analytic_jacobian_matches_autograd():
     j_omega, j_t, j_f, j_d = torch.autograd.functional.jacobian(residuals, zeros)
     expected = torch.cat([torch.cat([j_omega, j_t, j_f[..., None]], -1).reshape(2, 8, n * 7), j_d], -1)
 
-    _, _, J, J_depth, usable = reprojection_residuals(cams, rows, jacobian=True)
+    e, _, A, usable = reprojection_residuals(cams, rows, jacobian=True)
     assert usable.all()
+    J, J_depth = A[:, :14], A[:, 15]
+    torch.testing.assert_close(A[:, 14], e, rtol=0, atol=0)
     analytic = torch.zeros(2, 8, n * 7 + ku, dtype=F64)
     r = torch.arange(8)
     for side, view in ((0, rows.view_src), (1, rows.view_dst)):
