@@ -200,7 +200,8 @@ def take_columns(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 
 
 def _segments(keys: np.ndarray) -> tuple[list[int], list[int], list[int]]:
-    """(key, start, end) of each run of equal values of the sorted ``keys``."""
+    """(keys, starts, ends) of the runs of equal values of ``keys``, for :func:`_block_sums`
+    (computed once per set of rows: the keys do not change between iterations)."""
     if len(keys) == 0:
         return [], [], []
     cut = np.flatnonzero(np.diff(keys)) + 1
@@ -209,8 +210,8 @@ def _segments(keys: np.ndarray) -> tuple[list[int], list[int], list[int]]:
     return keys[starts].tolist(), starts.tolist(), ends.tolist()
 
 
-def _block_sums(keys: np.ndarray, A: torch.Tensor, B: torch.Tensor, n_keys: int) -> torch.Tensor:
-    """``Σ_r A_r B_r^T`` per run of equal sorted ``keys``: ([c,] p, R), ([c,] q, R) -> (n_keys, p, q).
+def _block_sums(segments, A: torch.Tensor, B: torch.Tensor, n_keys: int) -> torch.Tensor:
+    """``Σ_r A_r B_r^T`` per run of equal keys (``segments``, from :func:`_segments`): ([c,] p, R), ([c,] q, R) -> (n_keys, p, q).
 
     The leading dimension c is summed too; A and B may be strided views (row slices of a
     larger array). One matrix product per run (per view pair) and component, never a
@@ -219,27 +220,27 @@ def _block_sums(keys: np.ndarray, A: torch.Tensor, B: torch.Tensor, n_keys: int)
     if A.dim() == 2:
         A, B = A[None], B[None]
     out = A.new_zeros((n_keys, A.shape[-2], B.shape[-2]))
-    for key, s, e in zip(*_segments(keys)):
+    for key, s, e in zip(*segments):
         for i in range(A.shape[0]):  # strided slices go to BLAS as they are; einsum would copy them
             out[key] += A[i, :, s:e] @ B[i, :, s:e].T
     return out
 
 
-def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch.Tensor, pair_keys: np.ndarray,
+def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch.Tensor, pair_segments,
                             n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``J^T W J`` and ``J^T W e`` of residuals that each touch two views' 7 camera parameters.
 
     Args:
         A: (c, 15 or more, R) per residual component: rows 0–13 ``√W J`` (columns 0–6 of view
             ``view_a``, 7–13 of ``view_b``), row 14 ``√W e``; further rows are ignored.
-        view_a, view_b: (R,) int64; pair_keys: (R,) numpy ``view_b N + view_a``, sorted.
+        view_a, view_b: (R,) int64; pair_segments: :func:`_segments` of the sorted keys ``view_b N + view_a``.
 
     Returns ``H`` (N², 7, 7), the block (v, w) at ``v N + w``, and the gradient (7N,) view-major.
     The gradient comes out of the same per-pair products as H (row 14 times rows 0–13),
     so the rows are read once.
     """
     k = CAMERA_DOF
-    blocks = _block_sums(pair_keys, A[:, :2 * k + 1], A[:, :2 * k], n * n)  # (N², 15, 14) at key b N + a
+    blocks = _block_sums(pair_segments, A[:, :2 * k + 1], A[:, :2 * k], n * n)  # (N², 15, 14) at key b N + a
     key = torch.arange(n * n, device=A.device)
     a, b = key % n, key // n
     H = A.new_zeros((n * n, k, k))
@@ -307,6 +308,7 @@ class AlignmentProblem:
         self.R, self.c, self.logs = R, c, logs
         self.points, self.kv, self.rows, self.g = points, kv, rows, g
         self.n = R.shape[0]
+        self.pair_segments = _segments(rows.pair_keys)
         self.free_index = torch.nonzero(free[:, None].expand(self.n, CAMERA_DOF).reshape(-1)).squeeze(1)
 
     def _state(self, step=None):
@@ -353,7 +355,7 @@ class _AlignmentSystem:
                 A[i, c0 + 3 + i] = sign * w  # ∂X/∂c = I
                 A[i, c0 + 6] = sU[i]  # ∂X/∂log s = U
         A[:, 2 * CAMERA_DOF] = w * e
-        H, self.g = camera_normal_equations(A, p.rows.view_a, p.rows.view_b, p.rows.pair_keys, p.n)
+        H, self.g = camera_normal_equations(A, p.rows.view_a, p.rows.view_b, p.pair_segments, p.n)
         self.H = dense_camera_system(H, p.n)
         self.D = marquardt_diagonal(block_diagonal(H, p.n))
         self.problem = p
@@ -547,10 +549,11 @@ class SchurStructure:
         order = np.argsort(keys, kind="stable")
         self.cross_first = torch.tensor(first[order], device=device)
         self.cross_second = torch.tensor(second[order], device=device)
-        self.cross_keys = keys[order]
+        self.cross_segments = _segments(keys[order])
         # an entry with itself lands on the diagonal block (v, v); entries come in runs of one view
         # (own entries follow the keypoints, sorted by view; row entries the rows, sorted by b)
-        self.self_keys = ent_view * (n_views + 1)
+        self.self_segments = _segments(ent_view * (n_views + 1))
+        self.pair_segments = _segments(rows.pair_keys)
         self.ent_kp = torch.tensor(ent_kp, device=device)
         self.ent_view = torch.tensor(ent_view, device=device)
 
@@ -627,7 +630,7 @@ class _ReprojectionSystem:
         self.cost = robust_cost(r, rows.weight, p.g)
         self.error = float(r.mean())
         A[:, 15] *= p.depth_free.index_select(0, rows.src)  # a held depth has no column
-        self.H, self.g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, rows.pair_keys, n)
+        self.H, self.g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, p.structure.pair_segments, n)
         # the depth block (diagonal) and the couplings Σ_i J_i^T W J_d,i of each row
         e_w, Jd_w = A[:, 14], A[:, 15]  # √W e, √W J_d
         self.H_dd = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * Jd_w).sum(0))
@@ -651,8 +654,8 @@ class _ReprojectionSystem:
         n, k, st = self.n, CAMERA_DOF, self.problem.structure
         inv_dd = self.problem.depth_free / (self.H_dd + mu * self.D_d)
         scaled = self.entries * inv_dd.index_select(0, st.ent_kp)  # (7, E): H_cd H_dd⁻¹ entry by entry
-        own = _block_sums(st.self_keys, scaled, self.entries_and_g, n * n)  # (N², 7, 8)
-        cross = _block_sums(st.cross_keys, take_columns(scaled, st.cross_first),
+        own = _block_sums(st.self_segments, scaled, self.entries_and_g, n * n)  # (N², 7, 8)
+        cross = _block_sums(st.cross_segments, take_columns(scaled, st.cross_first),
                             take_columns(self.entries, st.cross_second), n * n)
         S = self.H - own[:, :, :k] - cross - cross.view(n, n, k, k).transpose(0, 1).transpose(2, 3).reshape(n * n, k, k)
         S = dense_camera_system(S, n)
