@@ -453,7 +453,7 @@ def project_rows(cams: ReprojectionCameras, rows: ReprojectionRows) -> _Projecti
 
 def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, jacobian: bool = False,
                            row_weight: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
-                           projection: _Projection | None = None):
+                           projection: _Projection | None = None, out: torch.Tensor | None = None):
     """Eq. 2's residuals ``e = x_obs − π_b(X_a)`` (2, R) and, if asked, their analytic Jacobians.
 
     ``X_a = R_a^T (d q − t_a)`` is the world point of keypoint src (pixel x, depth
@@ -473,7 +473,10 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
     residual, row 15 the log-depth Jacobian. ``W = row_weight(r, usable)`` (R,), default 1.
     Every entry of the Jacobian carries f_b / z or f_b, so the weight is applied once, to
     those factors, not in a pass over A. ``tests/test_levenberg_marquardt.py`` checks A
-    against autograd. ``projection``: :func:`project_rows` at ``cams``, if already computed.
+    against autograd. ``projection``: :func:`project_rows` at ``cams``, if already computed;
+    ``out``: a (2, 16, R) float64 array to write A into (LM keeps one per problem: a fresh
+    array of that size — 51 MB at 200k rows — is mapped page by page, which costs about as
+    much as filling it).
     """
     fwd = project_rows(cams, rows) if projection is None else projection
     e, r, q, dr, Z, M, V, Y, z, fb, p_xy = fwd
@@ -484,7 +487,7 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
         w = row_weight(r, usable).sqrt()
         fb = fb * w
     fz = fb / z
-    A = e.new_empty((2, 16, e.shape[1]))
+    A = e.new_empty((2, 16, e.shape[1])) if out is None else out
     for i in range(2):  # each entry is written in place into its row of A: A is the big array here
         out = A[i]
         Pz = -fz * p_xy[i]  # row i of ∂π/∂Y: (fz, 0, Pz) for x, (0, fz, Pz) for y
@@ -588,6 +591,7 @@ class ReprojectionProblem:
         self.depth_free = depth_free.to(F64)
         self.projection: _Projection | None = None  # project_rows at self.cams, where known
         self._trial = None
+        self.rows_buffer: torch.Tensor | None = None  # A of each linearisation, see reprojection_residuals
 
     def _moved(self, step: torch.Tensor) -> ReprojectionCameras:
         n, c = self.n, self.cams
@@ -626,7 +630,10 @@ class _ReprojectionSystem:
         def weight(r, usable):
             return irls_weight(r, rows.weight, p.g, MIN_RESIDUAL_PX) * usable
 
-        e, r, A, _ = reprojection_residuals(p.cams, rows, jacobian=True, row_weight=weight, projection=p.projection)
+        if p.rows_buffer is None:
+            p.rows_buffer = p.cams.R.new_empty((2, 16, rows.src.shape[0]))
+        e, r, A, _ = reprojection_residuals(p.cams, rows, jacobian=True, row_weight=weight, projection=p.projection,
+                                            out=p.rows_buffer)
         self.cost = robust_cost(r, rows.weight, p.g)
         self.error = float(r.mean())
         A[:, 15] *= p.depth_free.index_select(0, rows.src)  # a held depth has no column
