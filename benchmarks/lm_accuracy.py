@@ -5,6 +5,8 @@
 * ``courtyard-clean`` (the focal/depth valley, docs/optimisation.md): GA, then BA by
   Adam for 500 and 2,000 iterations and by LM, from the same start.
 * ``orbit-clean`` with every BA start focal set to half the true one: Adam-500 and LM.
+* Whole G-MASt3R-SfM on ``courtyard-clean`` with Eq. 1 by Adam and by LM (Eq. 2 by LM):
+  why ``--solver lm`` leaves GA to Adam unless ``--ga-solver lm`` asks (docs/optimisation.md).
 """
 
 from __future__ import annotations
@@ -13,10 +15,11 @@ import time
 
 import numpy as np
 
-from gmsfm_lite.alignment import global_alignment
+from gmsfm_lite.alignment import AlignmentConfig, global_alignment
 from gmsfm_lite.bundle_adjustment import BAConfig, BundleAdjuster, start_from_alignment
 from gmsfm_lite.correspondences import Correspondences
 from gmsfm_lite.metrics import pose_metrics
+from gmsfm_lite.pipeline import PipelineConfig, run
 from gmsfm_lite.synthetic import make_scene
 
 
@@ -42,6 +45,16 @@ def main() -> None:
             f_err = 100 * np.abs(ba.intrinsics()[views, 0, 0] / scene.gt_K[views, 0, 0] - 1)
             print(f"| {name} | {start} | {solver} | {done} | {seconds:.1f} | {ba.mean_error():.4f} | {m.rre_mean:.3f} "
                   f"| {m.rte_mean:.3f} | {f_err.max():.2f} / {f_err.mean():.2f} |", flush=True)
+
+    print()
+    print("| G-MASt3R-SfM on courtyard-clean | s | RRE ° | RTE ° | AUC@5 |")
+    print("|---|---|---|---|---|")
+    scene = make_scene("courtyard-clean", seed=0)
+    for ba, ga in (("adam", "adam"), ("lm", "adam"), ("lm", "lm")):
+        r = run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver=ba), alignment=AlignmentConfig(solver=ga)))
+        m = r.metrics["scene_views"]
+        print(f"| Eq. 2 {ba}, Eq. 1 {ga} | {r.timings['total']:.1f} | {m['rre_mean']:.3f} | {m['rte_mean']:.3f} "
+              f"| {r.metrics['paper']['auc5']:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
