@@ -54,17 +54,16 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import cv2
 import networkx as nx
 import numpy as np
-import torch
 from tqdm.auto import tqdm
 
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
+from .parallel import map_in_threads
 from .pointmaps import intrinsics_from_scene
 from .scene import Scene
 
@@ -265,17 +264,13 @@ def verify_pairs(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool =
                  threads: int | None = None) -> Verification:
     """:func:`verify_pair` for every pair of the scene.
 
-    Pairs are verified on ``threads`` threads (default ``torch.get_num_threads()``, the
-    cores the process may use: one in :mod:`~gmsfm_lite.parallel`'s workers). OpenCV and
-    numpy release the GIL for the heavy part, and every pair seeds its own RANSAC
-    (OpenCV's RNG is per thread), so the result is the same for any number of threads.
+    Pairs are verified on ``threads`` threads (:func:`~gmsfm_lite.parallel.map_in_threads`;
+    default: the cores torch may use). Every pair seeds its own RANSAC, so the result is
+    the same for any number of threads.
     """
     t0 = time.perf_counter()
     intrinsics = intrinsics_from_scene(scene)
     p_count = scene.n_pairs
-    threads = torch.get_num_threads() if threads is None else threads
-    if not isinstance(threads, int) or threads < 1:
-        raise ConfigError(f"threads must be at least 1, got {threads!r}")
     inlier = np.zeros(scene.n_matches, bool)
     counts = {k: np.zeros(p_count, np.int64) for k in ("n_ransac", "n_cheirality", "n_in_image", "n_inliers")}
     poses = np.full((p_count, 4, 4), np.nan)
@@ -283,16 +278,15 @@ def verify_pairs(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool =
     def check(p):
         return verify_pair(scene, p, intrinsics, config)
 
-    with ThreadPoolExecutor(threads) as pool:
-        checks = pool.map(check, range(p_count)) if threads > 1 else map(check, range(p_count))
-        for p, check in enumerate(tqdm(checks, total=p_count, desc="GVP: verifying pairs", disable=not progress,
-                                       leave=False)):
-            inlier[scene.match_rows(p)] = check.inlier
-            counts["n_ransac"][p] = check.ransac.sum()
-            counts["n_cheirality"][p] = check.cheirality.sum()
-            counts["n_in_image"][p] = check.in_image.sum()
-            counts["n_inliers"][p] = check.inlier.sum()
-            poses[p] = check.cam_j_from_cam_i
+    checks = map_in_threads(check, range(p_count), threads)
+    for p, check in enumerate(tqdm(checks, total=p_count, desc="GVP: verifying pairs", disable=not progress,
+                                   leave=False)):
+        inlier[scene.match_rows(p)] = check.inlier
+        counts["n_ransac"][p] = check.ransac.sum()
+        counts["n_cheirality"][p] = check.cheirality.sum()
+        counts["n_in_image"][p] = check.in_image.sum()
+        counts["n_inliers"][p] = check.inlier.sum()
+        poses[p] = check.cam_j_from_cam_i
     pair_of = scene.match_pair()
     inlier_conf = np.bincount(pair_of, weights=scene.match_conf * inlier, minlength=p_count)
     return Verification(focals=intrinsics[:, 0, 0], intrinsics=intrinsics, inlier=inlier, raw_conf=scene.confidence_per_pair(), inlier_conf=inlier_conf,

@@ -1,4 +1,11 @@
-"""Worker processes for runs that share nothing: started once, reused by every call.
+"""Parallel work: threads for per-pair and per-view loops, worker processes for whole runs.
+
+Threads (:func:`map_in_threads`) serve loops whose work is OpenCV or numpy, which
+release the GIL: GVP's pair verification, SIFT, the classical front end's two-view
+geometry, the focal sweep's starts. Each item seeds its own random generator (OpenCV's
+is per thread), so the results do not depend on the number of threads.
+
+Worker processes serve runs that share nothing: started once, reused by every call.
 
 A worker is a fresh Python (``spawn``: a forked torch with live threads can deadlock)
 that imports torch and gmsfm-lite, about 3 s on a laptop CPU. A notebook that runs the
@@ -12,12 +19,31 @@ from __future__ import annotations
 
 import atexit
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from .errors import ConfigError, GmsfmError
 
 _pools: dict[int, ProcessPoolExecutor] = {}
+
+
+def map_in_threads(fn, items, threads: int | None = None):
+    """Yield ``fn(item)`` for each of ``items``, in order, computed on ``threads`` threads.
+
+    ``threads`` defaults to ``torch.get_num_threads()``, the cores this process may use
+    (one in the worker processes below, so runs in workers do not oversubscribe).
+    """
+    import torch
+
+    threads = torch.get_num_threads() if threads is None else threads
+    if not (isinstance(threads, int) and threads >= 1):
+        raise ConfigError(f"threads must be at least 1, got {threads!r}")
+    items = list(items)
+    if threads == 1 or len(items) < 2:
+        yield from map(fn, items)
+        return
+    with ThreadPoolExecutor(min(threads, len(items))) as pool:
+        yield from pool.map(fn, items)
 
 
 def _one_thread() -> None:

@@ -48,6 +48,7 @@ import numpy as np
 from ..datasets import ImageSet, exif_camera, exif_focal_px, scale_intrinsics
 from ..errors import ConfigError, DatasetError, GmsfmWarning
 from ..geometry import intrinsics_matrix
+from ..parallel import map_in_threads
 from ..scene import Scene
 from .focal import FocalEstimate, FocalSearchConfig, estimate_focal
 
@@ -279,14 +280,12 @@ def extract_features(imageset: ImageSet, max_keypoints: int = 2048, progress: bo
     import cv2
     from tqdm.auto import tqdm
 
-    out = []
-    for v in tqdm(range(imageset.n_views), desc="SIFT", unit="view", disable=not progress):
+    def one_view(v):
         gray = imageset.read_image(v, gray=True)
         sift = cv2.SIFT_create(nfeatures=int(max_keypoints))
         kps, desc = sift.detectAndCompute(gray, None)
         if not kps:
-            out.append((np.zeros((0, 2)), np.zeros((0, 128), np.float32)))
-            continue
+            return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
         xy = np.array([k.pt for k in kps], dtype=np.float64)
         response = np.array([k.response for k in kps])
         order = np.lexsort((xy[:, 0], xy[:, 1], -response))[:max_keypoints]
@@ -295,8 +294,10 @@ def extract_features(imageset: ImageSet, max_keypoints: int = 2048, progress: bo
         # quantised to integers 0..255: every dot product and squared distance of two
         # descriptors is then an integer below 2^24, exact in float32 whatever order a
         # BLAS sums in, so matching gives the same matches on every run and machine
-        out.append((xy[order], np.rint(255.0 * d).astype(np.float32)))
-    return out
+        return xy[order], np.rint(255.0 * d).astype(np.float32)
+
+    views = map_in_threads(one_view, range(imageset.n_views))  # one image per thread (OpenCV releases the GIL)
+    return list(tqdm(views, total=imageset.n_views, desc="SIFT", unit="view", disable=not progress))
 
 
 def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progress: bool = True):
@@ -344,7 +345,10 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
                 js = list(range(j0, min(n, j0 + block)))
                 D2 = torch.matmul(query[i, :ki], data[js].transpose(1, 2))  # (B, ki, kmax)
                 top, idx = torch.topk(D2, 2, dim=2, largest=False)
-                r = torch.sqrt(top[..., 0]) / torch.clamp(torch.sqrt(top[..., 1]), min=1e-12)
+                # the ratio in float64 numpy: torch's float32 sqrt here gave ratios off by up to 3e-4
+                # in some fresh processes (after OpenCV had run), so the same images matched differently
+                t = top.double().numpy()
+                r = torch.from_numpy(np.sqrt(t[..., 0] / np.maximum(t[..., 1], 1e-24)))
                 for b, j in enumerate(js):
                     cand = torch.nonzero(r[b] < ratio).reshape(-1)
                     if counts[j] == 0 or len(cand) == 0:
@@ -612,14 +616,21 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     inliers = np.zeros(len(pairs), np.int64)
     inlier_conf = np.zeros(len(pairs))
     inlier_rows: dict[int, np.ndarray] = {}
-    for p, (i, j) in enumerate(tqdm(pairs, desc="two-view geometry", unit="pair", disable=not progress)):
-        a, b, _ = matches[(i, j)]
+
+    def geometry(p):
+        (i, j), (a, b, _) = pairs[p], matches[pairs[p]]
         if len(a) < config.min_geometry_matches:
-            continue
-        out = two_view_depths(feats[i][0][a], feats[j][0][b], K[i], K[j], config.ransac_px,
-                              config.min_geometry_inliers, config.min_triangulation_deg, seed=config.seed + p)
+            return None
+        return two_view_depths(feats[i][0][a], feats[j][0][b], K[i], K[j], config.ransac_px,
+                               config.min_geometry_inliers, config.min_triangulation_deg, seed=config.seed + p)
+
+    results = map_in_threads(geometry, range(len(pairs)))  # each pair seeds its own RANSAC
+    for p, out in enumerate(tqdm(results, total=len(pairs), desc="two-view geometry", unit="pair",
+                                 disable=not progress)):
         if out is None:
             continue
+        i, j = pairs[p]
+        a, b, _ = matches[(i, j)]
         rows, z_i, z_j = out
         records[i].append((a[rows], z_i))
         records[j].append((b[rows], z_j))

@@ -47,6 +47,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..geometry import intrinsics_matrix
+from ..parallel import map_in_threads
 from ..pointmaps import principal_point_centre
 
 
@@ -599,9 +600,12 @@ def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarr
     costs, explained = np.zeros(len(starts)), np.zeros(len(starts), np.int64)
     recs = []
     bar = tqdm(total=len(starts) + config.refine_steps + 1, desc="focal sweep", unit="fit", disable=not progress)
-    for s, f0 in enumerate(starts):
+    def reconstruct(f0):
         rec = _Reconstruction(float(f0), sizes[chosen], track, view, xy, config)
         rec.run()
+        return rec
+
+    for s, rec in enumerate(map_in_threads(reconstruct, starts)):  # the starts share nothing
         recs.append(rec)
         costs[s], explained[s] = rec.score()
         bar.update()
