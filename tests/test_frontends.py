@@ -16,7 +16,7 @@ from gmsfm_lite.datasets import ImageSet, load_dataset, scale_intrinsics
 from gmsfm_lite.errors import ConfigError, DatasetError, GmsfmError
 from gmsfm_lite.frontends import (ClassicalConfig, load_mast3r_folder, predict_scene, run_classical,
                                   save_mast3r_folder, scene_from_mast3r_arrays)
-from gmsfm_lite.frontends.classical import fuse_view_depths, guess_intrinsics
+from gmsfm_lite.frontends.classical import extract_features, fuse_view_depths, guess_intrinsics, match_all_pairs
 from gmsfm_lite.frontends.mast3r_adapter import intrinsics_for_run
 from gmsfm_lite.geometry import intrinsics_matrix, look_at_cam_from_world
 from gmsfm_lite.pointmaps import focals_from_scene
@@ -155,6 +155,34 @@ def test_classical_front_end_is_deterministic(planes):
     b = predict_scene(images.subset([0, 2, 4]), cfg, progress=False)
     for key in ("kp_xy", "kp_pts3d", "kp_conf", "pair_index", "match_kp", "match_conf"):
         np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+
+
+def test_classical_front_end_is_the_same_on_one_thread_and_two(planes):
+    import torch
+
+    images, _ = planes
+    cfg = ClassicalConfig(max_side=None, max_keypoints=300)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)  # SIFT, two-view geometry and the focal sweep run on torch's thread count
+        one = predict_scene(images.subset([0, 1, 2, 3, 4]), cfg, progress=False)
+        torch.set_num_threads(2)
+        two = predict_scene(images.subset([0, 1, 2, 3, 4]), cfg, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    for key in ("kp_xy", "kp_pts3d", "kp_conf", "match_kp", "match_conf", "intrinsics_K"):
+        np.testing.assert_array_equal(getattr(one, key), getattr(two, key), err_msg=key)
+
+
+def test_ratio_test_ratios_are_exact(planes):
+    images, _ = planes
+    feats = extract_features(images.subset([0, 1]), max_keypoints=300, progress=False)
+    a, b, r = match_all_pairs(feats, progress=False)[(0, 1)]
+    da, db = feats[0][1].astype(np.int64), feats[1][1].astype(np.int64)  # integer descriptors: exact distances
+    d2 = (da[a] ** 2).sum(1)[:, None] + (db ** 2).sum(1)[None] - 2 * da[a] @ db.T
+    two = np.sort(d2, axis=1)[:, :2].astype(np.float64)
+    np.testing.assert_array_equal(r, np.sqrt(two[:, 0] / two[:, 1]))
+    assert (r < 0.8).all() and len(r) > 20
 
 
 def test_given_intrinsics_are_rescaled_to_the_working_size(planes):

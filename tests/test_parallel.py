@@ -41,3 +41,18 @@ def test_a_worker_that_dies_is_one_clear_error_and_the_next_call_gets_a_fresh_po
     with pytest.raises(gm.GmsfmError, match="a worker process died"):
         parallel.map_in_workers(os._exit, [(1,)], 2)
     assert parallel.map_in_workers(abs, [(-3,), (4,)], 2) == [3, 4]
+
+
+def test_map_in_threads_keeps_the_order_and_says_what_is_wrong():
+    import time
+
+    def slow_first(i):
+        time.sleep(0.05 if i == 0 else 0.0)  # the first item finishes last
+        return i * i
+
+    assert list(parallel.map_in_threads(slow_first, range(6), threads=3)) == [i * i for i in range(6)]
+    assert list(parallel.map_in_threads(slow_first, range(3), threads=1)) == [0, 1, 4]
+    with pytest.raises(ConfigError, match="threads must be at least 1"):
+        list(parallel.map_in_threads(slow_first, range(3), threads=0))
+    with pytest.raises(ZeroDivisionError):
+        list(parallel.map_in_threads(lambda i: 1 / (i - 2), range(4), threads=2))
