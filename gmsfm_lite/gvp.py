@@ -275,10 +275,10 @@ def verify_pairs(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool =
     counts = {k: np.zeros(p_count, np.int64) for k in ("n_ransac", "n_cheirality", "n_in_image", "n_inliers")}
     poses = np.full((p_count, 4, 4), np.nan)
 
-    def check(p):
+    def verify(p):
         return verify_pair(scene, p, intrinsics, config)
 
-    checks = map_in_threads(check, range(p_count), threads)
+    checks = map_in_threads(verify, range(p_count), threads)
     for p, check in enumerate(tqdm(checks, total=p_count, desc="GVP: verifying pairs", disable=not progress,
                                    leave=False)):
         inlier[scene.match_rows(p)] = check.inlier

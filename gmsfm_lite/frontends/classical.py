@@ -345,8 +345,8 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
                 js = list(range(j0, min(n, j0 + block)))
                 D2 = torch.matmul(query[i, :ki], data[js].transpose(1, 2))  # (B, ki, kmax)
                 top, idx = torch.topk(D2, 2, dim=2, largest=False)
-                # the ratio in float64 numpy: torch's float32 sqrt here gave ratios off by up to 3e-4
-                # in some fresh processes (after OpenCV had run), so the same images matched differently
+                # the ratio in float64 numpy: in torch float32 it came out up to 3e-4 off in some fresh
+                # processes (seen after OpenCV had run, never alone), so the same images matched differently
                 t = top.double().numpy()
                 r = torch.from_numpy(np.sqrt(t[..., 0] / np.maximum(t[..., 1], 1e-24)))
                 for b, j in enumerate(js):

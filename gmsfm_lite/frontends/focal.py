@@ -600,6 +600,7 @@ def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarr
     costs, explained = np.zeros(len(starts)), np.zeros(len(starts), np.int64)
     recs = []
     bar = tqdm(total=len(starts) + config.refine_steps + 1, desc="focal sweep", unit="fit", disable=not progress)
+
     def reconstruct(f0):
         rec = _Reconstruction(float(f0), sizes[chosen], track, view, xy, config)
         rec.run()
