@@ -22,6 +22,7 @@ from .datasets import ImageSet, list_eth3d_scenes, load_dataset, load_eth3d_scen
 from .errors import ConfigError
 from .frontends.classical import ClassicalConfig, run_classical
 from .metrics import pose_metrics, pruning_precision_recall
+from .parallel import check_count
 from .pipeline import PipelineConfig, run
 
 METRIC_KEYS = ("rre_mean", "rte_mean", "auc5", "sfm_rate")
@@ -84,8 +85,7 @@ def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm")
             for name, row in compare_imageset(images, intrinsics=mode, **args).items():
                 rows[f"{name} ({theirs if name == 'colmap' else ours})"] = row
         return rows
-    if not (isinstance(workers, int) and workers >= 1):
-        raise ConfigError(f"workers must be at least 1, got {workers!r}")
+    check_count(workers)
     images = images.downscaled(frontend.max_side)
     with ThreadPoolExecutor(max_workers=1) as pool:
         # pycolmap releases the GIL, so a thread is enough to put COLMAP on the other core

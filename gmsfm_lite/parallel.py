@@ -27,6 +27,12 @@ from .errors import ConfigError, GmsfmError
 _pools: dict[int, ProcessPoolExecutor] = {}
 
 
+def check_count(value, name: str = "workers") -> None:
+    """ConfigError unless ``value`` is an int >= 1 (a number of workers or threads)."""
+    if not (isinstance(value, int) and value >= 1):
+        raise ConfigError(f"{name} must be at least 1, got {value!r}")
+
+
 def map_in_threads(fn, items, threads: int | None = None):
     """Yield ``fn(item)`` for each of ``items``, in order, computed on ``threads`` threads.
 
@@ -36,8 +42,7 @@ def map_in_threads(fn, items, threads: int | None = None):
     import torch
 
     threads = torch.get_num_threads() if threads is None else threads
-    if not (isinstance(threads, int) and threads >= 1):
-        raise ConfigError(f"threads must be at least 1, got {threads!r}")
+    check_count(threads, "threads")
     items = list(items)
     if threads == 1 or len(items) < 2:
         yield from map(fn, items)

@@ -168,11 +168,16 @@ def refine(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, c
     return adjuster, history
 
 
+def check_method(method: str) -> None:
+    """ConfigError unless ``method`` is one of :data:`METHODS`."""
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
+
+
 def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = PipelineConfig(),
         device=None, progress: bool = False) -> RunResult:
     """Run ``method`` (see :data:`METHODS`) on ``scene``; evaluate if it has ground truth."""
-    if method not in METHODS:
-        raise ConfigError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
+    check_method(method)
     spec = METHODS[method]
     device = resolve_device(device)  # a bad device string fails here, not after GVP
     if scene.n_matches == 0:
@@ -207,15 +212,14 @@ def run_methods(scene: Scene, methods, config: PipelineConfig = PipelineConfig()
     (:mod:`~gmsfm_lite.parallel`, one torch thread each); the results are the same as one
     after another, and each run's ``timings`` are its own wall time.
     """
+    from .parallel import check_count, map_in_workers
+
     methods = list(methods)
-    for method in methods:
-        if method not in METHODS:
-            raise ConfigError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
-    if not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers must be at least 1, got {workers!r}")
+    for method in methods:  # before any worker starts
+        check_method(method)
+    check_count(workers)
     if workers == 1 or len(methods) == 1:
         return {m: run(scene, m, config, device) for m in methods}
-    from .parallel import map_in_workers
 
     return dict(zip(methods, map_in_workers(run, [(scene, m, config, device) for m in methods], workers)))
 
