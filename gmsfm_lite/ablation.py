@@ -233,7 +233,7 @@ def markdown(summary: dict, seconds_total: float, solver: dict | None = None) ->
         "",
         f"Run time: {seconds_total:.0f} s."
         + (f" Solvers: global alignment (Eq. 1) {solver['global_alignment']}, bundle adjustment (Eq. 2) "
-           f"{solver['bundle_adjustment']}." if solver else ""),
+           f"{solver['bundle_adjustment']}; Eq. 1's scale gauge {solver['scale_gauge']}." if solver else ""),
         "",
     ]
     return "\n".join(lines)
@@ -251,7 +251,8 @@ def write_ablation(runs: list[SceneRuns], out_dir, seconds_total: float, overwri
     summary = summarise(runs)
     fig_run = runs[min(FIG5_SCENE, len(runs) - 1)]
     out_dir = Path(out_dir)
-    solver = {"global_alignment": config.alignment.solver, "bundle_adjustment": config.ba.solver}
+    solver = {"global_alignment": config.alignment.solver, "bundle_adjustment": config.ba.solver,
+              "scale_gauge": config.alignment.gauge}
     with atomic_output_dir(out_dir, overwrite) as tmp:
         (tmp / "ablation.md").write_text(markdown(summary, seconds_total, solver))
         payload = {"summary": summary, "seconds_total": seconds_total, "solver": solver,

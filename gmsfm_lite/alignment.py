@@ -13,9 +13,18 @@ and the sum divided by ``Σ c^p`` so the learning rate does not depend on the
 number of matches. Only poses and scales move here; focal lengths and depths
 are refined by bundle adjustment (Eq. 2).
 
-Gauge: the anchor view (the best-connected one) is held at the identity with
-scale 1, and every pointmap is first divided by its median depth, so world
-units are "median depths of the anchor" and results repeat exactly.
+Gauge: the anchor view (the best-connected one) is held at the identity pose, and
+every pointmap is first divided by its median depth, so all parameters are of
+order 1 and results repeat exactly. The scale gauge is a setting:
+``scale_gauge="anchor"`` holds the anchor's scale at 1 (world units are "median
+depths of the anchor"); ``"smallest"`` holds the smallest scale at 1, as the
+public code does. With only the anchor's scale held, Eq. 1 falls further when a
+group of views far from the anchor shrinks its pointmaps together, so its true
+minimum can lie far from the right poses (``courtyard-clean``: docs/optimisation.md);
+holding the smallest scale closes that valley, since shrinking any view then
+enlarges all the others. Adam runs the paper's 500 small steps and keeps
+``"anchor"`` by default (its numbers throughout the project); LM goes all the way
+to the minimum and takes ``"smallest"`` by default.
 
 Two starts: ``"spanning-tree"`` chains weighted Procrustes (Umeyama with scale)
 along a maximum spanning tree of the pair weights — the classical start DUSt3R's
@@ -40,7 +49,8 @@ from tqdm.auto import tqdm
 from .correspondences import Correspondences
 from .errors import ConfigError, ReconstructionError
 from .geometry import axis_angle_to_rotmat, invert_rigid, nearest_rotation, rigid_matrix, umeyama
-from .levenberg_marquardt import AlignmentProblem, AlignmentRows, LMConfig, check_solver, levenberg_marquardt
+from .levenberg_marquardt import (AlignmentProblem, AlignmentRows, LMConfig, check_scale_gauge, check_solver,
+                                  levenberg_marquardt)
 from .optim import ViewChunks, cosine_lr, resolve_device, robust_kernel
 from .pointmaps import median_depths
 from .scene import Scene
@@ -58,6 +68,9 @@ class AlignmentConfig:
 
     ``solver="lm"``: Levenberg–Marquardt (``lm`` its settings, ``iterations`` its cap;
     the learning-rate fields are unused).
+
+    ``scale_gauge``: ``"anchor"`` or ``"smallest"`` (module docstring); ``None`` picks
+    ``"anchor"`` for Adam and ``"smallest"`` for LM (:attr:`gauge`).
     """
 
     iterations: int = 500  # the paper's experiments
@@ -68,9 +81,12 @@ class AlignmentConfig:
     warmup: int = 20  # linear warm-up: Adam's first steps are ~lr long and would kick a good start away
     solver: str = "adam"
     lm: LMConfig = LMConfig()
+    scale_gauge: str | None = None
 
     def __post_init__(self):
         check_solver(self.solver)
+        if self.scale_gauge is not None:
+            check_scale_gauge(self.scale_gauge)
         if self.init not in INITS:
             raise ConfigError(f"init must be one of {INITS}, got {self.init!r}")
         if self.iterations < 0:
@@ -83,6 +99,13 @@ class AlignmentConfig:
         if self.lr is not None:
             return self.lr
         return 0.07 if self.init == "identity" else 0.01
+
+    @property
+    def gauge(self) -> str:
+        """The scale gauge that runs: ``scale_gauge``, or the solver's default."""
+        if self.scale_gauge is not None:
+            return self.scale_gauge
+        return "smallest" if self.solver == "lm" else "anchor"
 
 
 @dataclass
@@ -98,6 +121,7 @@ class AlignmentResult:
         init_world_from_cam, init_scale: the start, for comparison.
         seconds: wall time.
         solver: the solver that ran ("adam" or "lm").
+        scale_gauge: the scale gauge it ran with ("anchor" or "smallest").
     """
 
     world_from_cam: np.ndarray
@@ -109,6 +133,7 @@ class AlignmentResult:
     init_scale: np.ndarray | None = None
     seconds: float = 0.0
     solver: str = "adam"
+    scale_gauge: str = "anchor"
 
     @property
     def cam_from_world(self) -> np.ndarray:
@@ -215,6 +240,9 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
     c0 = torch.tensor(safe_T0[:, :3, 3], dtype=dtype, device=dev)
     logs0 = torch.tensor(np.log(np.where(aligned, s0, 1.0)), dtype=dtype, device=dev)
     free = torch.tensor(aligned & (np.arange(n) != anchor), device=dev)[:, None]
+    aligned_t = torch.tensor(aligned, device=dev)
+    smallest = config.gauge == "smallest"
+    scale_free = aligned_t[:, None] if smallest else free  # the normalisation in current() holds the smallest
 
     rotvec = torch.zeros((n, 3), dtype=dtype, device=dev, requires_grad=True)
     centre = torch.zeros((n, 3), dtype=dtype, device=dev, requires_grad=True)
@@ -225,7 +253,10 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
         # anchor and unaligned views keep their start: masked so their gradient is exactly 0
         R = R0 @ axis_angle_to_rotmat(rotvec * free)
         c = c0 + centre * free
-        s = torch.exp(logs0 + logs[:, 0] * free[:, 0])
+        s = torch.exp(logs0 + logs[:, 0] * scale_free[:, 0])
+        if smallest:  # rescale the world so that the smallest aligned scale is 1
+            s_min = s[aligned_t].min()
+            s, c = torch.where(aligned_t, s / s_min, s), c / s_min
         return R, c, s
 
     if config.solver == "lm":  # float64 from the numpy start, not from the float32 tensors above
@@ -239,11 +270,11 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
                              weight=f64(w[order] / max(w.sum(), 1e-12)), pair_keys=pair_keys[order])
         problem = AlignmentProblem(f64(safe_T0[:, :3, :3]), f64(safe_T0[:, :3, 3]), f64(np.log(np.where(aligned, s0, 1.0))),
                                    f64(pts_norm[used_kp].T), torch.tensor(kp_view[used_kp], device=dev), rows,
-                                   free[:, 0], config.robust_g)
+                                   free[:, 0], config.robust_g, config.gauge, aligned_t)
         history = levenberg_marquardt(problem, config.iterations, config.lm, progress=progress,
                                       desc="global alignment (Eq. 1), LM")
         R, c, s = problem.R, problem.c, torch.exp(problem.logs)
-        return _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, config.solver)
+        return _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, config)
 
     history = []
     for it in tqdm(range(config.iterations), desc="global alignment (Eq. 1)", disable=not progress, leave=False):
@@ -261,10 +292,10 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
 
     with torch.no_grad():
         R, c, s = current()
-    return _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, config.solver)
+    return _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, config)
 
 
-def _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, solver) -> AlignmentResult:
+def _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, config) -> AlignmentResult:
     """The result from the optimised rotations (N, 3, 3), centres (N, 3) and normalised scales (N,)."""
     n = len(aligned)
     world_from_cam = np.full((n, 4, 4), np.nan)
@@ -272,5 +303,6 @@ def _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, solv
     scale = np.where(aligned, s.double().cpu().numpy() / depth, np.nan)
     return AlignmentResult(
         world_from_cam=world_from_cam, scale=scale, aligned=aligned, anchor=anchor, loss_history=history,
-        init_world_from_cam=T0, init_scale=s0 / depth, seconds=time.perf_counter() - t0, solver=solver,
+        init_world_from_cam=T0, init_scale=s0 / depth, seconds=time.perf_counter() - t0,
+        solver=config.solver, scale_gauge=config.gauge,
     )

@@ -88,14 +88,15 @@ def _solver_config(args):
 
     cfg = PipelineConfig()
     return dataclasses.replace(cfg, ba=dataclasses.replace(cfg.ba, solver=args.solver),
-                               alignment=dataclasses.replace(cfg.alignment, solver=args.ga_solver))
+                               alignment=dataclasses.replace(cfg.alignment, solver=args.ga_solver or args.solver))
 
 
 def _add_solver_options(p) -> None:
     p.add_argument("--solver", choices=["adam", "lm"], default="adam",
-                   help="Eq. 2 (BA, MSO's stages): adam (the paper's, default) or lm (Levenberg-Marquardt)")
-    p.add_argument("--ga-solver", choices=["adam", "lm"], default="adam",
-                   help="Eq. 1 (global alignment): adam (default) or lm (docs/optimisation.md: why not by default)")
+                   help="Eq. 1 (global alignment) and Eq. 2 (BA, MSO's stages): adam (the paper's, default) "
+                        "or lm (Levenberg-Marquardt)")
+    p.add_argument("--ga-solver", choices=["adam", "lm"], default=None,
+                   help="Eq. 1 only, if it should differ from --solver (docs/optimisation.md)")
 
 
 def _print_pruning(result, scene) -> None:

@@ -49,9 +49,11 @@ from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat
 
 SOLVERS = ("adam", "lm")
+SCALE_GAUGES = ("anchor", "smallest")  # Eq. 1: which pointmap scale is held (alignment.AlignmentConfig)
 CAMERA_DOF = 7  # rotation 3, translation 3, log focal (Eq. 2) or log scale (Eq. 1)
 MIN_RESIDUAL_PX = 1e-3  # Eq. 2's IRLS floor, pixels: ρ'(r)/r ~ 1/r would blow up at exact matches
 MIN_RESIDUAL_GA = 1e-7  # Eq. 1's floor, in median depths of the anchor
+BOUND_TOL = 1e-6  # Eq. 1, scale gauge "smallest": a log scale this close to 0 is at its bound
 # a point behind view b, or more than 10 focal lengths off its axis (84°), has no meaningful
 # projection: the kernel is flat there, and its Jacobian (∝ 1/z²) would swamp the damping of its
 # views (one such point froze a focal in a 2x-off start). It counts in the cost, not in the normal equations.
@@ -64,6 +66,12 @@ def check_solver(solver: str) -> None:
     """Raise :class:`ConfigError` unless ``solver`` is one of :data:`SOLVERS`."""
     if solver not in SOLVERS:
         raise ConfigError(f"solver must be one of {SOLVERS}, got {solver!r}")
+
+
+def check_scale_gauge(scale_gauge: str) -> None:
+    """Raise :class:`ConfigError` unless ``scale_gauge`` is one of :data:`SCALE_GAUGES`."""
+    if scale_gauge not in SCALE_GAUGES:
+        raise ConfigError(f"scale_gauge must be one of {SCALE_GAUGES}, got {scale_gauge!r}")
 
 
 @dataclass(frozen=True)
@@ -297,25 +305,57 @@ class AlignmentProblem:
     Args:
         R: (N, 3, 3) ``world_from_cam`` rotations, c: (N, 3) centres, logs: (N,) log scales (float64).
         points: (3, Ku) normalised pointmap points of the used keypoints; kv: (Ku,) their views.
-        rows: the matches. free: (N,) bool, views that move (all 7 parameters; the anchor is held).
+        rows: the matches. free: (N,) bool, views that move (all 7 parameters; the anchor's pose is held).
         g: the robust kernel's exponent (1.5).
+        scale_gauge: ``"anchor"`` holds the anchor's scale (the views with ``free`` False
+            keep theirs); ``"smallest"`` (the public code's) holds the smallest scale of the
+            ``aligned`` views at 1: after every step the world is rescaled so, and each
+            linearisation holds the log scale of the view that is smallest then, while the
+            anchor's scale moves.
+        aligned: (N,) bool, the views whose scales count for ``"smallest"`` (default: all).
 
     Residual ``e = X_a − X_b`` (3, M); rotations perturbed on the left, so with ``U = X − c``:
     ``∂X/∂ω = −[U]x``, ``∂X/∂c = I``, ``∂X/∂log s = U``.
     """
 
-    def __init__(self, R, c, logs, points, kv, rows: AlignmentRows, free: torch.Tensor, g: float):
-        self.R, self.c, self.logs = R, c, logs
+    def __init__(self, R, c, logs, points, kv, rows: AlignmentRows, free: torch.Tensor, g: float,
+                 scale_gauge: str = "anchor", aligned: torch.Tensor | None = None):
+        check_scale_gauge(scale_gauge)
         self.points, self.kv, self.rows, self.g = points, kv, rows, g
         self.n = R.shape[0]
         self.pair_segments = _segments(rows.pair_keys)
-        self.free_index = torch.nonzero(free[:, None].expand(self.n, CAMERA_DOF).reshape(-1)).squeeze(1)
+        self.free, self.scale_gauge = free, scale_gauge
+        self.aligned = torch.ones_like(free) if aligned is None else aligned
+        self.R, self.c, self.logs = self._gauged((R, c, logs))
+
+    def _gauged(self, state):
+        """``state`` in the scale gauge: for ``"smallest"``, the world rescaled so that min s = 1."""
+        if self.scale_gauge == "anchor":
+            return state
+        R, c, logs = state
+        m = logs[self.aligned].min()
+        return R, c * torch.exp(-m), torch.where(self.aligned, logs - m, logs)
+
+    def free_index(self, gradient: torch.Tensor) -> torch.Tensor:
+        """(F,) int64, the parameters that move in the next step (view-major, 7 per view).
+
+        ``"smallest"`` makes Eq. 1 a problem with bounds, ``s ≥ 1`` for every aligned view
+        (the world shrinks, lowering Eq. 1, until the smallest scales meet the bound), and its
+        minimum has several views at the bound. An active set holds them: a view at the
+        bound whose ``gradient`` (7N,) would shrink it keeps its scale, and so does the smallest.
+        """
+        free = self.free[:, None].expand(self.n, CAMERA_DOF).clone()
+        if self.scale_gauge == "smallest":
+            shrinking = (self.logs <= BOUND_TOL) & (gradient.view(self.n, CAMERA_DOF)[:, 6] > 0)
+            free[:, 6] = self.aligned & ~shrinking
+            free[int(torch.where(self.aligned, self.logs, torch.inf).argmin()), 6] = False
+        return torch.nonzero(free.reshape(-1)).squeeze(1)
 
     def _state(self, step=None):
         R, c, logs = self.R, self.c, self.logs
         if step is not None:
             d = step.reshape(self.n, CAMERA_DOF)
-            R, c, logs = axis_angle_to_rotmat(d[:, :3]) @ R, c + d[:, 3:6], logs + d[:, 6]
+            R, c, logs = self._gauged((axis_angle_to_rotmat(d[:, :3]) @ R, c + d[:, 3:6], logs + d[:, 6]))
         return R, c, logs
 
     def residuals(self, state):
@@ -358,10 +398,10 @@ class _AlignmentSystem:
         H, self.g = camera_normal_equations(A, p.rows.view_a, p.rows.view_b, p.pair_segments, p.n)
         self.H = dense_camera_system(H, p.n)
         self.D = marquardt_diagonal(block_diagonal(H, p.n))
-        self.problem = p
+        self.free_index = p.free_index(self.g)
 
     def solve(self, mu: float):
-        step = _solve_free(self.H, -self.g, self.D, mu, self.problem.free_index)
+        step = _solve_free(self.H, -self.g, self.D, mu, self.free_index)
         if step is None:
             return None
         return step, 0.5 * float((step * (mu * self.D * step - self.g)).sum())

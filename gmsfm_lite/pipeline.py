@@ -85,7 +85,7 @@ class RunResult:
         gvp: the GVP result (None for methods without GVP).
         metrics: :func:`~gmsfm_lite.metrics.evaluate` when the scene has ground truth, else {}.
         solver: the solver that ran each equation, ``{"global_alignment": ..., "bundle_adjustment": ...}``
-            ("adam" or "lm"; for MSO the inner optimiser of its stages).
+            ("adam" or "lm"; for MSO the inner optimiser of its stages), and Eq. 1's ``"scale_gauge"``.
     """
 
     method: str
@@ -201,7 +201,8 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     timings["total"] = time.perf_counter() - t_start
     return RunResult(method=method, reconstruction=recon, history=history, timings=timings,
                      alignment=alignment, gvp=gvp_result, metrics=evaluate(recon, scene),
-                     solver={"global_alignment": alignment.solver, "bundle_adjustment": adjuster.config.solver})
+                     solver={"global_alignment": alignment.solver, "bundle_adjustment": adjuster.config.solver,
+                             "scale_gauge": alignment.scale_gauge})
 
 
 def run_methods(scene: Scene, methods, config: PipelineConfig = PipelineConfig(), device=None,

@@ -56,11 +56,12 @@ def test_the_written_report_names_the_solvers(fresh, tmp_path):
     import json
     from dataclasses import replace
 
-    lm = replace(CONFIG, ba=replace(CONFIG.ba, solver="lm"))   # what `ablation --solver lm` passes on
+    # what `ablation --solver lm` passes on
+    lm = replace(CONFIG, ba=replace(CONFIG.ba, solver="lm"), alignment=replace(CONFIG.alignment, solver="lm"))
     out = ablation.write_ablation([fresh], tmp_path / "abl", 1.0, config=lm)
     payload = json.loads((out / "ablation.json").read_text())
-    assert payload["solver"] == {"global_alignment": "adam", "bundle_adjustment": "lm"}
-    assert "bundle adjustment (Eq. 2) lm" in (out / "ablation.md").read_text()
+    assert payload["solver"] == {"global_alignment": "lm", "bundle_adjustment": "lm", "scale_gauge": "smallest"}
+    assert "bundle adjustment (Eq. 2) lm; Eq. 1's scale gauge smallest" in (out / "ablation.md").read_text()
     assert (out / "fig5_mso_vs_ba.png").stat().st_size > 0
 
 

@@ -201,7 +201,7 @@ def test_command_line_solver_options_reach_the_config():
 
     args = build_parser().parse_args(["run", "scene.npz", "--out", "out", "--solver", "lm", "--ba-iterations", "50"])
     cfg = _pipeline_config(args)
-    assert (cfg.ba.solver, cfg.ba.iterations, cfg.alignment.solver) == ("lm", 50, "adam")
-    args = build_parser().parse_args(["ablation", "--out", "abl", "--solver", "lm", "--ga-solver", "lm"])
-    assert (_solver_config(args).ba.solver, _solver_config(args).alignment.solver) == ("lm", "lm")
+    assert (cfg.ba.solver, cfg.ba.iterations, cfg.alignment.solver, cfg.alignment.gauge) == ("lm", 50, "lm", "smallest")
+    args = build_parser().parse_args(["ablation", "--out", "abl", "--solver", "lm", "--ga-solver", "adam"])
+    assert (_solver_config(args).ba.solver, _solver_config(args).alignment.solver) == ("lm", "adam")
     assert _pipeline_config(build_parser().parse_args(["run", "s.npz", "--out", "o"])).ba.solver == "adam"

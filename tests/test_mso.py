@@ -144,7 +144,8 @@ def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
     result = run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm")))
     trace, errors = result.history["mso"], result.history["ba_error"]
     runs = trace["runs"]
-    assert run_report(result, scene)["solver"] == {"global_alignment": "adam", "bundle_adjustment": "lm"}
+    assert run_report(result, scene)["solver"] == {"global_alignment": "adam", "bundle_adjustment": "lm",
+                                                  "scale_gauge": "anchor"}
     assert {"local", "neighbor", "global"} <= set(trace["stage"]) and runs[-1][0] == "global"
     assert len(errors) == len(trace["stage"]) == sum(r[3] for r in runs) < 100
     global_ends = [errors[start + length - 1] for stage, _, start, length in runs if stage == "global"]
