@@ -1,10 +1,11 @@
 """Wall time of whole methods on a 20 + 3-view scene with ~250k matches, per solver (not a test).
 
-    python benchmarks/bench_pipeline.py [--methods g-mast3r-sfm mast3r-sfm] [--solvers adam lm lm+ga-lm] [--device cuda]
+    python benchmarks/bench_pipeline.py [--methods g-mast3r-sfm mast3r-sfm] [--solvers adam lm lm+ga-adam] [--device cuda]
 
-Solvers: ``adam`` (the paper's, both equations), ``lm`` (Levenberg–Marquardt for Eq. 2,
-i.e. BA and MSO's stages; GA by Adam: ``gmsfm-lite run --solver lm``), ``lm+ga-lm`` (LM
-for Eq. 1 too: ``--solver lm --ga-solver lm``).
+Solvers: ``adam`` (the paper's, both equations), ``lm`` (Levenberg–Marquardt for Eq. 1
+and Eq. 2, i.e. GA, BA and MSO's stages: ``gmsfm-lite run --solver lm``), ``lm+ga-adam``
+(LM for Eq. 2 only, GA by Adam: ``--solver lm --ga-solver adam``), ``lm-float64`` (``lm``
+with Eq. 2's Jacobian in float64 instead of float32: what mixed precision costs or saves).
 
 The scene: the orbit-outliers preset (20 views + 3 planted sky views, non-overlap
 matches) at 5,000 keypoints per view, which gives ~250k matches. That is 3.3 times
@@ -27,6 +28,7 @@ import torch
 from gmsfm_lite.alignment import AlignmentConfig
 from gmsfm_lite.bundle_adjustment import BAConfig
 from gmsfm_lite.gvp import GVPConfig, verify_pairs
+from gmsfm_lite.levenberg_marquardt import LMConfig
 from gmsfm_lite.pipeline import PipelineConfig, run
 from gmsfm_lite.synthetic import preset, synthesize
 
@@ -37,8 +39,8 @@ CALIBRATED = 1500
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--methods", nargs="+", default=["g-mast3r-sfm", "mast3r-sfm"])
-    parser.add_argument("--solvers", nargs="+", default=["adam", "lm", "lm+ga-lm"],
-                        choices=["adam", "lm", "lm+ga-lm"])
+    parser.add_argument("--solvers", nargs="+", default=["adam", "lm", "lm+ga-adam", "lm-float64"],
+                        choices=["adam", "lm", "lm+ga-adam", "lm-float64"])
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     t0 = time.perf_counter()
@@ -62,8 +64,9 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for method in args.methods:
         for solver in args.solvers:
-            cfg = dataclasses.replace(config, ba=BAConfig(solver="adam" if solver == "adam" else "lm"),
-                                      alignment=AlignmentConfig(solver="lm" if solver == "lm+ga-lm" else "adam"))
+            lm = LMConfig(jacobian_precision="float64" if solver == "lm-float64" else "float32")
+            cfg = dataclasses.replace(config, ba=BAConfig(solver="adam" if solver == "adam" else "lm", lm=lm),
+                                      alignment=AlignmentConfig(solver="adam" if solver in ("adam", "lm+ga-adam") else "lm"))
             r = run(scene, method, cfg, device=args.device)
             t = r.timings
             refine = t.get("mso", t.get("bundle_adjustment", 0.0))

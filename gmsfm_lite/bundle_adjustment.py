@@ -37,7 +37,7 @@ from .alignment import AlignmentResult
 from .correspondences import Correspondences
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation, rigid_matrix
-from .levenberg_marquardt import (LMConfig, ReprojectionCameras, ReprojectionProblem, ReprojectionRows,
+from .levenberg_marquardt import (JACOBIAN_PRECISIONS, LMConfig, ReprojectionCameras, ReprojectionProblem, ReprojectionRows,
                                   SchurStructure, check_solver, jacobian_pattern, levenberg_marquardt,
                                   reduced_camera_pattern)
 from .optim import LazyAdam, ViewChunks, cosine_lr, resolve_device
@@ -368,7 +368,7 @@ class BundleAdjuster:
                 xy=torch.tensor(self.scene.kp_xy[self.used_kp].T, dtype=f64, device=self.dev), kv=self._kv)
         camera_free = torch.stack([pose] * 6 + [focal_rows], 1)  # (N, 7): rotation, translation, log focal
         problem = ReprojectionProblem(cams, lm_rows, camera_free, depth_rows, self.config.robust_g, structure,
-                                      self._logd_start)
+                                      self._logd_start, JACOBIAN_PRECISIONS[self.config.lm.jacobian_precision])
 
         def after_step(err):
             with torch.no_grad():

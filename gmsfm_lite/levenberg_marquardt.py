@@ -31,9 +31,16 @@ The objective and the unknowns are exactly the Adam optimisers' (``alignment.py`
 * **Eq. 1** has no point block: 7 unknowns per view (rotation, centre, log scale),
   ``H`` is 7N x 7N and solved directly.
 
-Everything runs in float64 on the adjuster's device (CPU or CUDA); the 7 x 7 blocks
-are summed per (view, view) pair with a matrix product per pair, never a loop over
-matches.
+Parameters, residuals, costs and the solved systems are float64, on the adjuster's
+device (CPU or CUDA). Eq. 2's Jacobian rows and the products summed from them — the
+arrays with one column per residual, which an iteration mostly spends its time
+reading and writing — are float32 by default: mixed precision, as GPU bundle
+adjusters do. The step only has to lower the cost, and the gain ratio measures that
+in float64, so the Jacobian's 7 significant digits need not cost accuracy, while they
+halve the traffic. ``LMConfig(jacobian_precision="float64")`` runs it all in float64;
+``benchmarks/bench_pipeline.py`` runs both (docs/benchmarks.md).
+The 7 x 7 blocks are summed per (view, view) pair with a matrix product per pair,
+never a loop over matches.
 """
 
 from __future__ import annotations
@@ -60,6 +67,7 @@ BOUND_TOL = 1e-6  # Eq. 1, scale gauge "smallest": a log scale this close to 0 i
 MAX_RAY_SLOPE = 10.0
 LOG_DEPTH_RANGE = float(np.log(1e3))  # Eq. 2's depths stay within 1000x of their start, see ReprojectionProblem
 F64 = torch.float64
+JACOBIAN_PRECISIONS = {"float32": torch.float32, "float64": torch.float64}  # LMConfig.jacobian_precision
 
 
 def check_solver(solver: str) -> None:
@@ -84,14 +92,20 @@ class LMConfig:
         xtol: stop once the largest component of a step is below this (radians, log units,
             world units).
         max_retries: damped solves per linearisation before giving up (μ doubles each time).
+        jacobian_precision: "float32" (default) or "float64", the dtype of Eq. 2's Jacobian
+            rows and of the products summed from them (module docstring: mixed precision).
     """
 
     damping: float = 1e-4
     ftol: float = 1e-5
     xtol: float = 1e-9
     max_retries: int = 12
+    jacobian_precision: str = "float32"
 
     def __post_init__(self):
+        if self.jacobian_precision not in JACOBIAN_PRECISIONS:
+            raise ConfigError(f"LM jacobian_precision must be one of {tuple(JACOBIAN_PRECISIONS)}, "
+                              f"got {self.jacobian_precision!r}")
         if self.damping <= 0:
             raise ConfigError(f"LM damping must be > 0, got {self.damping}")
         if self.ftol < 0 or self.xtol < 0:
@@ -514,7 +528,8 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
     Every entry of the Jacobian carries f_b / z or f_b, so the weight is applied once, to
     those factors, not in a pass over A. ``tests/test_levenberg_marquardt.py`` checks A
     against autograd. ``projection``: :func:`project_rows` at ``cams``, if already computed;
-    ``out``: a (2, 16, R) float64 array to write A into (LM keeps one per problem: a fresh
+    ``out``: a (2, 16, R) array to write A into, of the cameras' dtype or a lower one (LM keeps
+    one per problem, in ``LMConfig.jacobian_precision``: a fresh
     array of that size — 51 MB at 200k rows — is mapped page by page, which costs about as
     much as filling it).
     """
@@ -538,9 +553,9 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
         PMq = torch.addcmul(PM[0] * q[0], PM[1], q[1])
         torch.mul(PMq, dr, out=out[6])  # ∂/∂logf_a
         _cross_into([fz, None, Pz] if i == 0 else [None, fz, Pz], V, out[7:10])  # ∂/∂ω_b: P_i [V]x = P_i x V
-        torch.neg(fz, out=out[10 + i])  # ∂/∂t_b = −P_i
+        torch.mul(fz, -1.0, out=out[10 + i])  # ∂/∂t_b = −P_i (mul, not neg: neg needs out of its own dtype)
         out[11 - i].zero_()
-        torch.neg(Pz, out=out[12])
+        torch.mul(Pz, -1.0, out=out[12])
         torch.mul(fb, p_xy[i], out=out[13]).neg_()  # ∂/∂logf_b
         if row_weight is None:
             out[14].copy_(e[i])
@@ -613,6 +628,7 @@ class ReprojectionProblem:
         g: the robust kernel's exponent (0.5).
         structure: the rows' :class:`SchurStructure` (cached by the caller).
         logd_start: (Ku,) log depths the box ``± LOG_DEPTH_RANGE`` is centred on.
+        jacobian_dtype: the dtype of the Jacobian rows (:class:`LMConfig`'s ``jacobian_precision``).
 
     The box: a wrong match can lower Eq. 2 by sliding its keypoint's depth towards
     infinity (the projection tends to the vanishing point of the ray, the residual to a
@@ -622,7 +638,8 @@ class ReprojectionProblem:
     """
 
     def __init__(self, cams: ReprojectionCameras, rows: ReprojectionRows, camera_free: torch.Tensor,
-                 depth_free: torch.Tensor, g: float, structure: SchurStructure, logd_start: torch.Tensor):
+                 depth_free: torch.Tensor, g: float, structure: SchurStructure, logd_start: torch.Tensor,
+                 jacobian_dtype: torch.dtype = torch.float32):
         self.cams, self.rows, self.g, self.structure = cams, rows, g, structure
         self.logd_low, self.logd_high = logd_start - LOG_DEPTH_RANGE, logd_start + LOG_DEPTH_RANGE
         self.n = cams.R.shape[0]
@@ -631,6 +648,7 @@ class ReprojectionProblem:
         self.depth_free = depth_free.to(F64)
         self.projection: _Projection | None = None  # project_rows at self.cams, where known
         self._trial = None
+        self.jacobian_dtype = jacobian_dtype
         self.rows_buffer: torch.Tensor | None = None  # A of each linearisation, see reprojection_residuals
 
     def _moved(self, step: torch.Tensor) -> ReprojectionCameras:
@@ -671,17 +689,18 @@ class _ReprojectionSystem:
             return irls_weight(r, rows.weight, p.g, MIN_RESIDUAL_PX) * usable
 
         if p.rows_buffer is None:
-            p.rows_buffer = p.cams.R.new_empty((2, 16, rows.src.shape[0]))
+            p.rows_buffer = p.cams.R.new_empty((2, 16, rows.src.shape[0]), dtype=p.jacobian_dtype)
         e, r, A, _ = reprojection_residuals(p.cams, rows, jacobian=True, row_weight=weight, projection=p.projection,
                                             out=p.rows_buffer)
         self.cost = robust_cost(r, rows.weight, p.g)
         self.error = float(r.mean())
         A[:, 15] *= p.depth_free.index_select(0, rows.src)  # a held depth has no column
-        self.H, self.g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, p.structure.pair_segments, n)
+        H, g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, p.structure.pair_segments, n)
+        self.H, self.g_cam = H.to(F64), g_cam.to(F64)
         # the depth block (diagonal) and the couplings Σ_i J_i^T W J_d,i of each row
         e_w, Jd_w = A[:, 14], A[:, 15]  # √W e, √W J_d
-        self.H_dd = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * Jd_w).sum(0))
-        self.g_d = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * e_w).sum(0))
+        self.H_dd = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * Jd_w).sum(0)).to(F64)
+        self.g_d = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * e_w).sum(0)).to(F64)
         # the entries (see SchurStructure), with g_d of their keypoint as an 8th row: the products
         # that sum H_cd H_dd⁻¹ H_dc's diagonal blocks then also sum the reduced right-hand side
         ent = A.new_empty((k + 1, ku + e.shape[1]))
@@ -700,10 +719,10 @@ class _ReprojectionSystem:
         """
         n, k, st = self.n, CAMERA_DOF, self.problem.structure
         inv_dd = self.problem.depth_free / (self.H_dd + mu * self.D_d)
-        scaled = self.entries * inv_dd.index_select(0, st.ent_kp)  # (7, E): H_cd H_dd⁻¹ entry by entry
-        own = _block_sums(st.self_segments, scaled, self.entries_and_g, n * n)  # (N², 7, 8)
+        scaled = self.entries * inv_dd.index_select(0, st.ent_kp).to(self.entries.dtype)  # (7, E): H_cd H_dd⁻¹
+        own = _block_sums(st.self_segments, scaled, self.entries_and_g, n * n).to(F64)  # (N², 7, 8)
         cross = _block_sums(st.cross_segments, take_columns(scaled, st.cross_first),
-                            take_columns(self.entries, st.cross_second), n * n)
+                            take_columns(self.entries, st.cross_second), n * n).to(F64)
         S = self.H - own[:, :, :k] - cross - cross.view(n, n, k, k).transpose(0, 1).transpose(2, 3).reshape(n * n, k, k)
         S = dense_camera_system(S, n)
         rhs = own[torch.arange(n, device=S.device) * (n + 1), :, k]  # (N, 7): H_cd H_dd⁻¹ g_d, view by view
@@ -715,7 +734,7 @@ class _ReprojectionSystem:
         dc = _solve_free(S, rhs, self.D_cam, mu, p.free_index)
         if dc is None:
             return None
-        coupled = (self.entries * take_columns(dc.reshape(n, k).T, st.ent_view)).sum(0)  # H_dc δc, entry by entry
+        coupled = (self.entries * take_columns(dc.reshape(n, k).T.to(self.entries.dtype), st.ent_view)).sum(0).to(F64)
         dd = -inv_dd * (self.g_d + S.new_zeros(self.ku).index_add_(0, st.ent_kp, coupled))
         step = torch.cat([dc, dd])
         # the model's decrease, −g^T δ − ½ δ^T H δ = ½ δ^T (μ D δ − g) at the damped solution

@@ -63,6 +63,11 @@ def test_analytic_jacobian_matches_autograd():
             analytic[:, r, view * 7 + j] += J[:, side * 7 + j]
     analytic[:, r, n * 7 + rows.src] += J_depth
     torch.testing.assert_close(analytic, expected, rtol=1e-9, atol=1e-9)
+    # LM's own rows are float32 (mixed precision): the same numbers to float32's precision
+    out = torch.empty((2, 16, 8), dtype=torch.float32)
+    A32 = reprojection_residuals(cams, rows, jacobian=True, out=out)[2]
+    assert A32.dtype == torch.float32
+    torch.testing.assert_close(A32.double(), A, rtol=1e-5, atol=1e-4)
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +90,23 @@ def test_lm_reaches_a_lower_eq2_cost_than_adam(orbit_small):
     assert np.isfinite(lm.depth[np.isfinite(lm.depth)]).all() and (lm.depth[np.isfinite(lm.depth)] > 0).all()
     fixed = ga.anchor
     np.testing.assert_allclose(lm.cam_from_world[fixed], ga.cam_from_world[fixed], atol=1e-6)
+
+
+def test_float32_jacobian_rows_reach_the_float64_optimum(orbit_small):
+    # mixed precision (the default) against float64 throughout, both run far past the default stop:
+    # the same minimum of Eq. 2 to the relative precision LM's default stop works at (ftol)
+    scene, corr, ga = orbit_small
+    tight = dict(ftol=1e-10, xtol=1e-12)
+    mixed, mixed_ba = bundle_adjust(scene, corr, ga, BAConfig(solver="lm", lm=LMConfig(**tight)))
+    full, full_ba = bundle_adjust(scene, corr, ga, BAConfig(solver="lm", lm=LMConfig(jacobian_precision="float64", **tight)))
+    print(f"Eq. 2: float32 rows {mixed_ba.cost():.8f} ({len(mixed.error_history)} iterations), "
+          f"float64 {full_ba.cost():.8f} ({len(full.error_history)})")
+    assert mixed_ba.cost() == pytest.approx(full_ba.cost(), rel=LMConfig().ftol)
+    views = np.flatnonzero(ga.aligned)
+    moved = np.abs(mixed.K[views, 0, 0] - full.K[views, 0, 0])
+    error = np.abs(full.K[views, 0, 0] - scene.gt_K[views, 0, 0])
+    print(f"focal: float32 rows move it by {moved.max():.4f} px at most; its error is {error.mean():.3f} px on average")
+    assert moved.max() < 0.1 * error.mean()  # far inside the focal's own error
 
 
 def test_lm_recovers_a_focal_that_starts_twice_too_small():
@@ -113,6 +135,8 @@ def test_lm_settings_are_checked():
         BAConfig(solver="lm", shared_focal=True)
     with pytest.raises(ConfigError, match="damping"):
         LMConfig(damping=0)
+    with pytest.raises(ConfigError, match="jacobian_precision"):
+        LMConfig(jacobian_precision="float16")
 
 
 def test_same_optimum_as_scipy_least_squares():
