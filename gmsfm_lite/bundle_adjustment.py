@@ -484,15 +484,16 @@ def _make_room(cache: dict, size: int = 3) -> None:
         cache.pop(next(iter(cache)))
 
 
-def start_from_alignment(scene: Scene, alignment: AlignmentResult):
+def start_from_alignment(scene: Scene, alignment: AlignmentResult, intrinsics: np.ndarray | None = None):
     """BA start values from GA: poses, pointmap intrinsics, depths ``scale · z`` of the pointmaps.
 
     Returns ``(cam_from_world (N,4,4), K (N,3,3), depth (K,))``: intrinsics from the
-    pointmaps (:func:`~gmsfm_lite.pointmaps.intrinsics_from_scene`). A keypoint whose
-    pointmap is invalid (z <= 0) starts at its view's median depth; keypoints of
-    views GA did not align get NaN.
+    pointmaps (:func:`~gmsfm_lite.pointmaps.intrinsics_from_scene`; pass them as
+    ``intrinsics`` (N, 3, 3) where already computed — GVP's verification holds them). A
+    keypoint whose pointmap is invalid (z <= 0) starts at its view's median depth;
+    keypoints of views GA did not align get NaN.
     """
-    K = intrinsics_from_scene(scene)
+    K = intrinsics_from_scene(scene) if intrinsics is None else intrinsics.copy()
     kv = scene.keypoint_view()
     z = scene.kp_pts3d[:, 2]
     depth = np.where(z > 0, z, np.nan) * alignment.scale[kv]
