@@ -131,7 +131,7 @@ def _print_metrics(metrics: dict) -> None:
 def _cmd_ablation(args) -> int:
     import time
 
-    from .ablation import SUITE_FULL, SUITE_QUICK, run_ablation, summarise, write_ablation
+    from .ablation import SUITE_FULL, SUITE_QUICK, run_ablation, write_ablation
     from .export import check_output_dir
 
     suite = SUITE_QUICK if args.quick else SUITE_FULL

@@ -48,7 +48,6 @@ steps, as single-stage BA does at its end.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import networkx as nx

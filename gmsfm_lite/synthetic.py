@@ -45,7 +45,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import ConfigError
-from .geometry import intrinsics_matrix, look_at_cam_from_world, rigid_matrix
+from .geometry import intrinsics_matrix, look_at_cam_from_world
 from .scene import Scene
 
 LAYOUTS = ("orbit", "courtyard")

@@ -35,7 +35,7 @@ from . import figures
 from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
-from .gvp import GVPConfig, GVPResult, Verification, gvp_from_verification
+from .gvp import GVPConfig, Verification, gvp_from_verification
 from .metrics import (PoseMetrics, align_to_ground_truth, auc, pair_errors, pose_metrics, pruning_precision_recall,
                       transform_cameras)
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
