@@ -5,8 +5,10 @@
 * ``courtyard-clean`` (the focal/depth valley, docs/optimisation.md): GA, then BA by
   Adam for 500 and 2,000 iterations and by LM, from the same start.
 * ``orbit-clean`` with every BA start focal set to half the true one: Adam-500 and LM.
-* Whole G-MASt3R-SfM on ``courtyard-clean`` with Eq. 1 by Adam and by LM (Eq. 2 by LM):
-  why ``--solver lm`` leaves GA to Adam unless ``--ga-solver lm`` asks (docs/optimisation.md).
+* Eq. 1 alone on ``courtyard-clean``, Adam and LM, each with the anchor's and the smallest
+  scale held.
+* Whole G-MASt3R-SfM on ``courtyard-clean`` with Eq. 1 by Adam and by LM (Eq. 2 by LM), LM
+  with each scale gauge: why Eq. 1 by LM holds the smallest scale (docs/optimisation.md).
 """
 
 from __future__ import annotations
@@ -23,7 +25,24 @@ from gmsfm_lite.pipeline import PipelineConfig, run
 from gmsfm_lite.synthetic import make_scene
 
 
+def alignment_gauges() -> None:
+    """Eq. 1 alone on courtyard-clean: each solver with each scale gauge."""
+    print("| GA on courtyard-clean | iterations | Eq. 1 at the end | smallest / largest scale | RRE ° | RTE ° |")
+    print("|---|---|---|---|---|---|")
+    scene = make_scene("courtyard-clean", seed=0)
+    corr = Correspondences.from_scene(scene)
+    for solver in ("adam", "lm"):
+        for gauge in ("anchor", "smallest"):
+            ga = global_alignment(scene, corr, AlignmentConfig(solver=solver, scale_gauge=gauge))
+            m = pose_metrics(ga.cam_from_world, scene.gt_cam_from_world, ga.aligned)
+            s = ga.scale[ga.aligned]
+            print(f"| {solver}, scale gauge {gauge} | {len(ga.loss_history)} | {ga.loss_history[-1]:.5f} "
+                  f"| {s.min() / s.max():.3f} | {m.rre_mean:.3f} | {m.rte_mean:.3f} |", flush=True)
+    print()
+
+
 def main() -> None:
+    alignment_gauges()
     print("| scene | start | solver | iterations | s | final e_rep px | RRE ° | RTE ° | focal error max / mean % |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, start in (("courtyard-clean", "GA"), ("orbit-clean", "GA, focal 0.5x")):
@@ -50,11 +69,12 @@ def main() -> None:
     print("| G-MASt3R-SfM on courtyard-clean | s | RRE ° | RTE ° | AUC@5 |")
     print("|---|---|---|---|---|")
     scene = make_scene("courtyard-clean", seed=0)
-    for ba, ga in (("adam", "adam"), ("lm", "adam"), ("lm", "lm")):
-        r = run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver=ba), alignment=AlignmentConfig(solver=ga)))
+    for ba, ga, gauge in (("adam", "adam", None), ("lm", "adam", None), ("lm", "lm", None), ("lm", "lm", "anchor")):
+        alignment = AlignmentConfig(solver=ga, scale_gauge=gauge)
+        r = run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver=ba), alignment=alignment))
         m = r.metrics["scene_views"]
-        print(f"| Eq. 2 {ba}, Eq. 1 {ga} | {r.timings['total']:.1f} | {m['rre_mean']:.3f} | {m['rte_mean']:.3f} "
-              f"| {r.metrics['paper']['auc5']:.1f} |", flush=True)
+        print(f"| Eq. 2 {ba}, Eq. 1 {ga} (scale gauge {alignment.gauge}) | {r.timings['total']:.1f} | {m['rre_mean']:.3f} "
+              f"| {m['rte_mean']:.3f} | {r.metrics['paper']['auc5']:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
