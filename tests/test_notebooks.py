@@ -219,3 +219,64 @@ def test_no_hand_typed_measurement_in_the_prose(path):
              for n in prose_numbers(c.source) if n not in PROSE_NUMBERS_ALLOWED]
     assert not typed, (f"{path.name}: numbers typed into markdown (cell, number): {typed}. Print them from a cell, "
                        f"or, for a paper quote or a parameter, add them to PROSE_NUMBERS_ALLOWED with the reason")
+
+
+def _sections(path: Path) -> list[str]:
+    """The top-level section of every cell (counted from 1): "0" for the title, "N" under "## N.", "Try this"."""
+    current, out = "0", []
+    for cell in read(path).cells:
+        first = cell.source.lstrip().split("\n", 1)[0] if cell.cell_type == "markdown" else ""
+        heading = re.match(r"## (\d+)\.|## (Try this)", first)
+        if heading:
+            current = heading.group(1) or heading.group(2)
+        out.append(current)
+    return out
+
+
+def _cited(where: str) -> dict[str, set[str]]:
+    """Notebook id -> the sections the "where" text cites for it, in order of first mention."""
+    cited: dict[str, set[str]] = {}
+    current = None
+    for token in re.finditer(r"\b(0[1-9])\b(?= §| \*Try this\*)|§(\d+)|\*(Try this)\*", where):
+        if token.group(1):
+            current = token.group(1)
+            cited.setdefault(current, set())
+        elif current is not None:
+            cited[current].add(token.group(2) or token.group(3))
+    return cited
+
+
+def _cell_numbers(spec: str) -> list[int]:
+    out = []
+    for item in spec.split(","):
+        first, _, last = item.strip().partition("–")
+        out += list(range(int(first), int(last or first) + 1))
+    return out
+
+
+def test_the_series_readme_cites_cells_in_the_sections_it_names():
+    # notebooks/README.md, "Where each equation and parameter appears": each cell number must lie in a
+    # section the row names for that notebook (cells are added over time; this catches stale numbers)
+    readme = (NOTEBOOKS / "README.md").read_text()
+    table = readme[readme.index("## Where each equation and parameter appears"):]
+    sections = {p.name[:2]: _sections(p) for p in PATHS}
+    checked, wrong = 0, []
+    for line in table.splitlines():
+        cols = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cols) != 4 or not re.match(r"^[\d–,;: ]+$", cols[3]) or not re.search(r"\d", cols[3]):
+            continue
+        cited = _cited(cols[2])
+        parts = [p.strip() for p in cols[3].split(";")]
+        if all(re.match(r"\d\d:", p) for p in parts):
+            cells = {p[:2]: _cell_numbers(p[3:]) for p in parts}
+        else:  # bare numbers: one group per notebook, in the order the "where" text names them
+            assert len(parts) == len(cited), f"row {cols[0]!r}: {len(parts)} cell groups for {len(cited)} notebooks"
+            cells = dict(zip(cited, (_cell_numbers(p) for p in parts)))
+        for nb, numbers in cells.items():
+            for k in numbers:
+                checked += 1
+                where = sections[nb][k - 1] if k <= len(sections[nb]) else "none (past the end)"
+                if where not in cited.get(nb, set()):
+                    wrong.append(f"{cols[0]}: {nb} cell {k} is in section {where}, the row names {sorted(cited.get(nb, []))}")
+    assert checked > 100
+    assert not wrong, "notebooks/README.md cites cells outside the sections it names:\n" + "\n".join(wrong)
