@@ -32,8 +32,8 @@ dense alignment uses; ``"identity"`` puts every camera at the origin, as the
 public MASt3R-SfM code does, and leaves the registration to Adam.
 
 Two solvers: ``AlignmentConfig(solver="adam")`` (the paper's, the default) and
-``solver="lm"``, Levenberg–Marquardt on the same Eq. 1 with the same gauge
-(``levenberg_marquardt.AlignmentProblem``).
+``solver="lm"``, Levenberg–Marquardt on the same Eq. 1, with the smallest scale held
+unless ``scale_gauge`` says otherwise (``levenberg_marquardt.AlignmentProblem``).
 """
 
 from __future__ import annotations
