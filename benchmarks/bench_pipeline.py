@@ -65,8 +65,9 @@ def main() -> None:
     for method in args.methods:
         for solver in args.solvers:
             lm = LMConfig(jacobian_precision="float64" if solver == "lm-float64" else "float32")
+            ga_solver = "adam" if solver in ("adam", "lm+ga-adam") else "lm"
             cfg = dataclasses.replace(config, ba=BAConfig(solver="adam" if solver == "adam" else "lm", lm=lm),
-                                      alignment=AlignmentConfig(solver="adam" if solver in ("adam", "lm+ga-adam") else "lm"))
+                                      alignment=AlignmentConfig(solver=ga_solver))
             r = run(scene, method, cfg, device=args.device)
             t = r.timings
             refine = t.get("mso", t.get("bundle_adjustment", 0.0))

@@ -73,8 +73,8 @@ def main() -> None:
         alignment = AlignmentConfig(solver=ga, scale_gauge=gauge)
         r = run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver=ba), alignment=alignment))
         m = r.metrics["scene_views"]
-        print(f"| Eq. 2 {ba}, Eq. 1 {ga} (scale gauge {alignment.gauge}) | {r.timings['total']:.1f} | {m['rre_mean']:.3f} "
-              f"| {m['rte_mean']:.3f} | {r.metrics['paper']['auc5']:.1f} |", flush=True)
+        print(f"| Eq. 2 {ba}, Eq. 1 {ga} (scale gauge {alignment.gauge}) | {r.timings['total']:.1f} "
+              f"| {m['rre_mean']:.3f} | {m['rte_mean']:.3f} | {r.metrics['paper']['auc5']:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

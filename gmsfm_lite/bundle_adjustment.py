@@ -37,9 +37,9 @@ from .alignment import AlignmentResult
 from .correspondences import Correspondences
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation, rigid_matrix
-from .levenberg_marquardt import (JACOBIAN_PRECISIONS, LMConfig, ReprojectionCameras, ReprojectionProblem, ReprojectionRows,
-                                  SchurStructure, check_solver, jacobian_pattern, levenberg_marquardt,
-                                  reduced_camera_pattern)
+from .levenberg_marquardt import (JACOBIAN_PRECISIONS, LMConfig, ReprojectionCameras, ReprojectionProblem,
+                                  ReprojectionRows, SchurStructure, check_solver, jacobian_pattern,
+                                  levenberg_marquardt, reduced_camera_pattern)
 from .optim import LazyAdam, ViewChunks, cosine_lr, resolve_device
 from .pointmaps import intrinsics_from_scene, principal_point_centre
 from .scene import Scene

@@ -323,9 +323,9 @@ class AlignmentProblem:
         g: the robust kernel's exponent (1.5).
         scale_gauge: ``"anchor"`` holds the anchor's scale (the views with ``free`` False
             keep theirs); ``"smallest"`` (the public code's) holds the smallest scale of the
-            ``aligned`` views at 1: after every step the world is rescaled so, and each
-            linearisation holds the log scale of the view that is smallest then, while the
-            anchor's scale moves.
+            ``aligned`` views at 1: after every step the world is rescaled so, each
+            linearisation holds the scales at that bound by an active set (:meth:`free_index`),
+            and the anchor's scale moves.
         aligned: (N,) bool, the views whose scales count for ``"smallest"`` (default: all).
 
     Residual ``e = X_a − X_b`` (3, M); rotations perturbed on the left, so with ``U = X − c``:

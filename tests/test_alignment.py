@@ -89,7 +89,8 @@ def _tiny_alignment_problem(scale_gauge="anchor"):
     rows = AlignmentRows(ia=a[order], ib=b[order], view_a=kv[a][order], view_b=kv[b][order],
                          weight=torch.rand(10, generator=g, dtype=f64), pair_keys=keys[order.numpy()])
     R = axis_angle_to_rotmat(0.3 * torch.randn(n, 3, generator=g, dtype=f64))
-    problem = AlignmentProblem(R, torch.randn(n, 3, generator=g, dtype=f64), 0.2 * torch.randn(n, generator=g, dtype=f64),
+    c, logs = torch.randn(n, 3, generator=g, dtype=f64), 0.2 * torch.randn(n, generator=g, dtype=f64)
+    problem = AlignmentProblem(R, c, logs,
                                torch.randn(3, 12, generator=g, dtype=f64), kv, rows,
                                torch.tensor([False, True, True, True]), 1.5, scale_gauge)
     return problem

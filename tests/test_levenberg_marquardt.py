@@ -98,7 +98,8 @@ def test_float32_jacobian_rows_reach_the_float64_optimum(orbit_small):
     scene, corr, ga = orbit_small
     tight = dict(ftol=1e-10, xtol=1e-12)
     mixed, mixed_ba = bundle_adjust(scene, corr, ga, BAConfig(solver="lm", lm=LMConfig(**tight)))
-    full, full_ba = bundle_adjust(scene, corr, ga, BAConfig(solver="lm", lm=LMConfig(jacobian_precision="float64", **tight)))
+    full, full_ba = bundle_adjust(scene, corr, ga,
+                                  BAConfig(solver="lm", lm=LMConfig(jacobian_precision="float64", **tight)))
     print(f"Eq. 2: float32 rows {mixed_ba.cost():.8f} ({len(mixed.error_history)} iterations), "
           f"float64 {full_ba.cost():.8f} ({len(full.error_history)})")
     assert mixed_ba.cost() == pytest.approx(full_ba.cost(), rel=LMConfig().ftol)

@@ -277,6 +277,7 @@ def test_the_series_readme_cites_cells_in_the_sections_it_names():
                 checked += 1
                 where = sections[nb][k - 1] if k <= len(sections[nb]) else "none (past the end)"
                 if where not in cited.get(nb, set()):
-                    wrong.append(f"{cols[0]}: {nb} cell {k} is in section {where}, the row names {sorted(cited.get(nb, []))}")
+                    wrong.append(f"{cols[0]}: {nb} cell {k} is in section {where}, "
+                                 f"the row names {sorted(cited.get(nb, []))}")
     assert checked > 100
     assert not wrong, "notebooks/README.md cites cells outside the sections it names:\n" + "\n".join(wrong)
