@@ -507,15 +507,17 @@ def start_from_alignment(scene: Scene, alignment: AlignmentResult, intrinsics: n
 
 
 def bundle_adjust(scene: Scene, corr: Correspondences, alignment: AlignmentResult, config: BAConfig = BAConfig(),
-                  device=None, progress: bool = False) -> tuple[BAResult, BundleAdjuster]:
+                  device=None, progress: bool = False,
+                  intrinsics: np.ndarray | None = None) -> tuple[BAResult, BundleAdjuster]:
     """Single-stage BA of Eq. 2 over all aligned views (MASt3R-SfM's refinement).
 
     The GA anchor's pose is held to fix the gauge. Returns the result and the
-    adjuster (for further stages or inspection).
+    adjuster (for further stages or inspection). ``intrinsics``: as for
+    :func:`start_from_alignment`.
     """
     t0 = time.perf_counter()
     views = np.flatnonzero(alignment.aligned)
-    cam_from_world, focal, depth = start_from_alignment(scene, alignment)
+    cam_from_world, focal, depth = start_from_alignment(scene, alignment, intrinsics)
     ba = BundleAdjuster(scene, corr, cam_from_world, focal, depth, views, config, device)
     step_seconds: list[float] = []
     history = ba.optimize(config.iterations, fixed_views=[alignment.anchor], progress=progress,

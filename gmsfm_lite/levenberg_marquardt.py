@@ -544,24 +544,24 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
     fz = fb / z
     A = e.new_empty((2, 16, e.shape[1])) if out is None else out
     for i in range(2):  # each entry is written in place into its row of A: A is the big array here
-        out = A[i]
+        Ai = A[i]
         Pz = -fz * p_xy[i]  # row i of ∂π/∂Y: (fz, 0, Pz) for x, (0, fz, Pz) for y
         for j in range(3):  # ∂/∂t_a = row i of P M
-            torch.mul(fz, torch.addcmul(M[3 * i + j], p_xy[i], M[6 + j], value=-1.0), out=out[3 + j])
-        PM = out[3:6]
-        _cross_into(Z, PM, out[0:3])  # ∂/∂ω_a: −(P M)_i [Z]x = Z x (P M)_i
+            torch.mul(fz, torch.addcmul(M[3 * i + j], p_xy[i], M[6 + j], value=-1.0), out=Ai[3 + j])
+        PM = Ai[3:6]
+        _cross_into(Z, PM, Ai[0:3])  # ∂/∂ω_a: −(P M)_i [Z]x = Z x (P M)_i
         PMq = torch.addcmul(PM[0] * q[0], PM[1], q[1])
-        torch.mul(PMq, dr, out=out[6])  # ∂/∂logf_a
-        _cross_into([fz, None, Pz] if i == 0 else [None, fz, Pz], V, out[7:10])  # ∂/∂ω_b: P_i [V]x = P_i x V
-        torch.mul(fz, -1.0, out=out[10 + i])  # ∂/∂t_b = −P_i (mul, not neg: neg needs out of its own dtype)
-        out[11 - i].zero_()
-        torch.mul(Pz, -1.0, out=out[12])
-        torch.mul(fb, p_xy[i], out=out[13]).neg_()  # ∂/∂logf_b
+        torch.mul(PMq, dr, out=Ai[6])  # ∂/∂logf_a
+        _cross_into([fz, None, Pz] if i == 0 else [None, fz, Pz], V, Ai[7:10])  # ∂/∂ω_b: P_i [V]x = P_i x V
+        torch.mul(fz, -1.0, out=Ai[10 + i])  # ∂/∂t_b = −P_i (mul, not neg: neg needs out of its own dtype)
+        Ai[11 - i].zero_()
+        torch.mul(Pz, -1.0, out=Ai[12])
+        torch.mul(fb, p_xy[i], out=Ai[13]).neg_()  # ∂/∂logf_b
         if row_weight is None:
-            out[14].copy_(e[i])
+            Ai[14].copy_(e[i])
         else:
-            torch.mul(e[i], w, out=out[14])
-        torch.add(PMq, PM[2], out=out[15]).mul_(dr).neg_()  # ∂/∂logd
+            torch.mul(e[i], w, out=Ai[14])
+        torch.add(PMq, PM[2], out=Ai[15]).mul_(dr).neg_()  # ∂/∂logd
     return e, r, A, usable
 
 
@@ -734,7 +734,8 @@ class _ReprojectionSystem:
         dc = _solve_free(S, rhs, self.D_cam, mu, p.free_index)
         if dc is None:
             return None
-        coupled = (self.entries * take_columns(dc.reshape(n, k).T.to(self.entries.dtype), st.ent_view)).sum(0).to(F64)
+        dc_rows = take_columns(dc.reshape(n, k).T.to(self.entries.dtype), st.ent_view)
+        coupled = (self.entries * dc_rows).sum(0).to(F64)  # H_dc δc, entry by entry
         dd = -inv_dd * (self.g_d + S.new_zeros(self.ku).index_add_(0, st.ent_kp, coupled))
         step = torch.cat([dc, dd])
         # the model's decrease, −g^T δ − ½ δ^T H δ = ½ δ^T (μ D δ − g) at the damped solution

@@ -150,14 +150,15 @@ def refine(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, c
     ``mso`` (the staged trace) and ``groups``.
     """
     history: dict = {}
+    known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
     if spec.optimizer == "single":
-        ba_result, adjuster = bundle_adjust(scene, corr, alignment, config.ba, device=device, progress=progress)
+        ba_result, adjuster = bundle_adjust(scene, corr, alignment, config.ba, device=device, progress=progress,
+                                            intrinsics=known)
         # e_rep after each step, as MSO's trace records it (error_history holds it before each step)
         history["ba_error"] = ba_result.error_history[1:] + [ba_result.final_error]
     else:
         groups, graph = _view_groups(scene, spec, config, gvp_result, corr, alignment)
         plan = plan_stages(groups, graph, alignment.anchor, len(np.flatnonzero(alignment.aligned)), config.mso)
-        known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
         cam_from_world, focal, depth = start_from_alignment(scene, alignment, known)
         adjuster = BundleAdjuster(scene, corr, cam_from_world, focal, depth, np.flatnonzero(alignment.aligned),
                                   config.ba, device)
