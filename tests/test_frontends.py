@@ -16,7 +16,8 @@ from gmsfm_lite.datasets import ImageSet, load_dataset, scale_intrinsics
 from gmsfm_lite.errors import ConfigError, DatasetError, GmsfmError
 from gmsfm_lite.frontends import (ClassicalConfig, load_mast3r_folder, predict_scene, run_classical,
                                   save_mast3r_folder, scene_from_mast3r_arrays)
-from gmsfm_lite.frontends.classical import extract_features, fuse_view_depths, guess_intrinsics, match_all_pairs
+from gmsfm_lite.frontends.classical import (emulator_pair_sum, extract_features, fuse_view_depths, guess_intrinsics,
+                                            match_all_pairs)
 from gmsfm_lite.frontends.mast3r_adapter import intrinsics_for_run
 from gmsfm_lite.geometry import intrinsics_matrix, look_at_cam_from_world
 from gmsfm_lite.pointmaps import focals_from_scene
@@ -242,6 +243,33 @@ def test_fusion_brings_pairs_to_one_scale():
     assert support[12] == 3 and support[13] == 3  # the wrong values were rejected
 
 
+
+def test_fusion_with_rays_removes_each_pair_s_slope():
+    """Pairs that see a view at different scales *and* with different log-depth slopes across the
+    image fuse, given the rays, into one map with the slope of the consensus; without the rays
+    the median of the tilted records stays a patchwork."""
+    rng = np.random.default_rng(1)
+    n = 400
+    rays = rng.uniform(-0.2, 0.2, (n, 2))
+    z = rng.uniform(2, 6, n)
+    slopes = [(0.0, 0.0), (0.03, -0.02), (-0.02, 0.04), (0.01, 0.01), (-0.01, -0.03)]
+    records = []
+    for k, (gx, gy) in enumerate(slopes):
+        kp = np.sort(rng.choice(n, 250, replace=False))
+        tilt = np.exp(gx * rays[kp, 0] + gy * rays[kp, 1])
+        records.append((kp, (0.5 + k) * z[kp] * tilt))
+    fused, support = fuse_view_depths(n, records, rays=rays)
+    plain, _ = fuse_view_depths(n, records)
+    seen = support > 0
+    design = np.column_stack([np.ones(seen.sum()), rays[seen]])
+
+    def off_plane(depth):  # how far the fused map is from the truth times one smooth tilt
+        r = np.log(depth[seen] / z[seen])
+        return np.abs(r - design @ np.linalg.lstsq(design, r, rcond=None)[0]).max()
+
+    assert off_plane(fused) < 1e-4 < 1e-3 < off_plane(plain)
+
+
 # ----------------------------------------------------------------------------- real data
 
 
@@ -294,13 +322,13 @@ def test_lund_door_pointmaps_agree_with_the_true_geometry(lund):
 
 
 def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
-    """The coverage calibration puts the 1000 of GVP between good pairs and pairs that share nothing.
+    """The confidence calibration puts the 1000 of GVP between good pairs and pairs that share nothing.
 
     Five lund_door views with two templeRing views mixed in: pairs inside lund_door
     (3-17 degrees apart) sum far above 1000 over their geometric inliers, every pair
     of a lund_door and a templeRing view far below; on five neighbouring templeRing views,
-    every pair sums to the emulator's sum at its coverage, ``3307 coverage^1.65``, and
-    the sums fall as the views move apart (7.6 to 30 degrees).
+    every pair sums to the emulator's sum at its overlap and triangulation angle
+    (``emulator_pair_sum``), and the overlap falls as the views move apart (7.6 to 30 degrees).
     """
     lund = load_dataset(shared_data / "colmap" / "lund_door").subset(range(5))
     temple = load_dataset(shared_data / "middlebury" / "templeRing")
@@ -319,7 +347,9 @@ def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
     lookup = ring.scene.pair_lookup()
     conf, cover = ring.pair_inlier_confidence, ring.pair_coverage
     assert (ring.pair_geometry_inliers > 0).all()
-    np.testing.assert_allclose(conf, 3307.0 * cover ** 1.65, rtol=1e-9)
+    model = ClassicalConfig().pair_sum_model
+    np.testing.assert_allclose(conf, [emulator_pair_sum(c, a, model) for c, a in zip(cover, ring.pair_angle_deg)],
+                               rtol=1e-9)
     assert min(conf[lookup[(k, k + 1)]] for k in range(4)) > 1000  # 7.6 degrees apart
     by_step = [np.mean([cover[lookup[(k, k + d)]] for k in range(5 - d)]) for d in range(1, 5)]
     assert by_step == sorted(by_step, reverse=True) and by_step[0] > 0.8 > by_step[-1]  # less overlap further apart

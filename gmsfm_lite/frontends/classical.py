@@ -16,7 +16,8 @@ confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
 3. **Pointmaps**: for each pair with enough matches an essential matrix (OpenCV
    USAC) and relative pose, then triangulation of its inliers, which gives each keypoint
    a depth in *that pair's* scale. Per view, the per-pair depths are brought to one
-   scale (iterated median ratios over shared keypoints) and fused by their median;
+   scale (iterated median ratios over shared keypoints) and to one slope across the
+   image (a least-squares plane in log depth per pair), then fused by their median;
    the 3D point is that depth along the keypoint's ray. Keypoints no pair could
    triangulate take the median depth of their neighbours in the image, or the
    view's median depth, with low confidence (MASt3R regresses a depth everywhere).
@@ -24,7 +25,7 @@ confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
    (1.5 interpolated, 1 fallback); ``match_conf`` grows from 1 to 5 as the ratio-test
    distance ratio falls from the threshold to 0, times a per-pair factor: for a pair with
    two-view geometry, the one that makes its inliers sum to what the MASt3R emulator's
-   pairs of the same coverage of the views sum to (one confidence scale for GVP's 1,000);
+   pairs of the same overlap and triangulation angle sum to (one confidence scale for GVP's 1,000);
    for the others, a density weight that turns SIFT's texture-dependent match counts
    into MASt3R's grid-seeded ones.
 
@@ -42,6 +43,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -72,11 +74,15 @@ class ClassicalConfig:
             or ``"gt"`` (the image set's true intrinsics). :func:`predict_scene`
             also takes an explicit focal or K.
         focal_search: settings of the focal estimate of ``"auto"``.
-        coverage_sum: ``(A, γ)``: a pair with two-view geometry has its match confidences
-            scaled so that they sum, over its triangulated inliers, to ``A · coverage^γ``
-            (:func:`pair_coverage`) — what the MASt3R emulator's verified pairs of that
-            coverage sum to (fitted on the GVP suite's scenes, docs/gvp.md). None: no scaling.
-        coverage_grid: cells along the long and the short image side for :func:`pair_coverage`.
+        pair_sum_model: ``(A, θ_0)``: a pair with two-view geometry has its match confidences
+            scaled so that they sum, over its triangulated inliers, to
+            :func:`emulator_pair_sum` of its overlap (:func:`pair_overlap`) and median
+            triangulation angle — what the MASt3R emulator's verified pairs sum to (A fitted on
+            the GVP suite's scenes, θ_0 the emulator's ``match_angle_deg``; docs/gvp.md). None: no scaling.
+        fuse_slopes: bring each pair's depths to one slope across the image before fusing
+            (:func:`fuse_view_depths` with ``rays``); False: one scale per pair only.
+        overlap_radius: :func:`view_overlap`'s search radius, a share of the longer image side.
+        overlap_depth_tol: :func:`view_overlap`'s depth agreement, in log depth.
         focal_guess: the guess as a multiple of the longest image side (1.2 ≈ a 45°
             field of view across the longest side, a common default of SfM tools).
         min_geometry_matches: pairs with fewer matches are not used for depth.
@@ -86,7 +92,7 @@ class ClassicalConfig:
             (their depth is too uncertain).
         reference_keypoints: the keypoint count that makes the density weight 1
             (the emulator's 1,536, half of MASt3R's 3,072 grid cells); None: weight 1. The density
-            weight stays on pairs without two-view geometry (``coverage_sum`` sets the others).
+            weight stays on pairs without two-view geometry (``pair_sum_model`` sets the others).
         density_weight_range: bounds of the density weight.
         seed: base seed of the RANSAC runs.
         match_budget: similarity-matrix entries computed at once (memory bound).
@@ -106,8 +112,10 @@ class ClassicalConfig:
     seed: int = 0
     match_budget: int = 8_000_000
     focal_search: FocalSearchConfig = FocalSearchConfig()
-    coverage_sum: tuple[float, float] | None = (3307.0, 1.65)
-    coverage_grid: tuple[int, int] = (16, 12)
+    pair_sum_model: tuple[float, float] | None = (3474.0, 45.0)
+    fuse_slopes: bool = True
+    overlap_radius: float = 0.02
+    overlap_depth_tol: float = 0.05
 
     def __post_init__(self):
         if self.max_side is not None and self.max_side < 32:
@@ -138,15 +146,16 @@ class ClassicalResult:
         K: (N, 3, 3) intrinsics the pointmaps assume (working resolution).
         intrinsics_source: where ``K`` came from (e.g. "EXIF 35 mm-equivalent focal for 8 of 10 views, ...").
         view_sources: (N,) str, the same per view.
-        pair_coverage: (P,) share of the two views the pair's triangulated inliers cover
-            (:func:`pair_coverage`; 0 without two-view geometry).
+        pair_coverage: (P,) how much the two views overlap (:func:`pair_overlap`; 0 without
+            two-view geometry).
+        pair_angle_deg: (P,) median triangulation angle of the pair's inliers (0 without).
         focal_estimates: with ``intrinsics="auto"``, one :class:`~.focal.FocalEstimate` per camera
             (``{camera label: estimate}``); else empty.
         n_features: (N,) SIFT keypoints detected per view.
         pair_geometry_inliers: (P,) triangulated inliers of each scene pair (0: no
             depth from that pair), aligned with ``scene.pair_index``.
         pair_inlier_confidence: (P,) sum of ``match_conf`` over those inliers — a
-            proxy of what GVP's verification will sum (``coverage_sum`` applied).
+            proxy of what GVP's verification will sum (``pair_sum_model`` applied).
         timings: seconds per step (``features``, ``matching``, ``geometry``,
             ``fusion``, ``total``).
     """
@@ -156,6 +165,7 @@ class ClassicalResult:
     intrinsics_source: str
     view_sources: np.ndarray
     pair_coverage: np.ndarray
+    pair_angle_deg: np.ndarray
     n_features: np.ndarray
     pair_geometry_inliers: np.ndarray
     pair_inlier_confidence: np.ndarray
@@ -368,6 +378,24 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
 # ----------------------------------------------------------------------------- geometry
 
 
+class TwoViewGeometry(NamedTuple):
+    """One pair's two-view geometry (:func:`two_view_depths`), in the pair's own scale (unit baseline).
+
+    Attributes:
+        rows: (n,) rows of the pair's matches that were triangulated.
+        z_a, z_b: (n,) their depths in views a and b.
+        R, t: (3, 3), (3,) ``b_from_a``: ``X_b = R X_a + t``, ``|t| = 1``.
+        angle_deg: (n,) the triangulation angle of each point.
+    """
+
+    rows: np.ndarray
+    z_a: np.ndarray
+    z_b: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    angle_deg: np.ndarray
+
+
 def two_view_depths(xy_a: np.ndarray, xy_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray,
                     ransac_px: float = 1.0, min_inliers: int = 20, min_angle_deg: float = 1.0,
                     seed: int = 0):
@@ -384,8 +412,7 @@ def two_view_depths(xy_a: np.ndarray, xy_b: np.ndarray, K_a: np.ndarray, K_b: np
         K_a, K_b: (3, 3) intrinsics.
 
     Returns:
-        None when fewer than ``min_inliers`` points survive, else
-        ``(rows (n,), z_a (n,), z_b (n,))``: the rows of the matches kept and their depths.
+        None when fewer than ``min_inliers`` points survive, else a :class:`TwoViewGeometry`.
     """
     import cv2
 
@@ -436,7 +463,7 @@ def two_view_depths(xy_a: np.ndarray, xy_b: np.ndarray, K_a: np.ndarray, K_b: np
             & (err_b < 2 * ransac_px) & (angle >= min_angle_deg))
     if good.sum() < min_inliers:
         return None
-    return rows[good], X[good, 2], Xb[good, 2]
+    return TwoViewGeometry(rows[good], X[good, 2], Xb[good, 2], R, t.reshape(3), angle[good])
 
 
 def _group_median(keys: np.ndarray, values: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -453,20 +480,46 @@ def _group_median(keys: np.ndarray, values: np.ndarray, n: int) -> tuple[np.ndar
     return med, counts
 
 
+def _record_planes(keys, rec, residual, design, n_records, max_residual):
+    """Per record, the least-squares plane ``design @ c`` through ``residual`` (its rows with
+    ``|residual| < max_residual``; records with fewer than 10 such rows get 0). (R, d)"""
+    use = np.abs(residual) < max_residual
+    d = design.shape[1]
+    normal = np.zeros((n_records, d, d))
+    rhs = np.zeros((n_records, d))
+    np.add.at(normal, rec[use], design[use, :, None] * design[use, None, :])
+    np.add.at(rhs, rec[use], design[use] * residual[use, None])
+    enough = np.bincount(rec[use], minlength=n_records) >= 10
+    out = np.zeros((n_records, d))
+    if enough.any():
+        # a tiny ridge keeps a record whose points lie on a line solvable (its gradient along it stays 0)
+        ridge = 1e-9 * np.trace(normal[enough], axis1=1, axis2=2)[:, None, None] * np.eye(d)
+        out[enough] = np.linalg.solve(normal[enough] + ridge, rhs[enough][..., None])[..., 0]
+    return out
+
+
 def fuse_view_depths(n_keypoints: int, records: list[tuple[np.ndarray, np.ndarray]], iterations: int = 5,
-                     reject_log: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+                     reject_log: float = 0.2, rays: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One depth per keypoint of a view from per-pair depths in different scales.
 
     Works in log depth, where each pair's unknown scale is an offset. Offsets start
     at minus the pair's median log depth; then, ``iterations`` times, each keypoint's
     fused value is the median over its pairs, and each pair's offset moves by the
     median difference to the fused values on its keypoints that other pairs also
-    see. Finally values further than ``reject_log`` from the fused median (for
-    keypoints with at least 3 pairs) are dropped and the median recomputed.
+    see. With ``rays``, each pair then also gets a gradient across the image,
+    ``iterations`` more times: its log depths are moved by the least-squares plane
+    (in the normalised image coordinates) through their differences to the fused
+    values. A principal point or a focal a little off acts on each pair like a small
+    rotation of its cameras, and each pair's depths pick up a different slope from it;
+    a median over pairs of different slopes is a patchwork that tilts the pointmap,
+    and global alignment (Eq. 1) reads a tilted pointmap as a rotated camera.
+    Finally values further than ``reject_log`` from the fused median (for keypoints
+    with at least 3 pairs) are dropped and the median recomputed.
 
     Args:
         n_keypoints: K, keypoints of the view.
         records: per pair ``(kp (n_r,) local indices, z (n_r,) depths > 0)``.
+        rays: (K, 2) the keypoints' normalised image coordinates ``K⁻¹ [x, 1]``; None: offsets only.
 
     Returns:
         ``(depth (K,), support (K,))``: fused depth (NaN without any record, median
@@ -487,6 +540,14 @@ def fuse_view_depths(n_keypoints: int, records: list[tuple[np.ndarray, np.ndarra
             if sel.any():
                 offset[r] += np.median(diff[sel])
     values = logz + offset[rec]
+    if rays is not None:
+        design = np.column_stack([np.ones(len(keys)), np.asarray(rays, dtype=np.float64)[keys]])
+        plane = np.zeros((len(records), 3))
+        for _ in range(iterations):
+            fused, counts = _group_median(keys, values, n_keypoints)
+            diff = np.where(counts[keys] >= 2, fused[keys] - values, np.inf)  # shared keypoints only
+            plane += _record_planes(keys, rec, diff, design, len(records), max_residual=0.05)
+            values = logz + offset[rec] + (design * plane[rec]).sum(1)
     fused, counts = _group_median(keys, values, n_keypoints)
     keep = ~((counts[keys] >= 3) & (np.abs(values - fused[keys]) > reject_log))
     fused, counts = _group_median(keys[keep], values[keep], n_keypoints)
@@ -552,21 +613,81 @@ def _warn_featureless_and_duplicates(images: ImageSet, feats) -> None:
         first.setdefault(key, v)
 
 
-def grid_cells(xy: np.ndarray, image_size, grid: tuple[int, int]) -> np.ndarray:
-    """The cells (unique ids) of a ``grid`` (cells along the long side, along the short side) that hold points xy (n, 2)."""
-    w, h = (float(x) for x in image_size)
-    gx, gy = grid if w >= h else grid[::-1]
-    cx = np.clip((np.asarray(xy)[:, 0] + 0.5) / w * gx, 0, gx - 1).astype(np.int64)
-    cy = np.clip((np.asarray(xy)[:, 1] + 0.5) / h * gy, 0, gy - 1).astype(np.int64)
-    return np.unique(cx * gy + cy)
+def view_overlap(pts_a: np.ndarray, pts_b: np.ndarray, xy_b: np.ndarray, b_from_a: tuple[float, np.ndarray, np.ndarray],
+                 K_b: np.ndarray, size_b, radius_px: float, depth_tol: float) -> float:
+    """Share of view a's points that view b sees at the same depth.
+
+    A point of a (its camera frame) counts when, moved into b's frame by the
+    similarity ``X_b = s R X_a + t``, it lies in front of b, projects inside b's image
+    and within ``radius_px`` of a keypoint of b whose own point has the same depth
+    (``|log(z / z_b)| < depth_tol``): the point is on the surface b sees there, not
+    behind it.
+
+    Args:
+        pts_a: (n_a, 3) points of view a, camera a's frame.
+        pts_b: (n_b, 3) points of view b, camera b's frame, at the keypoints ``xy_b`` (n_b, 2).
+        b_from_a: ``(s, R (3, 3), t (3,))``.
+        K_b: (3, 3) intrinsics of b; ``size_b``: (W, H).
+
+    Returns:
+        The share in [0, 1] (0 for an empty ``pts_a``).
+    """
+    from scipy.spatial import cKDTree
+
+    if not len(pts_a) or not len(pts_b):
+        return 0.0
+    scale, R, t = b_from_a
+    X = scale * pts_a @ np.asarray(R).T + np.asarray(t).reshape(1, 3)
+    front = X[:, 2] > 0
+    uv = np.full((len(X), 2), -np.inf)
+    uv[front] = (X[front] @ np.asarray(K_b).T)[:, :2] / X[front, 2:3]
+    w, h = (float(v) for v in size_b)
+    inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+    if not inside.any():
+        return 0.0
+    z_b = np.append(pts_b[:, 2], np.nan)  # index n_b: no keypoint near
+    _, idx = cKDTree(xy_b).query(uv[inside], k=min(8, len(xy_b)), distance_upper_bound=radius_px)
+    near = z_b[np.minimum(idx.reshape(inside.sum(), -1), len(pts_b))]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        agree = np.abs(np.log(near / X[inside, 2:3])) < depth_tol
+    return float(agree.any(1).sum() / len(X))
 
 
-def pair_coverage(xy_i: np.ndarray, xy_j: np.ndarray, cells_i: int, cells_j: int, sizes, grid) -> float:
-    """How much of the two views a pair's inliers cover: the mean over both views of
-    (grid cells holding an inlier) / (grid cells holding any keypoint of the view)."""
-    ci = len(grid_cells(xy_i, sizes[0], grid)) / max(cells_i, 1)
-    cj = len(grid_cells(xy_j, sizes[1], grid)) / max(cells_j, 1)
-    return 0.5 * (ci + cj)
+def pair_overlap(pts_i, pts_j, measured_i, measured_j, xy_i, xy_j, kp_i, kp_j, geometry: TwoViewGeometry,
+                 K_i, K_j, sizes, config: "ClassicalConfig") -> float:
+    """How much two views overlap: the mean over both directions of :func:`view_overlap`.
+
+    The pair's relative pose (``X_j = R X_i + t`` in its own scale, unit baseline) is
+    put into the scales of the views' fused points by the median depth ratio over the
+    pair's triangulated inliers ``kp_i``, ``kp_j`` (keypoint indices of ``geometry.rows``).
+    Only measured points (triangulated by some pair) count.
+
+    Args:
+        pts_i, pts_j: (K_i, 3), (K_j, 3) fused points of the two views, camera frames.
+        measured_i, measured_j: (K_i,), (K_j,) bool.
+        xy_i, xy_j: (K_i, 2), (K_j, 2) keypoint pixels.
+    """
+    R, t = geometry.R, geometry.t
+    s_i = float(np.median(pts_i[kp_i, 2] / geometry.z_a))  # fused depth of view i per pair-scale unit
+    s_j = float(np.median(pts_j[kp_j, 2] / geometry.z_b))
+    radius = config.overlap_radius * float(max(sizes.max(), 1))
+    j_from_i = (s_j / s_i, R, s_j * np.asarray(t).reshape(3))
+    i_from_j = (s_i / s_j, R.T, -(s_i / s_j) * (R.T @ j_from_i[2]))
+    mi, mj = np.asarray(measured_i, bool), np.asarray(measured_j, bool)
+    o_ij = view_overlap(pts_i[mi], pts_j[mj], xy_j[mj], j_from_i, K_j, sizes[1], radius, config.overlap_depth_tol)
+    o_ji = view_overlap(pts_j[mj], pts_i[mi], xy_i[mi], i_from_j, K_i, sizes[0], radius, config.overlap_depth_tol)
+    return 0.5 * (o_ij + o_ji)
+
+
+def emulator_pair_sum(overlap: float, angle_deg: float, model: tuple[float, float]) -> float:
+    """The verified confidence sum of a MASt3R-emulator pair: ``A · overlap · exp(−1.5 (θ / θ_0)^4)``.
+
+    The emulator keeps a covisible match with probability ``exp(−(θ / θ_0)^4)`` (θ its
+    triangulation angle) and weighs it by the square root of that, hence the 1.5;
+    ``model = (A, θ_0)``, fitted by ``benchmarks/confidence_scale.py``.
+    """
+    scale, angle0 = model
+    return float(scale * overlap * math.exp(-1.5 * (angle_deg / angle0) ** 4))
 
 
 def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
@@ -615,7 +736,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     records: list[list] = [[] for _ in range(images.n_views)]
     inliers = np.zeros(len(pairs), np.int64)
     inlier_conf = np.zeros(len(pairs))
-    inlier_rows: dict[int, np.ndarray] = {}
+    geometry_of: dict[int, TwoViewGeometry] = {}
 
     def geometry(p):
         (i, j), (a, b, _) = pairs[p], matches[pairs[p]]
@@ -631,32 +752,44 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
             continue
         i, j = pairs[p]
         a, b, _ = matches[(i, j)]
-        rows, z_i, z_j = out
-        records[i].append((a[rows], z_i))
-        records[j].append((b[rows], z_j))
-        inliers[p] = len(rows)
-        inlier_rows[p] = rows
-        inlier_conf[p] = conf[(i, j)][rows].sum()
+        records[i].append((a[out.rows], out.z_a))
+        records[j].append((b[out.rows], out.z_b))
+        inliers[p] = len(out.rows)
+        geometry_of[p] = out
+        inlier_conf[p] = conf[(i, j)][out.rows].sum()
     timings["geometry"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    # per view: one depth per keypoint; pts (K, 3) in the camera frame, measured = from a pair
+    points, measured, kp_conf_all = [], [], []
+    for v, (xy, _) in enumerate(feats):
+        rays = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K[v]).T  # z = 1 on each ray
+        depth, support = fuse_view_depths(len(xy), records[v], rays=rays[:, :2] if config.fuse_slopes else None)
+        depth, c = _fill_depths(xy, depth, support, images.image_sizes[v])
+        points.append(rays * depth[:, None])
+        measured.append(support > 0)
+        kp_conf_all.append(c)
+    timings["fusion"] = time.perf_counter() - t0
+
     coverage = np.zeros(len(pairs))
-    if config.coverage_sum is not None:
-        # MASt3R's matches fill the overlap whatever the viewpoint change; SIFT's thin out with it.
-        # A pair with two-view geometry therefore gets the summed confidence MASt3R's emulator gives
-        # a pair whose verified matches cover as much of the views (docs/gvp.md has the measurement)
-        scale_a, power = config.coverage_sum
-        view_cells = [len(grid_cells(f[0], images.image_sizes[v], config.coverage_grid)) for v, f in enumerate(feats)]
-        for p, (i, j) in enumerate(pairs):
-            if not inliers[p]:
-                continue
-            a, b, _ = matches[(i, j)]
-            rows = inlier_rows[p]
-            coverage[p] = pair_coverage(feats[i][0][a[rows]], feats[j][0][b[rows]], view_cells[i], view_cells[j],
-                                        images.image_sizes[[i, j]], config.coverage_grid)
-            factor = scale_a * coverage[p] ** power / inlier_conf[p]
+    angle = np.zeros(len(pairs))
+    for p, g in geometry_of.items():
+        angle[p] = float(np.median(g.angle_deg))
+    if config.pair_sum_model is not None:
+        # SIFT's matches thin out with the viewpoint change far faster than MASt3R's, so a pair
+        # with two-view geometry gets the sum the MASt3R emulator's pairs of the same overlap and
+        # triangulation angle have (docs/gvp.md has the measurement). The overlap is the views'
+        # own points seen by the other view: it does not depend on how many SIFT matches survived
+        for p, g in geometry_of.items():
+            i, j = pairs[p]
+            coverage[p] = pair_overlap(points[i], points[j], measured[i], measured[j], feats[i][0], feats[j][0],
+                                       matches[(i, j)][0][g.rows], matches[(i, j)][1][g.rows], g,
+                                       K[i], K[j], images.image_sizes[[i, j]], config)
+            target = emulator_pair_sum(coverage[p], angle[p], config.pair_sum_model)
+            factor = target / inlier_conf[p]
             conf[(i, j)] = conf[(i, j)] * factor
             inlier_conf[p] *= factor
 
-    t0 = time.perf_counter()
     # keep the keypoints that take part in a match: the others carry nothing for the pipeline
     used = [np.zeros(len(f[0]), bool) for f in feats]
     for (i, j) in pairs:
@@ -664,24 +797,20 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
         used[j][matches[(i, j)][1]] = True
     new_index, offsets, kp_xy, kp_pts, kp_conf = [], [0], [], [], []
     for v, (xy, _) in enumerate(feats):
-        depth, support = fuse_view_depths(len(xy), records[v])
-        depth, c = _fill_depths(xy, depth, support, images.image_sizes[v])
-        rays = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K[v]).T  # z = 1 on each ray
         sel = np.flatnonzero(used[v])
         remap = np.full(len(xy), -1, np.int64)
         remap[sel] = offsets[-1] + np.arange(len(sel))
         new_index.append(remap)
         offsets.append(offsets[-1] + len(sel))
         kp_xy.append(xy[sel])
-        kp_pts.append(rays[sel] * depth[sel, None])
-        kp_conf.append(c[sel])
+        kp_pts.append(points[v][sel])
+        kp_conf.append(kp_conf_all[v][sel])
     match_kp, match_conf, match_offsets = [], [], [0]
     for (i, j) in pairs:
         a, b, _ = matches[(i, j)]
         match_kp.append(np.column_stack([new_index[i][a], new_index[j][b]]))
         match_conf.append(conf[(i, j)])
         match_offsets.append(match_offsets[-1] + len(a))
-    timings["fusion"] = time.perf_counter() - t0
 
     image_paths = images.relative_paths(scene_path) if scene_path is not None else images.paths
     scene = Scene(
@@ -697,7 +826,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     )
     timings["total"] = time.perf_counter() - t_start
     return ClassicalResult(scene=scene, K=K, intrinsics_source=intrinsics_source, view_sources=view_sources,
-                           pair_coverage=coverage, n_features=n_feat, pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
+                           pair_coverage=coverage, pair_angle_deg=angle, n_features=n_feat, pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
                            focal_estimates=focal_estimates, timings=timings)
 
 
