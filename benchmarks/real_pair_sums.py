@@ -6,7 +6,7 @@ templeRing and lund_door at 640 px with their true intrinsics
 (``run_classical(images, ClassicalConfig(), intrinsics="gt")``). For every pair: the
 angle between the true viewing directions, the sum of ``match_conf`` over its
 triangulated inliers (``pair_inlier_confidence``, the proxy of what GVP's verification
-sums) and the views' overlap (``pair_coverage``). Prints the table of
+sums) and the views' overlap (``pair_overlap``). Prints the table of
 docs/real-images.md: per angle bin the pairs, the median sum, the median overlap and
 the share above GVP's 1,000.
 """
@@ -39,7 +39,7 @@ def main() -> None:
         axis = scene.gt_cam_from_world[:, 2, :3]  # viewing direction of each camera in the world
         i, j = scene.pair_index.T
         angle = np.degrees(np.arccos(np.clip((axis[i] * axis[j]).sum(1), -1.0, 1.0)))
-        sums, overlap = result.pair_inlier_confidence, result.pair_coverage
+        sums, overlap = result.pair_inlier_confidence, result.pair_overlap
         for k, (lo, hi) in enumerate(BINS):
             sel = (angle >= lo) & (angle < hi)
             if sel.any():

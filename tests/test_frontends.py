@@ -345,7 +345,7 @@ def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
     ring = run_classical(temple.subset(range(5)), ClassicalConfig(max_keypoints=1024), intrinsics="guess",
                          progress=False)
     lookup = ring.scene.pair_lookup()
-    conf, cover = ring.pair_inlier_confidence, ring.pair_coverage
+    conf, cover = ring.pair_inlier_confidence, ring.pair_overlap
     assert (ring.pair_geometry_inliers > 0).all()
     model = ClassicalConfig().pair_sum_model
     np.testing.assert_allclose(conf, [emulator_pair_sum(c, a, model) for c, a in zip(cover, ring.pair_angle_deg)],

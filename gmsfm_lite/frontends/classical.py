@@ -146,7 +146,7 @@ class ClassicalResult:
         K: (N, 3, 3) intrinsics the pointmaps assume (working resolution).
         intrinsics_source: where ``K`` came from (e.g. "EXIF 35 mm-equivalent focal for 8 of 10 views, ...").
         view_sources: (N,) str, the same per view.
-        pair_coverage: (P,) how much the two views overlap (:func:`pair_overlap`; 0 without
+        pair_overlap: (P,) how much the two views overlap (:func:`pair_overlap`; 0 without
             two-view geometry).
         pair_angle_deg: (P,) median triangulation angle of the pair's inliers (0 without).
         focal_estimates: with ``intrinsics="auto"``, one :class:`~.focal.FocalEstimate` per camera
@@ -164,7 +164,7 @@ class ClassicalResult:
     K: np.ndarray
     intrinsics_source: str
     view_sources: np.ndarray
-    pair_coverage: np.ndarray
+    pair_overlap: np.ndarray
     pair_angle_deg: np.ndarray
     n_features: np.ndarray
     pair_geometry_inliers: np.ndarray
@@ -826,7 +826,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     )
     timings["total"] = time.perf_counter() - t_start
     return ClassicalResult(scene=scene, K=K, intrinsics_source=intrinsics_source, view_sources=view_sources,
-                           pair_coverage=coverage, pair_angle_deg=angle, n_features=n_feat, pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
+                           pair_overlap=coverage, pair_angle_deg=angle, n_features=n_feat, pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
                            focal_estimates=focal_estimates, timings=timings)
 
 
