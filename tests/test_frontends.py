@@ -17,7 +17,7 @@ from gmsfm_lite.errors import ConfigError, DatasetError, GmsfmError
 from gmsfm_lite.frontends import (ClassicalConfig, load_mast3r_folder, predict_scene, run_classical,
                                   save_mast3r_folder, scene_from_mast3r_arrays)
 from gmsfm_lite.frontends.classical import (emulator_pair_sum, extract_features, fuse_view_depths, guess_intrinsics,
-                                            match_all_pairs)
+                                            match_all_pairs, view_overlap)
 from gmsfm_lite.frontends.mast3r_adapter import intrinsics_for_run
 from gmsfm_lite.geometry import intrinsics_matrix, look_at_cam_from_world
 from gmsfm_lite.pointmaps import focals_from_scene
@@ -268,6 +268,25 @@ def test_fusion_with_rays_removes_each_pair_s_slope():
         return np.abs(r - design @ np.linalg.lstsq(design, r, rcond=None)[0]).max()
 
     assert off_plane(fused) < 1e-4 < 1e-3 < off_plane(plain)
+
+
+
+def test_view_overlap_counts_what_the_other_view_sees_at_the_same_depth():
+    """A wall seen by a camera and by one moved sideways by half the wall's width: half of a's points
+    land on b's points (overlap 0.5); moved into b's frame 20 % deeper, none agree in depth."""
+    K = np.array([[100.0, 0, 49.5], [0, 100.0, 49.5], [0, 0, 1]])
+    u, v = np.meshgrid(np.arange(0, 100, 2.0), np.arange(0, 100, 2.0))
+    xy = np.column_stack([u.ravel(), v.ravel()])
+    pts = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K).T * 4.0  # a wall 4 units away, 4 wide
+    R = np.eye(3)
+    shifted = (1.0, R, np.array([-2.0, 0.0, 0.0]))  # b sits 2 units to the right: X_b = X_a - (2, 0, 0)
+    half = view_overlap(pts, pts, xy, shifted, K, (100, 100), radius_px=2.0, depth_tol=0.05)
+    assert abs(half - 0.5) < 0.03
+    assert view_overlap(pts, pts, xy, (1.0, R, np.zeros(3)), K, (100, 100), 2.0, 0.05) == 1.0
+    deeper = (1.2, R, np.zeros(3))  # same rays, every depth 20 % off: the points are not on b's surface
+    assert view_overlap(pts, pts, xy, deeper, K, (100, 100), 2.0, 0.05) == 0.0
+    behind = (1.0, R, np.array([0.0, 0.0, -10.0]))  # b looks away: everything behind it
+    assert view_overlap(pts, pts, xy, behind, K, (100, 100), 2.0, 0.05) == 0.0
 
 
 # ----------------------------------------------------------------------------- real data
