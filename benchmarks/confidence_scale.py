@@ -80,7 +80,8 @@ def main() -> None:
             print(f"{layout} seed {seed}: {len(sums)} pairs so far", flush=True)
     c, th, s = np.array(overlap), np.array(angle), np.array(sums)
     shape = c * np.exp(-1.5 * (th / angle0) ** 4)
-    print("\n| triangulation angle | pairs | median overlap | median verified sum | share > 1,000 |\n|---|---|---|---|---|")
+    print("\n| triangulation angle | pairs | median overlap | median verified sum | share > 1,000 |")
+    print("|---|---|---|---|---|")
     for lo, hi in ((0, 10), (10, 20), (20, 30), (30, 45), (45, 180)):
         sel = (th >= lo) & (th < hi)
         if sel.any():
@@ -90,7 +91,8 @@ def main() -> None:
     scale = float(np.median(s[fit] / shape[fit]))
     resid = np.log(s[fit] / (scale * shape[fit]))
     print(f"\nA = {scale:.0f} (median over {fit.sum()} pairs with overlap >= 0.2 and angle < {angle0:g}°; "
-          f"log residual median absolute {np.median(np.abs(resid)):.2f}); 1000 at overlap · exp(...) = {1000 / scale:.3f}")
+          f"log residual median absolute {np.median(np.abs(resid)):.2f}); "
+          f"1000 at overlap · exp(...) = {1000 / scale:.3f}")
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ def gaps(angles: np.ndarray) -> np.ndarray:
 
 
 def even_subset(angles: np.ndarray, n: int) -> list[int]:
-    """The n views nearest to n directions 360/n apart, the offset (0.5-degree steps) giving the smallest largest gap."""
+    """The n views nearest to n directions 360/n apart; the offset (0.5-degree steps) gives the smallest largest gap."""
     best = None
     for offset in np.arange(0.0, 360.0 / n, 0.5):
         targets = offset + (360.0 / n) * np.arange(n)

@@ -771,7 +771,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
         kp_conf_all.append(c)
     timings["fusion"] = time.perf_counter() - t0
 
-    coverage = np.zeros(len(pairs))
+    overlap = np.zeros(len(pairs))
     angle = np.zeros(len(pairs))
     for p, g in geometry_of.items():
         angle[p] = float(np.median(g.angle_deg))
@@ -782,10 +782,10 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
         # own points seen by the other view: it does not depend on how many SIFT matches survived
         for p, g in geometry_of.items():
             i, j = pairs[p]
-            coverage[p] = pair_overlap(points[i], points[j], measured[i], measured[j], feats[i][0], feats[j][0],
+            overlap[p] = pair_overlap(points[i], points[j], measured[i], measured[j], feats[i][0], feats[j][0],
                                        matches[(i, j)][0][g.rows], matches[(i, j)][1][g.rows], g,
                                        K[i], K[j], images.image_sizes[[i, j]], config)
-            target = emulator_pair_sum(coverage[p], angle[p], config.pair_sum_model)
+            target = emulator_pair_sum(overlap[p], angle[p], config.pair_sum_model)
             factor = target / inlier_conf[p]
             conf[(i, j)] = conf[(i, j)] * factor
             inlier_conf[p] *= factor
@@ -826,7 +826,8 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     )
     timings["total"] = time.perf_counter() - t_start
     return ClassicalResult(scene=scene, K=K, intrinsics_source=intrinsics_source, view_sources=view_sources,
-                           pair_overlap=coverage, pair_angle_deg=angle, n_features=n_feat, pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
+                           pair_overlap=overlap, pair_angle_deg=angle, n_features=n_feat,
+                           pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
                            focal_estimates=focal_estimates, timings=timings)
 
 
