@@ -5,7 +5,7 @@
 On the GVP suite's scenes (orbit and courtyard with planted outliers, seeds 0..S-1),
 every pair of scene views with at least 20 verified inliers (``gvp.verify_pairs``):
 its verified confidence sum, how much the two views overlap (the mean over both
-directions of ``frontends.classical.view_overlap``: the share of a view's keypoints
+directions of ``frontends.classical.view_overlap``, ``pair_overlap``: the share of a view's keypoints
 whose points the other view sees at the same depth, the measure the classical front
 end applies to its own points; here on the true depths and poses) and the median
 triangulation angle θ of its verified matches. The emulator keeps a covisible match
@@ -22,28 +22,23 @@ import argparse
 
 import numpy as np
 
-from gmsfm_lite.frontends.classical import ClassicalConfig, view_overlap
+from gmsfm_lite.frontends.classical import ClassicalConfig, pair_overlap
 from gmsfm_lite.gvp import verify_pairs
 from gmsfm_lite.synthetic import SynthConfig, preset, synthesize
 
 
 def true_overlap(scene, truth, i: int, j: int, config: ClassicalConfig) -> float:
-    """Mean over both directions of :func:`view_overlap` on the true depths and relative pose."""
-    T = scene.gt_cam_from_world
-    radius = config.overlap_radius * float(scene.image_sizes[[i, j]].max())
-    pts, xy = [], []
+    """:func:`pair_overlap` of views i and j on the true depths and relative pose."""
+    pts = []
     for v in (i, j):
-        rows = scene.keypoint_rows(v)
-        K = scene.gt_K[v]
-        rays = np.column_stack([scene.kp_xy[rows], np.ones(len(scene.kp_xy[rows]))]) @ np.linalg.inv(K).T
-        pts.append(rays * truth.kp_true_depth[rows, None])
-        xy.append(scene.kp_xy[rows])
-    out = []
-    for a, b, (va, vb) in ((0, 1, (i, j)), (1, 0, (j, i))):
-        b_from_a = T[vb] @ np.linalg.inv(T[va])
-        out.append(view_overlap(pts[a], pts[b], xy[b], (1.0, b_from_a[:3, :3], b_from_a[:3, 3]), scene.gt_K[vb],
-                                scene.image_sizes[vb], radius, config.overlap_depth_tol))
-    return float(np.mean(out))
+        xy = scene.kp_xy[scene.keypoint_rows(v)]
+        rays = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(scene.gt_K[v]).T
+        pts.append(rays * truth.kp_true_depth[scene.keypoint_rows(v), None])
+    T = scene.gt_cam_from_world
+    j_from_i = T[j] @ np.linalg.inv(T[i])
+    return pair_overlap(pts[0], pts[1], scene.kp_xy[scene.keypoint_rows(i)], scene.kp_xy[scene.keypoint_rows(j)],
+                        (1.0, j_from_i[:3, :3], j_from_i[:3, 3]), scene.gt_K[i], scene.gt_K[j],
+                        scene.image_sizes[[i, j]], config)
 
 
 def triangulation_angle(scene, truth, p: int, inlier: np.ndarray) -> float:

@@ -653,30 +653,36 @@ def view_overlap(pts_a: np.ndarray, pts_b: np.ndarray, xy_b: np.ndarray, b_from_
     return float(agree.any(1).sum() / len(X))
 
 
-def pair_overlap(pts_i, pts_j, measured_i, measured_j, xy_i, xy_j, kp_i, kp_j, geometry: TwoViewGeometry,
-                 K_i, K_j, sizes, config: "ClassicalConfig") -> float:
+def pair_overlap(pts_i: np.ndarray, pts_j: np.ndarray, xy_i: np.ndarray, xy_j: np.ndarray,
+                 j_from_i: tuple[float, np.ndarray, np.ndarray], K_i: np.ndarray, K_j: np.ndarray, sizes,
+                 config: "ClassicalConfig") -> float:
     """How much two views overlap: the mean over both directions of :func:`view_overlap`.
 
-    The pair's relative pose (``X_j = R X_i + t`` in its own scale, unit baseline) is
-    put into the scales of the views' fused points by the median depth ratio over the
-    pair's triangulated inliers ``kp_i``, ``kp_j`` (keypoint indices of ``geometry.rows``).
-    Only measured points (triangulated by some pair) count.
-
     Args:
-        pts_i, pts_j: (K_i, 3), (K_j, 3) fused points of the two views, camera frames.
-        measured_i, measured_j: (K_i,), (K_j,) bool.
-        xy_i, xy_j: (K_i, 2), (K_j, 2) keypoint pixels.
+        pts_i, pts_j: (n_i, 3), (n_j, 3) points of the two views in their camera frames,
+            at the keypoints ``xy_i`` (n_i, 2), ``xy_j`` (n_j, 2).
+        j_from_i: the similarity ``(s, R, t)``, ``X_j = s R X_i + t``.
+        sizes: (2, 2) the views' (W, H).
     """
-    R, t = geometry.R, geometry.t
+    scale, R, t = j_from_i
+    i_from_j = (1.0 / scale, R.T, -(R.T @ np.asarray(t).reshape(3)) / scale)
+    radius = config.overlap_radius * float(max(np.max(sizes), 1))
+    o_ij = view_overlap(pts_i, pts_j, xy_j, j_from_i, K_j, sizes[1], radius, config.overlap_depth_tol)
+    o_ji = view_overlap(pts_j, pts_i, xy_i, i_from_j, K_i, sizes[0], radius, config.overlap_depth_tol)
+    return 0.5 * (o_ij + o_ji)
+
+
+def _fused_j_from_i(pts_i: np.ndarray, pts_j: np.ndarray, kp_i: np.ndarray, kp_j: np.ndarray,
+                    geometry: TwoViewGeometry) -> tuple[float, np.ndarray, np.ndarray]:
+    """A pair's relative pose between the views' fused points: ``(s, R, t)``, ``X_j = s R X_i + t``.
+
+    The pair's own pose (unit baseline) is put into the scales of the fused points by the
+    median depth ratio over its triangulated inliers ``kp_i``, ``kp_j`` (keypoints of
+    ``geometry.rows``).
+    """
     s_i = float(np.median(pts_i[kp_i, 2] / geometry.z_a))  # fused depth of view i per pair-scale unit
     s_j = float(np.median(pts_j[kp_j, 2] / geometry.z_b))
-    radius = config.overlap_radius * float(max(sizes.max(), 1))
-    j_from_i = (s_j / s_i, R, s_j * np.asarray(t).reshape(3))
-    i_from_j = (s_i / s_j, R.T, -(s_i / s_j) * (R.T @ j_from_i[2]))
-    mi, mj = np.asarray(measured_i, bool), np.asarray(measured_j, bool)
-    o_ij = view_overlap(pts_i[mi], pts_j[mj], xy_j[mj], j_from_i, K_j, sizes[1], radius, config.overlap_depth_tol)
-    o_ji = view_overlap(pts_j[mj], pts_i[mi], xy_i[mi], i_from_j, K_i, sizes[0], radius, config.overlap_depth_tol)
-    return 0.5 * (o_ij + o_ji)
+    return s_j / s_i, geometry.R, s_j * np.asarray(geometry.t).reshape(3)
 
 
 def emulator_pair_sum(overlap: float, angle_deg: float, model: tuple[float, float]) -> float:
@@ -736,6 +742,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     records: list[list] = [[] for _ in range(images.n_views)]
     inliers = np.zeros(len(pairs), np.int64)
     inlier_conf = np.zeros(len(pairs))
+    angle = np.zeros(len(pairs))
     geometry_of: dict[int, TwoViewGeometry] = {}
 
     def geometry(p):
@@ -756,6 +763,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
         records[j].append((b[out.rows], out.z_b))
         inliers[p] = len(out.rows)
         geometry_of[p] = out
+        angle[p] = float(np.median(out.angle_deg))
         inlier_conf[p] = conf[(i, j)][out.rows].sum()
     timings["geometry"] = time.perf_counter() - t0
 
@@ -772,19 +780,19 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     timings["fusion"] = time.perf_counter() - t0
 
     overlap = np.zeros(len(pairs))
-    angle = np.zeros(len(pairs))
-    for p, g in geometry_of.items():
-        angle[p] = float(np.median(g.angle_deg))
     if config.pair_sum_model is not None:
         # SIFT's matches thin out with the viewpoint change far faster than MASt3R's, so a pair
         # with two-view geometry gets the sum the MASt3R emulator's pairs of the same overlap and
         # triangulation angle have (docs/gvp.md has the measurement). The overlap is the views'
         # own points seen by the other view: it does not depend on how many SIFT matches survived
+        seen_pts = [points[v][measured[v]] for v in range(images.n_views)]  # only triangulated points count
+        seen_xy = [feats[v][0][measured[v]] for v in range(images.n_views)]
         for p, g in geometry_of.items():
             i, j = pairs[p]
-            overlap[p] = pair_overlap(points[i], points[j], measured[i], measured[j], feats[i][0], feats[j][0],
-                                       matches[(i, j)][0][g.rows], matches[(i, j)][1][g.rows], g,
-                                       K[i], K[j], images.image_sizes[[i, j]], config)
+            a, b, _ = matches[(i, j)]
+            j_from_i = _fused_j_from_i(points[i], points[j], a[g.rows], b[g.rows], g)
+            overlap[p] = pair_overlap(seen_pts[i], seen_pts[j], seen_xy[i], seen_xy[j], j_from_i, K[i], K[j],
+                                      images.image_sizes[[i, j]], config)
             target = emulator_pair_sum(overlap[p], angle[p], config.pair_sum_model)
             factor = target / inlier_conf[p]
             conf[(i, j)] = conf[(i, j)] * factor
