@@ -1,4 +1,19 @@
-"""Parallel work: threads for per-pair and per-view loops, worker processes for whole runs.
+"""Parallel work: one thread policy, threads for per-pair and per-view loops, worker processes for whole runs.
+
+The thread policy (:func:`apply_thread_policy`) is applied once, before the first of the
+package's modules that compute is imported (``gmsfm_lite/__init__.py``), so the command line,
+the library, the notebooks and the tests run with the same setting whoever calls:
+
+* torch's intra-op threads: 1 by default, or ``$GMSFM_TORCH_THREADS``. These problems are
+  small: a second torch thread gains little on an idle machine, and on a loaded one torch
+  waits at every operation for a thread the OS has parked (``gmsfm-lite run`` of a clean
+  orbit: 296.8 s on torch's default 2 threads against 11.2 s on 1, ``docs/benchmarks.md``);
+* OpenCV's own threads: 1. The loops below already put one image or pair on each core;
+* loop threads (:func:`map_in_threads`): the cores this process may use
+  (``os.sched_getaffinity``), 1 in the worker processes.
+
+numpy's BLAS threads are left as they are: the measured effect is nil (``docs/benchmarks.md``,
+"One thread policy"), and changing them after numpy is loaded needs a package of its own.
 
 Threads (:func:`map_in_threads`) serve loops whose work is OpenCV or numpy, which
 release the GIL: GVP's pair verification, SIFT, the classical front end's two-view
@@ -19,12 +34,18 @@ from __future__ import annotations
 
 import atexit
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from .errors import ConfigError, GmsfmError
 
+#: The environment variable that sets torch's intra-op threads (unset or empty: 1).
+TORCH_THREADS_ENV = "GMSFM_TORCH_THREADS"
+
 _pools: dict[int, ProcessPoolExecutor] = {}
+_loop_threads = 1  # map_in_threads' default; set by apply_thread_policy
+_applied = False   # whether apply_thread_policy has run in this process
 
 
 def check_count(value, name: str = "workers") -> None:
@@ -33,15 +54,76 @@ def check_count(value, name: str = "workers") -> None:
         raise ConfigError(f"{name} must be at least 1, got {value!r}")
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity; ``os.cpu_count()`` where there is none)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
+def torch_threads_from_env() -> int:
+    """torch's intra-op threads as ``$GMSFM_TORCH_THREADS`` asks (unset or empty: 1); ConfigError if it is no count."""
+    raw = os.environ.get(TORCH_THREADS_ENV, "").strip()
+    if not raw:
+        return 1
+    if not (raw.isascii() and raw.isdigit()) or int(raw) < 1:
+        raise ConfigError(f"{TORCH_THREADS_ENV}={raw!r}: must be a whole number of threads, at least 1 "
+                          f"(unset it for the default, 1)")
+    return int(raw)
+
+
+def apply_thread_policy(torch_threads: int | None = None, loop_threads: int | None = None) -> dict[str, int]:
+    """Set the thread counts this package runs with; returns them (the keys below).
+
+    Args:
+        torch_threads: torch's intra-op threads (``torch.set_num_threads``); default
+            :func:`torch_threads_from_env`.
+        loop_threads: :func:`map_in_threads`' default; default :func:`usable_cores`.
+
+    OpenCV's own threads are set to 1. ``gmsfm_lite`` calls this once (:func:`ensure_thread_policy`);
+    call it again to change the setting for the session (the tests do, to compare counts).
+    """
+    global _loop_threads, _applied
+    import cv2
+    import torch
+
+    torch_threads = torch_threads_from_env() if torch_threads is None else torch_threads
+    loop_threads = usable_cores() if loop_threads is None else loop_threads
+    check_count(torch_threads, "torch_threads")
+    check_count(loop_threads, "loop_threads")
+    torch.set_num_threads(torch_threads)
+    cv2.setNumThreads(1)
+    _loop_threads = loop_threads
+    _applied = True
+    return thread_policy()
+
+
+def ensure_thread_policy() -> None:
+    """:func:`apply_thread_policy` with its defaults, unless it has run in this process already.
+
+    A worker process sets its own counts first (one of each), and a later import must keep them.
+    """
+    if not _applied:
+        apply_thread_policy()
+
+
+def thread_policy() -> dict[str, int]:
+    """The thread counts in force: ``{"torch": ..., "loop": ..., "opencv": ...}``."""
+    import cv2
+    import torch
+
+    return {"torch": torch.get_num_threads(), "loop": _loop_threads, "opencv": cv2.getNumThreads()}
+
+
 def map_in_threads(fn, items, threads: int | None = None):
     """Yield ``fn(item)`` for each of ``items``, in order, computed on ``threads`` threads.
 
-    ``threads`` defaults to ``torch.get_num_threads()``, the cores this process may use
-    (one in the worker processes below, so runs in workers do not oversubscribe).
+    ``threads`` defaults to the policy's loop threads (:func:`apply_thread_policy`: the cores
+    this process may use; one in the worker processes below, so runs in workers do not
+    oversubscribe).
     """
-    import torch
-
-    threads = torch.get_num_threads() if threads is None else threads
+    threads = _loop_threads if threads is None else threads
     check_count(threads, "threads")
     items = list(items)
     if threads == 1 or len(items) < 2:
@@ -52,13 +134,17 @@ def map_in_threads(fn, items, threads: int | None = None):
 
 
 def _one_thread() -> None:
-    """Worker start-up: one torch thread per process; Ctrl-C is the parent's to handle."""
+    """Worker start-up: one torch thread and one loop thread per process; Ctrl-C is the parent's to handle."""
     import signal
+    import threading
 
-    import torch
+    from tqdm import tqdm
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # else every idle worker prints a traceback
-    torch.set_num_threads(1)
+    apply_thread_policy(torch_threads=1, loop_threads=1)
+    # tqdm's default lock holds a named semaphore: a worker terminated on Ctrl-C would leak it, and the
+    # resource tracker would warn about it at exit. A worker's bars need no lock shared between processes.
+    tqdm.set_lock(threading.RLock())
 
 
 def worker_pool(workers: int) -> ProcessPoolExecutor:
@@ -79,9 +165,18 @@ def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
     module-level function. A worker that dies raises :class:`~gmsfm_lite.errors.GmsfmError`
     saying so, and the next call starts a fresh pool.
     """
+    import signal
+
     pool, futures = worker_pool(workers), []
     try:
-        futures = [pool.submit(fn, *args) for args in calls]
+        # Workers start during submit; with Ctrl-C blocked then, they inherit the block and a terminal's Ctrl-C
+        # (sent to the whole process group) cannot interrupt their start-up: the parent's, delayed, handles it.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if hasattr(signal, "pthread_sigmask") else None
+        try:
+            futures = [pool.submit(fn, *args) for args in calls]
+        finally:
+            if mask is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         return [f.result() for f in futures]
     except BrokenProcessPool:
         _pools.pop(workers, None)
@@ -89,9 +184,14 @@ def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
             "a worker process died before it finished: killed for memory, or started by a script whose "
             "top level does the work (spawned workers import the script again: put its work under "
             "`if __name__ == \"__main__\":`), or run with workers=1") from None
-    except BaseException:  # e.g. Ctrl-C in a notebook: drop what has not started
+    except BaseException as exc:  # e.g. Ctrl-C in a notebook: drop what has not started
         for f in futures:
             f.cancel()
+        if isinstance(exc, KeyboardInterrupt):  # Ctrl-C or SIGTERM: stop the running calls too, not in minutes
+            _pools.pop(workers, None)
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
+                process.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)  # quick now; frees the queues (no "leaked semaphore")
         raise
 
 

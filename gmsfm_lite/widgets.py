@@ -118,7 +118,7 @@ def panel(callback, **knobs):
         result.knobs = {name: value for name, value in kwargs.items() if name not in held}
         return result
 
-    box = ipywidgets.interactive(compute_and_record, {"auto_display": True}, **knobs)
+    box = _shown_interactive()(compute_and_record, {"auto_display": True}, **knobs)
     shown = [knob for knob in box.kwargs_widgets if not isinstance(knob, ipywidgets.fixed)]
     label_px = 8 * max((len(knob.description) for knob in shown), default=0) + 12
     for knob in shown:
@@ -128,6 +128,48 @@ def panel(callback, **knobs):
             knob.style.description_width = f"{label_px}px"
             knob.layout.width = f"{label_px + 330}px"  # and the usual track beside them
     return box
+
+
+_SHOWN_INTERACTIVE = None
+
+
+def _shown_interactive():
+    """``ipywidgets.interactive`` whose update writes the result into its output area's state (made once).
+
+    The stock update displays the result inside ``with self.out:``, which routes it through the
+    front end: a headless runner (nbclient, under ``jupyter nbconvert --execute``) then echoes each
+    output back to the kernel on the shell channel while it waits there for the cell's reply, and
+    now and then never sees that reply (notebooks 02 and 07 hung, kernel idle). Setting
+    ``out.outputs`` in the kernel shows the same in JupyterLab and sends nothing back.
+    """
+    global _SHOWN_INTERACTIVE
+    if _SHOWN_INTERACTIVE is None:
+        import ipywidgets
+        from IPython import get_ipython
+        from IPython.core.interactiveshell import InteractiveShell
+
+        class ShownInteractive(ipywidgets.interactive):
+            def update(self, *args):
+                self.kwargs = {w._kwarg: w.get_interact_value() for w in self.kwargs_widgets}
+                try:
+                    self.result = self.f(**self.kwargs)
+                except Exception as exc:
+                    self.out.outputs = ()
+                    shell = get_ipython()
+                    if shell is None:
+                        self.log.warning("Exception in interact callback: %s", exc, exc_info=True)
+                    else:
+                        with self.out:  # the traceback, as interactive shows it
+                            shell.showtraceback()
+                    return
+                shown = ()
+                if self.auto_display and self.result is not None:
+                    data, metadata = InteractiveShell.instance().display_formatter.format(self.result)
+                    shown = ({"output_type": "display_data", "data": data, "metadata": metadata},)
+                self.out.outputs = shown
+
+        _SHOWN_INTERACTIVE = ShownInteractive
+    return _SHOWN_INTERACTIVE
 
 
 def _decimals(step: float) -> int:

@@ -3,12 +3,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
-# One intra-op thread, as every notebook sets: the tests' problems are small, and with two threads
-# torch waits on a thread the OS has parked whenever another process holds a core (tests/test_ablation.py:
-# 96 s with two threads against 12 s with one while a second job ran; docs/benchmarks.md).
-torch.set_num_threads(1)
+from gmsfm_lite.parallel import ensure_thread_policy
+
+# The package's thread policy (one torch thread unless GMSFM_TORCH_THREADS says otherwise), in force before any
+# test, as the package's first computing import applies it for every other caller (gmsfm_lite/__init__.py).
+ensure_thread_policy()
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -19,6 +19,12 @@ It times each redraw (key press to new image) and saves a screenshot of each pan
 before and after and of each 3D viewer, plus ``report.md`` with the latencies, to ``out/browser/`` (or
 ``$GMSFM_BROWSER_OUT``). Run it alone with ``.venv/bin/python -m pytest tests/test_browser.py -s -n 0``; in the whole
 suite it runs with no other test beside it.
+
+A slow machine is not a broken notebook: the kernel's state is read from JupyterLab's own REST API
+(``/api/sessions``), never from status-bar text that differs between JupyterLab versions; every wait is
+scaled by ``$GMSFM_BROWSER_TIMEOUT_SCALE`` (default 3) and says, when it runs out, what it waited for, how
+long, and the machine's load. The news and update pop-ups are off (settings overrides and server options),
+so nothing covers the page.
 It skips, saying so, where Chromium, chromedriver, selenium or JupyterLab is missing;
 ``.ci/run`` installs the first two (Debian's ``chromium`` and ``chromium-driver``).
 """
@@ -52,9 +58,48 @@ PAPER_DEFAULTS = {"conf_threshold": 1000.0, "louvain_resolution": 1.0, "spring_k
 MOVED_KNOB = {("07_real_images", 0): "view_j"}  # moving view_i onto view_j would pick one view twice
 #: Panels that only recompute and redraw (no optimiser runs): their redraw must take at most this.
 REDRAW_ONLY = {"01", "04", "06", "07"}
+#: ... on an idle machine; on a loaded one the limit grows with the contention for the CPU (:func:`_redraw_limit`).
 REDRAW_LIMIT_S = 2.0
 RUN_ALL_TIMEOUT_S = 420
 REDRAW_TIMEOUT_S = 180
+#: Every wait below is its base time times this factor (a loaded machine needs more; a hang still ends).
+TIMEOUT_SCALE_ENV = "GMSFM_BROWSER_TIMEOUT_SCALE"
+
+
+def _timeout_scale() -> float:
+    raw = os.environ.get(TIMEOUT_SCALE_ENV, "3")
+    try:
+        scale = float(raw)
+    except ValueError:
+        scale = math.nan
+    if not (math.isfinite(scale) and scale > 0):
+        raise pytest.UsageError(f"{TIMEOUT_SCALE_ENV}={raw!r}: must be a number > 0 (the factor on every wait)")
+    return scale
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load average {one:.1f} (5 min: {five:.1f}) on {_cores()} cores"
+
+
+def _contention() -> float:
+    """How many runnable tasks share each core (the 1-minute load average per core), at least 1."""
+    return max(1.0, os.getloadavg()[0] / _cores())
+
+
+def _redraw_limit() -> float:
+    """The redraw limit for a panel that only redraws: REDRAW_LIMIT_S on an idle machine, times the contention.
+
+    A redraw is CPU work in three processes (kernel, JupyterLab, Chromium); with k runnable tasks per core each
+    gets about 1/k of one, so an unchanged redraw takes about k times as long. What the limit is there to
+    catch, a panel that runs an optimiser or GVP's verification again on every move, costs seconds more on an
+    idle machine and grows by the same factor, so the scaled limit still separates the two.
+    """
+    return REDRAW_LIMIT_S * _contention()
 
 #: An IPython traceback as JupyterLab renders it (errors and stderr share one mime type there).
 TRACEBACK = re.compile(r"^-{20,}\s*\n\s*\w+(Error|Exception|Interrupt|Exit)\b|Traceback \(most recent call last\)",
@@ -95,18 +140,31 @@ def _api(base: str, token: str, path: str, method: str = "GET"):
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
     """A JupyterLab server over a copy of notebooks/: (base URL, token)."""
+    from jupyterlab.commands import get_app_dir
+
     root = tmp_path_factory.mktemp("lab")
     work = root / "notebooks"
     shutil.copytree(REPO / "notebooks", work)
-    settings = root / "settings" / "@jupyterlab"
     # Every cell in the DOM (the default windowing attaches only visible ones), the notebook's kernel started
-    # without asking, and no news fetched from outside.
-    (settings / "notebook-extension").mkdir(parents=True)
-    (settings / "notebook-extension" / "tracker.jupyterlab-settings").write_text(
-        '{"windowingMode": "none", "autoStartDefaultKernel": true}')
-    (settings / "apputils-extension").mkdir(parents=True)
-    (settings / "apputils-extension" / "notification.jupyterlab-settings").write_text(
-        '{"fetchNews": "false", "checkForUpdates": false}')
+    # without asking, and no news, update check or toast pop-up (JupyterLab 4 asks about news in a toast that
+    # covers the page's corner). Set twice: as user settings, and as the defaults of an application settings
+    # folder's overrides.json (a copy of the installed one), which every JupyterLab 4 reads at start.
+    wanted = {"@jupyterlab/notebook-extension:tracker": {"windowingMode": "none", "autoStartDefaultKernel": True},
+              "@jupyterlab/apputils-extension:notification": {"fetchNews": "false", "checkForUpdates": False,
+                                                              "doNotDisturbMode": True}}
+    for plugin, values in wanted.items():
+        package, name = plugin.split(":")
+        (root / "settings" / package).mkdir(parents=True, exist_ok=True)
+        (root / "settings" / package / f"{name}.jupyterlab-settings").write_text(json.dumps(values))
+    app_settings, installed = root / "app-settings", Path(get_app_dir()) / "settings"
+    if installed.is_dir():
+        shutil.copytree(installed, app_settings)
+    app_settings.mkdir(exist_ok=True)
+    overrides = app_settings / "overrides.json"
+    merged = json.loads(overrides.read_text()) if overrides.exists() else {}
+    for plugin, values in wanted.items():
+        merged.setdefault(plugin, {}).update(values)
+    overrides.write_text(json.dumps(merged))
     port, token = _free_port(), os.urandom(12).hex()
     env = dict(os.environ, JUPYTERLAB_SETTINGS_DIR=str(root / "settings"),
                JUPYTERLAB_WORKSPACES_DIR=str(root / "workspaces"), JUPYTER_RUNTIME_DIR=str(root / "runtime"))
@@ -114,19 +172,30 @@ def lab(tmp_path_factory):
     server = subprocess.Popen(
         [sys.executable, "-m", "jupyterlab", "--no-browser", "--allow-root", f"--port={port}",
          "--ServerApp.ip=127.0.0.1", "--ServerApp.port_retries=0", f"--IdentityProvider.token={token}",
-         f"--ServerApp.root_dir={work}"], env=env, stdout=log, stderr=subprocess.STDOUT)
+         f"--ServerApp.root_dir={work}", f"--LabApp.app_settings_dir={app_settings}", "--LabApp.news_url=None",
+         "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"],
+        env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
+
+    def answers() -> bool:
+        if server.poll() is not None:
+            pytest.fail(f"JupyterLab exited: {(root / 'server.log').read_text()[-2000:]}")
+        try:
+            _api(base, token, "/api/status")
+            return True
+        except OSError:
+            return False
+
     try:
-        for _ in range(120):
-            try:
-                _api(base, token, "/api/status")
-                break
-            except OSError:
-                if server.poll() is not None:
-                    pytest.fail(f"JupyterLab exited: {(root / 'server.log').read_text()[-2000:]}")
-                time.sleep(0.5)
-        else:
-            pytest.fail("JupyterLab did not answer within 60 s")
+        _wait(answers, 60, "JupyterLab's server to answer /api/status", 0.5)
+        notification = _api(base, token, "/lab/api/settings/@jupyterlab/apputils-extension:notification")
+        user, defaults = notification.get("settings", {}), notification.get("schema", {}).get("properties", {})
+        took = {"user settings": (user.get("fetchNews"), user.get("doNotDisturbMode")),
+                "overrides.json": (defaults.get("fetchNews", {}).get("default"),
+                                   defaults.get("doNotDisturbMode", {}).get("default"))}
+        assert all(v == ("false", True) for v in took.values()), (
+            f"JupyterLab did not take the settings that keep its news and toasts off (fetchNews, doNotDisturbMode): "
+            f"{took}")
         yield base, token
     finally:
         server.terminate()
@@ -157,23 +226,33 @@ def browser(tmp_path_factory):
 
 
 def _wait(condition, timeout: float, what: str, interval: float = 0.05):
-    end = time.monotonic() + timeout
+    """``condition()``'s first true value, polled for ``timeout`` base seconds times the scale factor."""
+    scale = _timeout_scale()
+    end = time.monotonic() + timeout * scale
     while time.monotonic() < end:
         value = condition()
         if value:
             return value
         time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout * scale:.1f} s waiting for {what} ({timeout:.0f} s x "
+                         f"{TIMEOUT_SCALE_ENV}={scale:g}; {_load()}: the machine may be loaded, set a larger "
+                         f"{TIMEOUT_SCALE_ENV} to wait longer)")
 
 
-STATUS_JS = "return Array.from(document.querySelectorAll('.jp-StatusBar-Item')).map(e => e.textContent).join(' ')"
+def _kernel_state(base: str, token: str, notebook: str) -> str | None:
+    """The execution state JupyterLab's server holds for the kernel of ``notebook`` ("idle", "busy", ...)."""
+    for session in _api(base, token, "/api/sessions"):
+        if session.get("path") == notebook and session.get("kernel"):
+            return session["kernel"].get("execution_state")
+    return None
 
 
-def _run_all(driver) -> None:
+def _run_all(driver, base: str, token: str, notebook: str) -> None:
     """Run → Run All Cells, once the kernel is idle; again if no cell has started (a click can land too early)."""
     from selenium.webdriver.common.by import By
 
-    _wait(lambda: re.search(r"\|\s*Idle", driver.execute_script(STATUS_JS)), 90, "the kernel to be idle", 0.25)
+    _wait(lambda: _kernel_state(base, token, notebook) == "idle", 90,
+          f"the kernel of {notebook} to start and be idle (/api/sessions)", 0.25)
     for _ in range(3):
         menu = _wait(lambda: [m for m in driver.find_elements(By.CSS_SELECTOR, ".lm-MenuBar-itemLabel")
                               if m.text == "Run"], 60, "JupyterLab's menu bar")
@@ -292,15 +371,16 @@ def test_every_panel_shows_and_redraws_in_jupyterlab(path, lab, browser):
     browser.get(f"{base}/lab/tree/{path.name}?token={token}&reset")
     try:
         _wait(lambda: browser.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-CodeCell"), 90, "the notebook")
-        _run_all(browser)
+        _run_all(browser, base, token, path.name)
 
         def finished():
             dialogs = browser.find_elements(By.CSS_SELECTOR, ".jp-Dialog")
             assert not dialogs, f"{path.name}: a dialog blocks the notebook: {dialogs[0].text[:200]!r}"
             prompts = browser.execute_script(PROMPTS_JS)
-            return prompts and not any("*" in p for p in prompts) and any(re.search(r"\d", p) for p in prompts)
+            return (prompts and not any("*" in p for p in prompts) and any(re.search(r"\d", p) for p in prompts)
+                    and _kernel_state(base, token, path.name) == "idle")
 
-        _wait(finished, RUN_ALL_TIMEOUT_S, f"{path.name} to run", interval=0.5)
+        _wait(finished, RUN_ALL_TIMEOUT_S, f"{path.name} to run (no cell [*], the kernel idle)", interval=0.5)
         time.sleep(1.0)  # let the last outputs render
         run_seconds = time.monotonic() - start
         errors = _errors(browser)
@@ -340,16 +420,20 @@ def test_every_panel_shows_and_redraws_in_jupyterlab(path, lab, browser):
 
             after = _wait(redrawn, REDRAW_TIMEOUT_S, f"{where} to redraw after moving {moved}")
             latency = time.monotonic() - t0
+            contention, limit = _contention(), _redraw_limit()
             time.sleep(0.3)  # the readouts settle with the same message; read them once more
             after = browser.execute_script(PANELS_JS)[index]
             used_after = _check_readouts(after, f"{where} after moving {moved}")
             assert not _same(used_after[moved], used[moved]), f"{where}: {moved} did not change"
             box.screenshot(str(OUT / f"{path.stem}_panel{index}_after.png"))
+            only_redraws = path.stem[:2] in REDRAW_ONLY
             _REPORT.append({"panel": where, "moved": f"{moved} {used[moved]} -> {used_after[moved]}",
-                            "redraw_s": round(latency, 2), "run_all_s": round(run_seconds, 1)})
-            if path.stem[:2] in REDRAW_ONLY:
-                assert latency <= REDRAW_LIMIT_S, (
-                    f"{where}: redraw took {latency:.2f} s (> {REDRAW_LIMIT_S} s) for a panel that only redraws")
+                            "redraw_s": round(latency, 2), "run_all_s": round(run_seconds, 1),
+                            "contention": contention, "limit_s": limit if only_redraws else None})
+            if only_redraws:
+                assert latency <= limit, (
+                    f"{where}: redraw took {latency:.2f} s (> {limit:.2f} s = {REDRAW_LIMIT_S} s x contention "
+                    f"{contention:.2f}, {_load()}) for a panel that only redraws")
     finally:
         browser.save_screenshot(str(OUT / f"{path.stem}_page.png"))
         _shut_down_kernels(base, token)
@@ -360,8 +444,11 @@ def _write_report(request):
     yield
     if not _REPORT:
         return
-    lines = ["| panel | knob moved | redraw s | Run All s |", "|---|---|---|---|"]
-    lines += [f"| {r['panel']} | {r['moved']} | {r['redraw_s']:.2f} | {r['run_all_s']:.1f} |" for r in _REPORT]
+    lines = ["| panel | knob moved | redraw s | limit s | contention (load per core, >= 1) | Run All s |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['panel']} | {r['moved']} | {r['redraw_s']:.2f} | "
+              f"{'–' if r['limit_s'] is None else format(r['limit_s'], '.2f')} | {r['contention']:.2f} | "
+              f"{r['run_all_s']:.1f} |" for r in _REPORT]
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "report.md").write_text("\n".join(lines) + "\n")
     with request.config.pluginmanager.get_plugin("capturemanager").global_and_fixture_disabled():

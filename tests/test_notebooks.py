@@ -281,3 +281,31 @@ def test_the_series_readme_cites_cells_in_the_sections_it_names():
                                  f"the row names {sorted(cited.get(nb, []))}")
     assert checked > 100
     assert not wrong, "notebooks/README.md cites cells outside the sections it names:\n" + "\n".join(wrong)
+
+
+def test_a_panel_runs_headless_without_echoes_on_the_shell_channel(monkeypatch):
+    """A panel cell under nbclient (``jupyter nbconvert --execute``) never makes it send on the shell channel.
+
+    nbclient stands in for a front end: output displayed inside an Output widget's context is echoed
+    back to the kernel on the shell channel while nbclient waits there for the cell's reply, and now
+    and then that reply was never seen (notebooks 02 and 07 hung with the kernel idle, at a panel
+    cell). ``gmsfm_lite.widgets.panel`` writes its output into the widget's state instead.
+    """
+    import json
+
+    nbclient = pytest.importorskip("nbclient")
+    from nbclient.output_widget import OutputWidget
+
+    echoed = []
+    send = OutputWidget.send
+    monkeypatch.setattr(OutputWidget, "send", lambda self, *a, **k: (echoed.append(self.comm_id), send(self, *a, **k)))
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(
+        "from gmsfm_lite import widgets as gw\n"
+        "p = gw.panel(lambda x: gw.PanelResult(numbers={'x': x}, table=f'x = {x}'), x=(0, 10))\n"
+        "p.kwargs_widgets[0].value = 7\n"
+        "p")])
+    client = nbclient.NotebookClient(nb, timeout=600, startup_timeout=300, kernel_name="python3")
+    client.execute()
+    shown = [json.dumps(state["outputs"]) for state in client.widget_state.values() if state.get("outputs")]
+    assert any("called with: x = 7" in text for text in shown), shown   # the panel still shows its result
+    assert echoed == [], f"nbclient echoed {len(echoed)} outputs of an Output widget back on the shell channel"
