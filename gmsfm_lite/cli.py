@@ -2,63 +2,80 @@
 
 from __future__ import annotations
 
-import errno
 import os
+import signal
 import sys
-import warnings
-from pathlib import Path
 
-from .cli_args import Parser, device, number, stderr_line, warnings_to_stderr
-from .errors import GmsfmError, GmsfmWarning
+
+def _quit_on_ctrl_c(signum, frame) -> None:
+    """Ctrl-C while the command line starts (before :func:`main`): nothing is written yet, so one line and out."""
+    os.write(2, b"gmsfm-lite: error: interrupted (Ctrl-C); no half-written output was left\n")
+    os._exit(130)
+
+
+# the command (not a library import, nor a worker process importing the script again): before the imports below
+# (and a process started with Ctrl-C ignored, as a shell's background job is, keeps ignoring it)
+if (__name__ == "__main__" or os.path.basename(sys.argv[0]).startswith("gmsfm-lite")) \
+        and "__mp_main__" not in sys.modules and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    signal.signal(signal.SIGINT, _quit_on_ctrl_c)  # and torch's, which would print a traceback
+
+import errno  # noqa: E402 (after the handler, on purpose)
+import warnings  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from .cli_args import (Parser, Terminated, device, number, say, stderr_line, stop_signals,
+                       warnings_to_stderr)  # noqa: E402
+from .errors import GmsfmError, GmsfmWarning  # noqa: E402
 
 
 def _cmd_synth(args) -> int:
-    from .export import check_output_dir, check_output_file
+    from .export import claimed_output_dir, claimed_output_file
     from .scene import write_scene
     from .synthetic import PRESETS, preset, synthesize, write_saved_scenes
 
     if args.list:
         width = max(map(len, PRESETS))
         for name, (cfg, text) in PRESETS.items():
-            print(f"{name:<{width}}  {text}")
+            say(f"{name:<{width}}  {text}")
         return 0
     if args.saved:
         # the manifest marks a folder of saved scenes as this tool's own
-        check_output_dir(args.saved, args.overwrite, marker="manifest.json")
-        for entry in write_saved_scenes(args.saved):
-            print(f"wrote {args.saved}/{entry['file']}: {entry['views']} views, {entry['matches']} matches")
+        with claimed_output_dir(args.saved, args.overwrite, marker="manifest.json"):
+            for entry in write_saved_scenes(args.saved):
+                say(f"wrote {args.saved}/{entry['file']}: {entry['views']} views, {entry['matches']} matches")
         return 0
     if not args.preset or not args.out:
         raise GmsfmError("synth needs --preset NAME and --out FILE.npz (or --list, or --saved DIR)")
-    check_output_file(args.out, args.overwrite)
-    overrides = {}
-    if args.views is not None:
-        overrides["n_views"] = args.views
-    if args.outliers is not None:
-        overrides["n_outlier_views"] = args.outliers
-    scene, _ = synthesize(preset(args.preset, **overrides), args.seed)
-    write_scene(scene, args.out)
-    print(f"wrote {args.out}")
-    print(scene.summary())
+    with claimed_output_file(args.out, args.overwrite):
+        overrides = {}
+        if args.views is not None:
+            overrides["n_views"] = args.views
+        if args.outliers is not None:
+            overrides["n_outlier_views"] = args.outliers
+        scene, _ = synthesize(preset(args.preset, **overrides), args.seed)
+        write_scene(scene, args.out)
+    say(f"wrote {args.out}")
+    say(scene.summary())
     return 0
 
 
 def _cmd_run(args) -> int:
-    from .export import check_output_dir, write_outputs
+    from .export import check_view_names, claimed_output_dir, write_outputs
     from .pipeline import run
     from .scene import read_scene
 
-    check_output_dir(args.out, args.overwrite, inputs=[args.scene])
-    with warnings_to_stderr() as notes:  # into report.json as well
-        scene = read_scene(args.scene)
-        for note in [] if scene.frontend_warnings is None else scene.frontend_warnings.tolist():
-            warnings.warn(f"front end: {note}", GmsfmWarning)
-        config = _pipeline_config(args)
-        result = run(scene, method=args.method, config=config, device=args.device, progress=not args.quiet)
-    write_outputs(result, scene, args.out, overwrite=args.overwrite, extra_report={"warnings": notes},
-                  inputs=[args.scene])
-    print(f"{args.method}: registered {result.reconstruction.n_registered}/{scene.n_views} views, "
-          f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s -> {args.out}")
+    with claimed_output_dir(args.out, args.overwrite, inputs=[args.scene]):  # one run per folder at a time
+        with warnings_to_stderr() as notes:  # into report.json as well
+            scene = read_scene(args.scene)
+            check_view_names(scene, args.scene)  # before the computation, not when writing its result
+            for note in [] if scene.frontend_warnings is None else scene.frontend_warnings.tolist():
+                warnings.warn(f"front end: {note}", GmsfmWarning)
+            config = _pipeline_config(args)
+            result = run(scene, method=args.method, config=config, device=args.device, progress=not args.quiet)
+        write_outputs(result, scene, args.out, overwrite=args.overwrite, extra_report={"warnings": notes},
+                      inputs=[args.scene])
+    say(f"{args.method}: registered {result.reconstruction.n_registered}/{scene.n_views} views, "
+        f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s -> {args.out}")
     _print_pruning(result, scene)
     _print_metrics(result.metrics)
     return 0
@@ -108,86 +125,91 @@ def _print_pruning(result, scene) -> None:
         names = ", ".join(str(scene.view_names[v]) for v in why["views"][:6]) + (", ..." if len(why["views"]) > 6 else "")
         head = f"  GVP pruned {names}: separation score {why['score']:.2f} > {g.config.separation_threshold:g}"
         if why["edges_to_kept"]:
-            print(f"{head}; {why['edges_to_kept']} edge(s) to the kept views, but far from them in the scene graph")
+            say(f"{head}; {why['edges_to_kept']} edge(s) to the kept views, but far from them in the scene graph")
         else:
-            print(f"{head}; no edge to the kept views (best verified pair sum {why['best_sum_to_kept']:.0f}, edge "
-                  f"threshold {g.config.conf_threshold:g}): foreign views look like this, and so do views of the "
-                  "scene across a gap in coverage")
+            say(f"{head}; no edge to the kept views (best verified pair sum {why['best_sum_to_kept']:.0f}, edge "
+                f"threshold {g.config.conf_threshold:g}): foreign views look like this, and so do views of the "
+                "scene across a gap in coverage")
 
 
 def _print_metrics(metrics: dict) -> None:
     for key, label in (("paper", "all views (paper protocol)"), ("scene_views", "scene views only")):
         m = metrics.get(key)
         if m:
-            print(f"  {label:<27} RRE {m['rre_mean']:.3f}° (median {m['rre_median']:.3f})  "
-                  f"RTE {m['rte_mean']:.3f}° (median {m['rte_median']:.3f})  AUC@5 {m['auc5']:.1f}  "
-                  f"SfM rate {m['sfm_rate']:.0f}%")
+            say(f"  {label:<27} RRE {m['rre_mean']:.3f}° (median {m['rre_median']:.3f})  "
+                f"RTE {m['rte_mean']:.3f}° (median {m['rte_median']:.3f})  AUC@5 {m['auc5']:.1f}  "
+                f"SfM rate {m['sfm_rate']:.0f}%")
     if metrics.get("pruning") and metrics["pruning"]["n_planted"]:
         p = metrics["pruning"]
-        print(f"  pruning: {p['n_pruned']} pruned, {p['n_planted']} planted, precision {p['precision']:.2f}, "
-              f"recall {p['recall']:.2f}")
+        say(f"  pruning: {p['n_pruned']} pruned, {p['n_planted']} planted, precision {p['precision']:.2f}, "
+            f"recall {p['recall']:.2f}")
 
 
 def _cmd_ablation(args) -> int:
     import time
 
     from .ablation import SUITE_FULL, SUITE_QUICK, run_ablation, write_ablation
-    from .export import check_output_dir
+    from .export import claimed_output_dir
 
     suite = SUITE_QUICK if args.quick else SUITE_FULL
-    check_output_dir(args.out, args.overwrite)  # refuse before minutes of work, not after
-    t0 = time.perf_counter()
-    config = _solver_config(args)
-    runs = run_ablation(suite, config=config, device=args.device, progress=not args.quiet, workers=args.workers)
-    seconds = time.perf_counter() - t0
-    write_ablation(runs, args.out, seconds, overwrite=True, config=config)
-    print((Path(args.out) / "ablation.md").read_text())
+    with claimed_output_dir(args.out, args.overwrite):  # refuse before minutes of work, not after
+        t0 = time.perf_counter()
+        config = _solver_config(args)
+        runs = run_ablation(suite, config=config, device=args.device, progress=not args.quiet, workers=args.workers)
+        seconds = time.perf_counter() - t0
+        write_ablation(runs, args.out, seconds, overwrite=True, config=config)
+    say((Path(args.out) / "ablation.md").read_text())
     return 0
 
 
-def _check_workdir(args, inputs) -> None:
-    """COLMAP's scratch folder is replaced on every run: refuse one gmsfm-lite did not make, before any work."""
-    from .export import check_output_dir
+def _claim_outputs(stack, args, inputs) -> None:
+    """Claim ``--out`` (where the command has one) and COLMAP's scratch folder, which is replaced on every run:
+    refuse one gmsfm-lite did not make, or one another run is using, before any work."""
+    from .export import claimed_output_dir
 
+    if getattr(args, "out", None):
+        stack.enter_context(claimed_output_dir(args.out, args.overwrite, inputs=inputs))
     if not args.no_colmap:
-        check_output_dir(args.workdir, overwrite=True, inputs=inputs)
+        stack.enter_context(claimed_output_dir(args.workdir, overwrite=True, inputs=inputs))
 
 
 def _cmd_compare(args) -> int:
+    from contextlib import ExitStack
+
     from .compare import compare_dataset, table
 
-    _check_workdir(args, [args.dataset] + ([args.mix_in] if args.mix_in else []))
-    rows = compare_dataset(args.dataset, max_side=args.max_side, max_images=args.max_images, mix_in=args.mix_in,
-                           mix_count=args.mix_count, methods=args.methods, colmap=not args.no_colmap,
-                           intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
-                           progress=not args.quiet, workers=args.workers, config=_solver_config(args))
-    print(table(rows))
+    with ExitStack() as stack:
+        _claim_outputs(stack, args, [args.dataset] + ([args.mix_in] if args.mix_in else []))
+        rows = compare_dataset(args.dataset, max_side=args.max_side, max_images=args.max_images, mix_in=args.mix_in,
+                               mix_count=args.mix_count, methods=args.methods, colmap=not args.no_colmap,
+                               intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
+                               progress=not args.quiet, workers=args.workers, config=_solver_config(args))
+    say(table(rows))
     if any("scene_views" in r["metrics"] for r in rows.values()):
-        print("\nscene views only (without the mixed-in views):")
-        print(table(rows, "scene_views"))
+        say("\nscene views only (without the mixed-in views):")
+        say(table(rows, "scene_views"))
     for method, row in rows.items():
         if "pruning" in row:
             p = row["pruning"]
-            print(f"{method}: pruned {p['pruned']} views, precision {p['precision']:.2f}, recall {p['recall']:.2f} "
-                  "against the mixed-in views")
+            say(f"{method}: pruned {p['pruned']} views, precision {p['precision']:.2f}, recall {p['recall']:.2f} "
+                "against the mixed-in views")
     return 0
 
 
 def _cmd_eth3d(args) -> int:
+    from contextlib import ExitStack
+
     from .compare import eth3d, table
-    from .export import check_output_dir
 
+    with ExitStack() as stack:
+        _claim_outputs(stack, args, [args.root])
+        report = eth3d(args.root, args.scenes, max_side=args.max_side, out_dir=args.out, methods=args.methods,
+                       colmap=not args.no_colmap, intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
+                       progress=not args.quiet, workers=args.workers, config=_solver_config(args))
+    say(f"{len(report['scenes'])} scene(s): {', '.join(report['scenes'])}")
+    say(table(report["mean"]))
     if args.out:
-        check_output_dir(args.out, args.overwrite, inputs=[args.root])
-    _check_workdir(args, [args.root])
-
-    report = eth3d(args.root, args.scenes, max_side=args.max_side, out_dir=args.out, methods=args.methods,
-                   colmap=not args.no_colmap, intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
-                   progress=not args.quiet, workers=args.workers, config=_solver_config(args))
-    print(f"{len(report['scenes'])} scene(s): {', '.join(report['scenes'])}")
-    print(table(report["mean"]))
-    if args.out:
-        print(f"-> {args.out}/eth3d.md, eth3d.json")
+        say(f"-> {args.out}/eth3d.md, eth3d.json")
     return 0
 
 
@@ -218,14 +240,14 @@ def _cmd_demo(args) -> int:
 
     for name in args.scenes:
         scene = load_saved_scene(name)
-        print(f"== scene '{name}' (data/synthetic/{name}.npz)")
-        print(scene.summary())
+        say(f"== scene '{name}' (data/synthetic/{name}.npz)")
+        say(scene.summary())
         for method in args.methods:
             result = run(scene, method=method, device=args.device, progress=not args.quiet)
-            print(f"-- {method}: registered {result.reconstruction.n_registered}/{scene.n_views}, "
-                  f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s")
+            say(f"-- {method}: registered {result.reconstruction.n_registered}/{scene.n_views}, "
+                f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s")
             _print_metrics(result.metrics)
-        print()
+        say()
     return 0
 
 
@@ -311,27 +333,37 @@ _STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS}
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one command. Exit codes: 0 done, 2 bad input (one line on stderr), 130 interrupted, 1 a bug,
-    141 stdout closed early.
+    """Run one command. Exit codes: 0 done, 2 bad input (one line on stderr), 130 interrupted (Ctrl-C),
+    143 terminated (SIGTERM), 1 a bug, 141 stdout closed early.
 
     Bad input of any kind ends in one line naming the problem: GmsfmError (the
     package's own checks) and OSError on a named path (or a full disk) exit with 2.
     Anything else is a bug of this package, not of the input: one line asking for a
     report, the traceback only with GMSFM_LITE_TRACEBACK=1, exit 1 (so scripts can
-    tell the two apart).
+    tell the two apart). This module imports nothing heavy (``gmsfm_lite`` loads its
+    names lazily), so the handler below is in place before torch loads: Ctrl-C in the
+    first second is one line too.
     """
+    if hasattr(sys.stdout, "reconfigure"):  # a name the terminal's encoding lacks is escaped, not a crash
+        sys.stdout.reconfigure(errors="backslashreplace")
+    if signal.getsignal(signal.SIGINT) is _quit_on_ctrl_c:  # from here on Ctrl-C cleans up (KeyboardInterrupt)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        try:
-            args = build_parser().parse_args(argv)
-        except SystemExit as exc:  # --help, or a bad option that the parser has reported in one line
-            return int(exc.code or 0)
-        with warnings_to_stderr():
-            code = args.func(args)
-        sys.stdout.flush()  # a closed pipe (| head) shows up here, not in the interpreter's exit
-        return code
+        with stop_signals():
+            try:
+                args = build_parser().parse_args(argv)
+            except SystemExit as exc:  # --help, or a bad option that the parser has reported in one line
+                return int(exc.code or 0)
+            with warnings_to_stderr():
+                code = args.func(args)
+            sys.stdout.flush()  # a closed pipe (| head) shows up here, not in the interpreter's exit
+            return code
     except GmsfmError as exc:
         stderr_line("error", exc)
         return 2
+    except Terminated:
+        stderr_line("error", "terminated (SIGTERM); no half-written output was left")
+        return 143
     except KeyboardInterrupt:
         stderr_line("error", "interrupted (Ctrl-C); no half-written output was left")
         return 130

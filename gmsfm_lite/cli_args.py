@@ -5,14 +5,19 @@ documented range); ``device`` checks a torch device string; ``Parser`` prints
 argparse's complaints as one ``gmsfm-lite: error: argument --flag: ...`` line.
 argparse names the flag itself when a ``type=`` raises ArgumentTypeError.
 ``warnings_to_stderr`` shows the package's warnings as ``gmsfm-lite: warning: ...``
-lines and collects them for ``report.json``.
+lines and collects them for ``report.json``. ``printable`` makes a user's string
+(a file name, a view name, a path) safe to print; ``stderr_line`` and ``say`` apply it
+to every line they print. ``stop_signals`` turns SIGTERM into :class:`Terminated`.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
+import threading
+import unicodedata
 import warnings
 from contextlib import contextmanager
 from typing import Callable, Iterator
@@ -63,9 +68,59 @@ def device(text: str) -> str:
     return text
 
 
+def printable(text) -> str:
+    """``str(text)`` with every character a terminal would act on written as an escape.
+
+    Control characters but the tab (NUL, ESC, DEL, the C1 range), format characters (the
+    right-to-left override and the like) and lone surrogates become ``\\xNN`` /
+    ``\\uNNNN``. A surrogate that stands for an undecodable byte of a file name
+    (Python's ``surrogateescape``: U+DC80-U+DCFF) is written as that byte, ``\\xff``.
+    The result can be printed on any terminal and in any encoding that holds the rest.
+    """
+    out = []
+    for ch in str(text):
+        code = ord(ch)
+        if 0xDC80 <= code <= 0xDCFF:  # a byte of a name that is not UTF-8
+            out.append(f"\\x{code - 0xDC00:02x}")
+        elif ch != "\t" and unicodedata.category(ch) in ("Cc", "Cf", "Cs"):
+            out.append(f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}")
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
 def stderr_line(kind: str, text: str) -> None:
-    """Print ``gmsfm-lite: KIND: TEXT`` on stderr, as one line."""
-    print(f"gmsfm-lite: {kind}: {' '.join(str(text).split())}", file=sys.stderr)
+    """Print ``gmsfm-lite: KIND: TEXT`` on stderr, as one line (white space joined, see :func:`printable`)."""
+    print(f"gmsfm-lite: {kind}: {printable(' '.join(str(text).split()))}", file=sys.stderr)
+
+
+def say(text="") -> None:
+    """Print ``text`` on stdout, each line through :func:`printable` (names in it come from the user)."""
+    print("\n".join(printable(line) for line in str(text).split("\n")))
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived: stop as for Ctrl-C (every ``except KeyboardInterrupt`` cleans up), exit 143."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextmanager
+def stop_signals() -> Iterator[None]:
+    """Within the block, SIGTERM raises :class:`Terminated` (the main thread only; the old handler comes back).
+
+    A process started with SIGTERM ignored keeps ignoring it.
+    """
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) == signal.SIG_IGN:
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 @contextmanager

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli_args import number, warnings_to_stderr
+from .cli_args import number, say, warnings_to_stderr
 from .errors import ConfigError
 
 
@@ -51,8 +51,8 @@ def _cmd_predict(args) -> int:
             gt = load_dataset(args.gt_dataset, max_images=None) if args.gt_dataset else None
             scene = load_mast3r_folder(args.input, imageset=gt, scene_path=out)
         write_scene(_with_warnings(scene, notes), out)
-        print(f"wrote {out} (MASt3R run {args.input})")
-        print(scene.summary())
+        say(f"wrote {out} (MASt3R run {args.input})")
+        say(scene.summary())
         return 0
 
     from .frontends.classical import ClassicalConfig, run_classical
@@ -66,15 +66,15 @@ def _cmd_predict(args) -> int:
             images = images.with_foreign_views(other, args.mix_count)
         cfg = ClassicalConfig()
         cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints)
-        print(f"{images.source}: {images.n_views} views")
+        say(f"{images.source}: {images.n_views} views")
         result = run_classical(images, cfg, intrinsics=args.intrinsics, scene_path=out, progress=not args.quiet)
     write_scene(_with_warnings(result.scene, notes), out)
     t = result.timings
-    print(f"wrote {out}: features {t['features']:.1f} s, matching {t['matching']:.1f} s, "
-          f"{'focal ' + format(t['focal'], '.1f') + ' s, ' if 'focal' in t else ''}geometry {t['geometry']:.1f} s, "
-          f"total {t['total']:.1f} s")
-    print(f"intrinsics the pointmaps assume: {result.intrinsics_source}")
-    print(result.scene.summary())
+    say(f"wrote {out}: features {t['features']:.1f} s, matching {t['matching']:.1f} s, "
+        f"{'focal ' + format(t['focal'], '.1f') + ' s, ' if 'focal' in t else ''}geometry {t['geometry']:.1f} s, "
+        f"total {t['total']:.1f} s")
+    say(f"intrinsics the pointmaps assume: {result.intrinsics_source}")
+    say(result.scene.summary())
     return 0
 
 

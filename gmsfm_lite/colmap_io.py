@@ -78,10 +78,21 @@ class ColmapModel:
         return {im.name: im for im in self.images.values()}
 
 
-def _lines(path: Path):
+def _text_of(path: Path) -> str:
+    """The text of a model file; DatasetError naming it when it is missing or not UTF-8 text."""
     if not path.is_file():
         raise DatasetError(f"COLMAP model file missing: {path}")
-    for number, line in enumerate(path.read_text().splitlines(), 1):
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise DatasetError(f"{path} line {line}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
+                           "a COLMAP text model is plain text") from None
+
+
+def _lines(path: Path):
+    for number, line in enumerate(_text_of(path).splitlines(), 1):
         line = line.strip()
         if line and not line.startswith("#"):
             yield number, line
@@ -144,10 +155,18 @@ def read_colmap_text(folder) -> ColmapModel:
 
 
 def read_colmap(folder) -> ColmapModel:
-    """Read the COLMAP model in ``folder``: text if ``cameras.txt`` and ``images.txt`` are there, else binary."""
+    """Read the COLMAP model in ``folder``: text if ``cameras.txt`` or ``images.txt`` is there, else binary.
+
+    A folder with either text file holds a text model, so a broken or missing one is
+    reported as such (the line at fault, or which file is missing), not as a missing
+    ``cameras.bin``.
+    """
     folder = Path(folder)
-    if (folder / "cameras.txt").is_file() and (folder / "images.txt").is_file():
+    if any((folder / name).exists() for name in ("cameras.txt", "images.txt")):
         return read_colmap_text(folder)
+    if not any((folder / name).exists() for name in ("cameras.bin", "images.bin")):
+        raise DatasetError(f"no COLMAP model in {folder}: expected cameras.txt and images.txt (text) or "
+                           "cameras.bin and images.bin (binary)")
     return read_colmap_binary(folder)
 
 
@@ -215,9 +234,7 @@ def read_colmap_binary(folder) -> ColmapModel:
 
 def _lines_keep_empty(path: Path):
     """Non-comment lines of images.txt, keeping empty POINTS2D lines (they pair with a header)."""
-    if not path.is_file():
-        raise DatasetError(f"COLMAP model file missing: {path}")
-    for number, line in enumerate(path.read_text().splitlines(), 1):
+    for number, line in enumerate(_text_of(path).splitlines(), 1):
         if line.startswith("#"):
             continue
         yield number, line.strip()
@@ -295,7 +312,7 @@ def write_colmap_text(recon, scene, folder) -> None:
         fh.write(f"# Number of cameras: {len(rec.cameras)}\n")
         for cid, model, w, h, params in rec.cameras:
             fh.write(f"{cid} {model} {w} {h} " + " ".join(f"{x:.10g}" for x in params) + "\n")
-    with open(folder / "images.txt", "w") as fh:
+    with open(folder / "images.txt", "w", encoding="utf-8", errors="surrogateescape") as fh:  # names: file's bytes
         fh.write("# Image list with two lines of data per image:\n"
                  "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n#   POINTS2D[] as (X, Y, POINT3D_ID)\n")
         fh.write(f"# Number of images: {len(rec.images)}\n")
@@ -330,7 +347,8 @@ def write_colmap_binary(recon, scene, folder) -> None:
     with open(folder / "images.bin", "wb") as fh:
         fh.write(struct.pack("<Q", len(rec.images)))
         for iid, q, t, cid, name, xy, pids in rec.images:
-            fh.write(struct.pack("<I7dI", iid, *q, *t, cid) + name.encode() + b"\0" + struct.pack("<Q", len(xy)))
+            fh.write(struct.pack("<I7dI", iid, *q, *t, cid) + name.encode("utf-8", "surrogateescape")  # file's bytes
+                     + b"\0" + struct.pack("<Q", len(xy)))
             obs = np.zeros(len(xy), dtype=[("xy", "<f8", 2), ("id", "<u8")])
             obs["xy"] = xy
             obs["id"] = np.where(pids > 0, pids.astype(np.uint64), _NO_POINT)

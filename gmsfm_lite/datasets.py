@@ -165,9 +165,7 @@ class ImageSet:
 
         flags = (cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR) | cv2.IMREAD_IGNORE_ORIENTATION
         path = self.paths[view]
-        img = cv2.imread(path, flags)
-        if img is None:
-            raise DatasetError(f"cannot read image {path}")
+        img = _decode_image(path, flags)
         problem = truncation_of(path)
         if problem:
             warnings.warn(f"{path}: {problem} (Pillow); its view keeps only the part that could be decoded",
@@ -348,10 +346,35 @@ def image_size_of(path: str | os.PathLike) -> tuple[int, int]:
         raise DatasetError(f"cannot read image {path}: {exc}") from exc
     import cv2
 
-    img = cv2.imread(path, cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION)
+    img = _decode_image(path, cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION)
+    return int(img.shape[1]), int(img.shape[0])
+
+
+def _decode_image(path: str | os.PathLike, flags: int) -> np.ndarray:
+    """The image file ``path`` decoded by OpenCV with ``flags``; DatasetError if it cannot be read.
+
+    OpenCV's ``imread`` takes the name as UTF-8 text. A name that is not UTF-8
+    (bytes such as ``b"\\xff.png"``, or any non-ASCII name under ``LC_ALL=C``) is a
+    Python string with lone surrogates, which crashed the process (SIGSEGV): such a
+    file is read by Python and decoded from memory (``cv2.imdecode``; unlike
+    ``imread`` it refuses a truncated JPEG instead of keeping its first part).
+    """
+    import cv2
+
+    path = os.fspath(path)
+    try:
+        path.encode("utf-8")
+    except UnicodeEncodeError:
+        try:
+            data = np.fromfile(path, dtype=np.uint8)
+        except OSError as exc:
+            raise DatasetError(f"cannot read image {path}: {exc.strerror or exc}") from exc
+        img = cv2.imdecode(data, flags) if data.size else None
+    else:
+        img = cv2.imread(path, flags)
     if img is None:
         raise DatasetError(f"cannot read image {path}")
-    return int(img.shape[1]), int(img.shape[0])
+    return img
 
 
 def truncation_of(path: str | os.PathLike) -> str | None:
@@ -396,11 +419,30 @@ def _is_image(path: Path) -> bool:
 # ----------------------------------------------------------------------------- loaders
 
 
+def require_folder(path: str | os.PathLike, what: str) -> Path:
+    """``path`` as a Path if it is a folder; else DatasetError saying what it is instead.
+
+    A file, a broken link, a file on the way (``FILE/scene``), or nothing at all: each
+    gets its own message (``what`` names the role, e.g. "ETH3D root").
+    """
+    path = Path(path)
+    if path.is_dir():
+        return path
+    if path.is_symlink() and not path.exists():
+        raise DatasetError(f"{what} {path} is a broken link (to {os.readlink(path)})")
+    if path.exists():
+        raise DatasetError(f"{what} {path} is a file, not a folder")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise DatasetError(f"{what} {path}: {parent} is a file, not a folder")
+            break
+    raise DatasetError(f"{what} {path} does not exist")
+
+
 def load_images_folder(folder: str | os.PathLike, max_side: int | None = None) -> ImageSet:
     """Every image file directly in ``folder`` (sorted by name), no ground truth."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise DatasetError(f"image folder {folder} does not exist")
+    folder = require_folder(folder, "image folder")
     entries = sorted(folder.iterdir(), key=lambda p: p.name)
     for p in entries:
         if p.is_symlink() and not p.exists() and p.suffix.lower() in IMAGE_EXTENSIONS:
@@ -416,8 +458,7 @@ def load_images_folder(folder: str | os.PathLike, max_side: int | None = None) -
 def _find_par_file(path: Path) -> Path:
     if path.is_file():
         return path
-    if not path.is_dir():
-        raise DatasetError(f"Middlebury dataset {path} does not exist")
+    require_folder(path, "Middlebury dataset")
     found = sorted(path.glob("*_par.txt"))
     if len(found) != 1:
         raise DatasetError(f"{path} must hold exactly one Middlebury camera file *_par.txt, found "
@@ -485,9 +526,7 @@ def load_colmap_dataset(images_dir: str | os.PathLike, model_dir: str | os.PathL
     ``gt_distortion`` (they are not applied). Image sizes come from the cameras and
     are checked against the files when the images are read.
     """
-    images_dir, model_dir = Path(images_dir), Path(model_dir)
-    if not images_dir.is_dir():
-        raise DatasetError(f"images folder {images_dir} does not exist")
+    images_dir, model_dir = require_folder(images_dir, "images folder"), require_folder(model_dir, "COLMAP model folder")
     model = read_colmap(model_dir)
     if not model.images:
         raise DatasetError(f"the COLMAP model in {model_dir} lists no images")
@@ -542,7 +581,7 @@ def load_eth3d_scene(scene_dir: str | os.PathLike, max_images: int | None = 50,
     all). ETH3D's originals are 6048 x 4032, so pass ``max_side`` (e.g. 640) to
     work at a size a CPU can handle; intrinsics are rescaled exactly.
     """
-    scene_dir = Path(scene_dir)
+    scene_dir = require_folder(scene_dir, "ETH3D scene")
     calib = scene_dir / ETH3D_CALIBRATION
     if not (calib / "cameras.txt").is_file() or not (scene_dir / ETH3D_IMAGES).is_dir():
         raise DatasetError(f"{scene_dir} is not an ETH3D scene: expected {ETH3D_IMAGES}/ and "
@@ -565,9 +604,7 @@ def list_eth3d_scenes(root: str | os.PathLike) -> list[str]:
     order, then any other folder in the ETH3D layout (sorted), so a partial
     download or a test scene works the same way.
     """
-    root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(f"ETH3D root {root} does not exist")
+    root = require_folder(root, "ETH3D root")
     present = {p.name for p in root.iterdir() if p.is_dir() and is_eth3d_scene(p)}
     known = [s for s in ETH3D_TRAINING_SCENES if s in present]
     return known + sorted(present - set(known))
@@ -671,8 +708,7 @@ def detect_dataset(path: str | os.PathLike) -> str:
         if path.name.endswith("_par.txt"):
             return "middlebury"
         raise DatasetError(f"{path} is a file but not a Middlebury *_par.txt camera file")
-    if not path.is_dir():
-        raise DatasetError(f"dataset {path} does not exist")
+    require_folder(path, "dataset")
     if is_eth3d_scene(path):
         return "eth3d"
     if (path / "images").is_dir() and _colmap_model_dir(path) is not None:
