@@ -51,7 +51,7 @@ from .errors import ConfigError, ReconstructionError
 from .geometry import axis_angle_to_rotmat, invert_rigid, nearest_rotation, rigid_matrix, umeyama
 from .levenberg_marquardt import (AlignmentProblem, AlignmentRows, LMConfig, check_scale_gauge, check_solver,
                                   levenberg_marquardt)
-from .optim import ViewChunks, cosine_lr, resolve_device, robust_kernel
+from .optim import ViewChunks, check_robust_exponent, cosine_lr, resolve_device, robust_kernel
 from .pointmaps import median_depths
 from .scene import Scene
 
@@ -93,6 +93,7 @@ class AlignmentConfig:
             raise ConfigError(f"iterations must be >= 0, got {self.iterations}")
         if self.lr is not None and self.lr <= 0:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
+        check_robust_exponent(self.robust_g, "AlignmentConfig.robust_g")
 
     @property
     def learning_rate(self) -> float:

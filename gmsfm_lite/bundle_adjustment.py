@@ -40,7 +40,7 @@ from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation,
 from .levenberg_marquardt import (JACOBIAN_PRECISIONS, LMConfig, ReprojectionCameras, ReprojectionProblem,
                                   ReprojectionRows, SchurStructure, check_solver, jacobian_pattern,
                                   levenberg_marquardt, reduced_camera_pattern)
-from .optim import LazyAdam, ViewChunks, cosine_lr, resolve_device
+from .optim import LazyAdam, ViewChunks, check_robust_exponent, cosine_lr, resolve_device
 from .pointmaps import intrinsics_from_scene, principal_point_centre
 from .scene import Scene
 
@@ -76,6 +76,7 @@ class BAConfig:
             raise ConfigError(f"iterations must be >= 0, got {self.iterations}")
         if self.lr <= 0:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
+        check_robust_exponent(self.robust_g, "BAConfig.robust_g")
         check_solver(self.solver)
         if self.solver == "lm" and (self.shared_focal or self.optimize_principal_point):
             raise ConfigError("solver 'lm' optimises a focal per view and holds the principal point: "

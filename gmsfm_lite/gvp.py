@@ -265,7 +265,7 @@ def verify_pairs(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool =
     """:func:`verify_pair` for every pair of the scene.
 
     Pairs are verified on ``threads`` threads (:func:`~gmsfm_lite.parallel.map_in_threads`;
-    default: the cores torch may use). Every pair seeds its own RANSAC, so the result is
+    default: the cores this process may use). Every pair seeds its own RANSAC, so the result is
     the same for any number of threads.
     """
     t0 = time.perf_counter()
@@ -508,6 +508,30 @@ def fallback_threshold(pair_sums: np.ndarray, threshold: float) -> float:
     return threshold
 
 
+def no_edge_reason(verification: Verification, config: GVPConfig) -> str:
+    """Why no pair of a verification can be an edge at any threshold (every verified sum is 0), in words.
+
+    Names the stage that stopped the matches: too few matches to verify a pair, each
+    step of the verification (RANSAC, cheirality, image bounds, the pointmap transfer
+    check), or verified matches whose confidences are all 0.
+    """
+    n_verified = int(verification.n_inliers.sum())
+    if n_verified:
+        return (f"{n_verified} matches pass the geometric verification, but every one has confidence 0 "
+                "(match_conf), so no pair's verified sum can make an edge; a front end must put its "
+                "confidences on MASt3R's scale (docs/scene-format.md)")
+    checked = verification.n_matches >= config.min_matches
+    if not checked.any():
+        return (f"no pair has the {config.min_matches} matches GVP needs to verify it (the most: "
+                f"{int(verification.n_matches.max(initial=0))}): the views share too little for the front end "
+                "to match")
+    return (f"not a single geometrically verified match in any pair: of the {int(checked.sum())} pairs with at "
+            f"least {config.min_matches} matches ({int(verification.n_matches[checked].sum())} matches), "
+            f"F-RANSAC kept {int(verification.n_ransac.sum())}, {int(verification.n_cheirality.sum())} lie in front "
+            f"of both cameras, {int(verification.n_in_image.sum())} inside both images, 0 pass the pointmap transfer "
+            "check: the views share nothing the front end could match, or its pointmaps disagree with its matches")
+
+
 def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -> GVPResult:
     """Graph-based View Pruning of a scene (verification, graph, Louvain, layout, Eq. 3).
 
@@ -517,6 +541,8 @@ def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -
     """
     verification = verify_pairs(scene, config, progress)
     fallback = None
+    if not (verification.inlier_conf > 0).any():
+        raise ReconstructionError(f"GVP: {no_edge_reason(verification, config)}")
     if not (verification.inlier_conf > config.conf_threshold).any():
         lowered = fallback_threshold(verification.inlier_conf, config.conf_threshold)
         fallback = (f"no pair's verified matches sum to more than {config.conf_threshold:g} (best: "

@@ -15,12 +15,13 @@ paper uses on ETH3D):
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import ConfigError
+from .errors import ConfigError, GmsfmWarning
 from .geometry import camera_centers, rotation_angle_deg, umeyama
 
 
@@ -222,26 +223,69 @@ def point_cloud_metrics(points_est: np.ndarray, points_gt: np.ndarray, tau: floa
     return PointCloudMetrics(tau, acc, comp, float(f1), len(pe))
 
 
+def ground_truth_problem(scene) -> str | None:
+    """Why the scene's true poses cannot evaluate a reconstruction, or None (also without true poses).
+
+    The metrics compare pairs of views (at least two known poses) and align a
+    reconstruction to the truth by a similarity of the camera centres, which centres
+    that all coincide (every pose the identity, say) cannot define: relative
+    translations have no direction, and the point-cloud threshold (1 % of the
+    cameras' extent) would be 0.
+    """
+    gt = scene.gt_cam_from_world
+    if gt is None:
+        return None
+    known = np.isfinite(gt).reshape(len(gt), -1).all(1)
+    if known.sum() < 2:
+        return (f"gt_cam_from_world holds {int(known.sum())} known pose(s) of {len(gt)} (the others are NaN); "
+                "the metrics compare pairs of views with known poses")
+    centres = camera_centers(gt[known])
+    if np.linalg.norm(centres.max(0) - centres.min(0)) <= 1e-9 * max(1.0, float(np.abs(centres).max())):
+        return (f"the {int(known.sum())} known poses in gt_cam_from_world share one camera centre (all the "
+                "identity, say): relative translations have no direction and no similarity aligns a "
+                "reconstruction to them")
+    return None
+
+
+def warn_unusable_ground_truth(scene) -> bool:
+    """Warn (:class:`GmsfmWarning`) when the scene has true poses that cannot evaluate a run; True if so.
+
+    Called before a run (:func:`gmsfm_lite.run`), so the user learns it at once; the run
+    then goes ahead and :func:`evaluate` leaves out the pose and point metrics.
+    """
+    problem = ground_truth_problem(scene)
+    if problem is not None:
+        warnings.warn(f"ground truth: {problem}; the run is not evaluated against these poses (no pose or "
+                      "point metrics)", GmsfmWarning, stacklevel=3)
+    return problem is not None
+
+
 def evaluate(recon, scene, tau: float | None = None) -> dict:
     """Every metric a scene's ground truth allows, as a JSON-ready dict.
 
     Keys: ``paper`` (all views with a true pose; pruned views count as unregistered),
     ``scene_views`` (the same, without views planted as outliers), ``pruning``
     (precision/recall, when the scene marks outliers) and ``points`` (when it has
-    true points; ``tau`` defaults to 1 % of the true cameras' extent).
+    true points and at least 3 registered views have a true pose; ``tau`` defaults to
+    1 % of the true cameras' extent). Empty without true poses; only ``pruning`` with
+    true poses that cannot evaluate a reconstruction (:func:`ground_truth_problem`).
     """
     if scene.gt_cam_from_world is None:
         return {}
     gt = scene.gt_cam_from_world
+    poses = ground_truth_problem(scene) is None
     known = np.isfinite(gt).reshape(len(gt), -1).all(1)
-    out = {"paper": pose_metrics(recon.cam_from_world, gt, recon.registered, np.flatnonzero(known)).as_dict()}
+    out = {}
+    if poses:
+        out["paper"] = pose_metrics(recon.cam_from_world, gt, recon.registered, np.flatnonzero(known)).as_dict()
     if scene.gt_outlier is not None:
-        views = np.flatnonzero(known & ~scene.gt_outlier)
-        out["scene_views"] = pose_metrics(recon.cam_from_world, gt, recon.registered, views).as_dict()
+        if poses:
+            views = np.flatnonzero(known & ~scene.gt_outlier)
+            out["scene_views"] = pose_metrics(recon.cam_from_world, gt, recon.registered, views).as_dict()
         p, r = pruning_precision_recall(recon.pruned, scene.gt_outlier)
         out["pruning"] = {"precision": p, "recall": r, "n_pruned": int(recon.pruned.sum()),
                           "n_planted": int(scene.gt_outlier.sum())}
-    if scene.gt_points3d is not None and len(recon.points3d) and recon.n_registered >= 3:
+    if poses and scene.gt_points3d is not None and len(recon.points3d) and (recon.registered & known).sum() >= 3:
         s, R, t = align_to_ground_truth(recon.cam_from_world, gt, recon.registered)
         if tau is None:
             centres = camera_centers(gt[known])

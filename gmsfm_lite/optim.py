@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
@@ -11,14 +12,48 @@ import torch
 from .errors import ConfigError
 
 
+def check_robust_exponent(g: float, name: str = "robust_g") -> None:
+    """ConfigError unless ``g`` suits the optimisers' :func:`robust_kernel`: finite, 0 < g <= 2, g != 1.
+
+    ``name`` is the setting, for the message (e.g. ``BAConfig.robust_g``).
+
+    * ``g <= 0``: ``1/g`` is infinite or negative, so the offset ``o = (1/g)^(1/(g-1))`` is
+      not a positive real number.
+    * ``g = 1``: ``o`` divides by ``g - 1 = 0`` (its limit is 1/e, where ``rho(r) = r``);
+      refused rather than special-cased, as values next to it work.
+    * ``g > 2``: the Levenberg–Marquardt solver weighs residuals by IRLS, which needs
+      ``rho(sqrt(s))`` concave in ``s = r^2``, i.e. ``rho'(r) / r`` non-increasing. Here
+      ``d/dr [rho'(r) / r] = g (r + o)^(g-2) ((g - 2) r - o) / r^2``, which is <= 0 for every
+      r >= 0 exactly when g <= 2; beyond 2 the weighted quadratic no longer majorises the
+      cost, so an accepted step need not lower Eq. 1 / Eq. 2. Such a kernel also grows
+      faster than least squares: outliers would weigh more, not less.
+    """
+    valid = "a finite number with 0 < g <= 2 and g != 1"
+    if isinstance(g, bool) or not isinstance(g, numbers.Real) or not math.isfinite(g):
+        raise ConfigError(f"{name}: the robust kernel's exponent g must be {valid}, got {g!r}")
+    if g <= 0:
+        raise ConfigError(f"{name}: the robust kernel's exponent g must be {valid}, got {g!r}: for g <= 0, 1/g is "
+                          "infinite or negative and the kernel's offset o = (1/g)^(1/(g-1)) is not a positive number")
+    if g == 1:
+        raise ConfigError(f"{name}: the robust kernel's exponent g must be {valid}, got {g!r}: the kernel's offset "
+                          "o = (1/g)^(1/(g-1)) divides by g - 1 = 0 (its limit is the L1 norm rho(r) = r; use e.g. "
+                          "0.999 or 1.001)")
+    if g > 2:
+        raise ConfigError(f"{name}: the robust kernel's exponent g must be {valid}, got {g!r}: for g > 2, "
+                          "rho(sqrt(s)) is not concave in s = r^2, so the LM solver's IRLS weights no longer bound "
+                          "the cost from above and a step may raise it (and rho grows faster than least squares, "
+                          "weighing outliers more, not less)")
+
+
 def robust_kernel(r: torch.Tensor, g: float) -> torch.Tensor:
     """``rho_g(r) = (r + o)^g - o^g`` with ``o = (1/g)^(1/(g-1))``, so ``rho(0) = 0``, ``rho'(0) = 1``.
 
     ``g = 1`` would be plain ``r``; ``g < 1`` grows slower than ``r`` (robust to outliers,
     MASt3R-SfM uses 0.5 for reprojection errors), ``1 < g < 2`` lies between L1 and L2
-    (1.5 for 3D distances). ``r``: (...) non-negative residual norms.
+    (1.5 for 3D distances); beyond 2 it grows faster than least squares. The optimisers'
+    configs accept 0 < g <= 2 (:func:`check_robust_exponent`). ``r``: (...) non-negative residual norms.
     """
-    if g <= 0 or g == 1:
+    if not g > 0 or g == 1:
         raise ConfigError(f"robust kernel exponent g must be > 0 and != 1, got {g}")
     o = (1.0 / g) ** (1.0 / (g - 1.0))
     return (r + o) ** g - o**g

@@ -37,7 +37,7 @@ from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
 from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
-from .metrics import evaluate
+from .metrics import evaluate, warn_unusable_ground_truth
 from .optim import resolve_device
 from .reconstruction import Reconstruction, build_reconstruction
 from .scene import Scene
@@ -188,6 +188,7 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     if not scene.match_conf.any():  # every step weighs matches by confidence: zero weight is no match
         raise ReconstructionError(f"every match confidence in the scene is 0 (match_conf, {scene.n_matches} "
                                   "matches): the optimisers weigh matches by confidence, so nothing can be aligned")
+    warn_unusable_ground_truth(scene)  # before the work: the run goes ahead, without metrics
     t_start = time.perf_counter()
     gvp_result, corr, pruned, gvp_seconds = prepare(scene, spec, config, progress)
     timings = {"gvp": gvp_seconds} if spec.gvp else {}

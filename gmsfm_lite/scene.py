@@ -14,6 +14,7 @@ the problem, and nothing half-valid is ever returned.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tempfile
 from dataclasses import dataclass
@@ -39,8 +40,10 @@ REQUIRED_KEYS = (
     "match_kp",
     "match_conf",
 )
-#: upper bound of kp_conf and match_conf, far above MASt3R's (tens to hundreds)
+#: bounds of a non-zero kp_conf or match_conf, far outside MASt3R's (1 to hundreds): beyond them, sums of
+#: squared weights in the graph analysis overflow, or vanish and divide by zero (Louvain's modularity)
 MAX_CONFIDENCE = 1e12
+MIN_CONFIDENCE = 1e-12
 OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "image_paths", "frontend_warnings",
                  "intrinsics_K", "intrinsics_source")
 
@@ -257,28 +260,19 @@ def write_scene(scene: Scene, path: str | os.PathLike) -> Path:
 
 
 def read_scene(path: str | os.PathLike) -> Scene:
-    """Read and validate a scene file. Raises SceneFormatError naming the file and the bad key."""
+    """Read and validate a scene file. Raises SceneFormatError naming the file and the bad key.
+
+    Only the scene's own keys are read (others are ignored unread), and each array's
+    header — shape and dtype — is checked before its data is decompressed
+    (:func:`read_npz_members`), so a member that would expand to gigabytes is refused first.
+    """
     path = Path(path)
     if not path.is_file():
         raise SceneFormatError(None, "does not exist or is not a file", path)
     try:
-        archive = np.load(path, allow_pickle=False)
-    except Exception as exc:  # numpy raises several types for a damaged archive
-        raise SceneFormatError(None, f"cannot be opened as a .npz archive (truncated or corrupt?): {exc}", path) from exc
-    if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise SceneFormatError(None, "holds a single array, not a .npz archive of named arrays", path)
-    arrays: dict[str, np.ndarray] = {}
-    with archive:
-        for key in archive.files:
-            try:
-                arrays[key] = archive[key]
-            except ValueError as exc:
-                if "pickle" in str(exc).lower():
-                    raise SceneFormatError(key, "holds Python objects (needs pickle); the format allows only "
-                                                "plain arrays", path) from exc
-                raise SceneFormatError(key, f"cannot be read: {exc}", path) from exc
-            except Exception as exc:  # zipfile, zlib, EOFError, OSError...: damaged bytes raise many types
-                raise SceneFormatError(key, f"cannot be read (truncated or corrupt data): {exc}", path) from exc
+        arrays = read_npz_members(path, ("format", "version") + REQUIRED_KEYS + OPTIONAL_KEYS, SCENE_SHAPES)
+    except ArchiveProblem as exc:
+        raise SceneFormatError(exc.key, exc.problem, path) from exc
     try:
         return scene_from_arrays(arrays)
     except SceneFormatError as exc:
@@ -288,10 +282,150 @@ def read_scene(path: str | os.PathLike) -> Scene:
 def is_scene_file(path: str | os.PathLike) -> bool:
     """Whether ``path`` is a .npz archive whose ``format`` key says gmsfm-scene (the data is not checked)."""
     try:
-        with np.load(path, allow_pickle=False) as archive:
-            return "format" in archive.files and str(archive["format"]) == FORMAT_NAME
-    except Exception:  # unreadable, a single array, not an archive: not a scene file of this package
+        arrays = read_npz_members(Path(path), ("format",), {"format": ()})
+    except (ArchiveProblem, OSError):  # unreadable, not an archive: not a scene file of this package
         return False
+    return "format" in arrays and str(arrays["format"]) == FORMAT_NAME
+
+
+# ----------------------------------------------------------------------------- archives
+
+#: the shape of every scene key, for the check of the archive's array headers before any data is read:
+#: an int is a fixed length, None any length, a name (N, K, P, M) one length shared by every key that names it
+SCENE_SHAPES: dict[str, tuple] = {
+    "format": (), "version": (),
+    "view_names": ("N",), "image_sizes": ("N", 2), "kp_offsets": ("N+1",),
+    "kp_xy": ("K", 2), "kp_pts3d": ("K", 3), "kp_conf": ("K",),
+    "pair_index": ("P", 2), "match_offsets": ("P+1",), "match_kp": ("M", 2), "match_conf": ("M",),
+    "gt_K": ("N", 3, 3), "gt_cam_from_world": ("N", 4, 4), "gt_points3d": (None, 3), "gt_outlier": ("N",),
+    "image_paths": ("N",), "frontend_warnings": (None,), "intrinsics_K": ("N", 3, 3),
+    "intrinsics_source": ("N",),
+}
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header; an empty archive's end record
+
+
+class ArchiveProblem(Exception):
+    """What :func:`read_npz_members` found wrong: ``key`` (None: the whole file) and ``problem``."""
+
+    def __init__(self, key: str | None, problem: str):
+        super().__init__(problem)
+        self.key, self.problem = key, problem
+
+
+def memory_bytes() -> int | None:
+    """This machine's physical memory in bytes (None where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _not_an_archive(head: bytes) -> str:
+    """Why a file that starts with ``head`` is not a .npz archive, in words (its bytes are never printed)."""
+    if head.startswith(b"\x93NUMPY"):
+        return "holds a single array (.npy), not a .npz archive of named arrays"
+    if not head:
+        what = "it is empty"
+    elif not head.strip(b"\0"):
+        what = "it begins with zero bytes"
+    elif all(32 <= c < 127 or c in b"\t\r\n" for c in head):
+        what = "it holds text"
+    else:
+        what = "it is some other kind of file"
+    return f"is not a .npz archive (a scene file is a zip of .npy arrays): {what}"
+
+
+def _shape_text(shape: tuple) -> str:
+    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def _expected_shape(spec: tuple, sizes: dict[str, int], shape: tuple) -> tuple:
+    """``spec`` (see :data:`SCENE_SHAPES`) with the lengths known so far filled in; names not yet
+    known are bound from ``shape`` when it has as many dimensions (else they stay names)."""
+    out = []
+    for k, s in enumerate(spec):
+        if isinstance(s, str):
+            name, plus = (s.split("+") + ["0"])[:2]
+            if name not in sizes and len(shape) == len(spec):
+                sizes[name] = shape[k] - int(plus)
+            s = sizes[name] + int(plus) if name in sizes else s
+        out.append(shape[k] if s is None and len(shape) == len(spec) else s)
+    return tuple(out)
+
+
+def read_npz_members(path: Path, keys, shapes: dict[str, tuple] | None = None,
+                     limit_bytes: int | None = None) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of the .npz archive ``path`` that are present, read safely.
+
+    Before any data is decompressed: the file must begin as a zip archive (else the
+    reason says what it is instead — a pickle is never opened); each wanted member's .npy
+    header is read (a few hundred bytes) and must hold no Python objects; its declared
+    uncompressed size must be what that header needs (an archive whose sizes lie is
+    corrupt); where ``shapes`` gives the key's shape (:data:`SCENE_SHAPES`' notation),
+    the header must have it; and the wanted arrays together must fit in ``limit_bytes``
+    (default: the machine's memory, :func:`memory_bytes`). Members not in ``keys``
+    are never read.
+
+    Raises:
+        ArchiveProblem: naming the key (or None for the whole file) and the problem.
+    """
+    import zipfile
+
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    if not head.startswith(_ZIP_MAGIC):
+        raise ArchiveProblem(None, _not_an_archive(head))
+    try:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+        raise ArchiveProblem(None, f"cannot be opened as a .npz archive (truncated or corrupt?): {exc}") from exc
+    with archive:
+        members = {(name[:-4] if name.endswith(".npy") else name): name for name in archive.namelist()}
+        wanted = [k for k in keys if k in members]
+        sizes: dict[str, int] = {}
+        total = 0
+        for key in wanted:
+            info = archive.getinfo(members[key])
+            try:
+                with archive.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+                    elif version == (2, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+                    else:
+                        raise ArchiveProblem(key, f"is a .npy array of format version {version}, not 1.0 or 2.0")
+                    header_bytes = fh.tell()
+            except ArchiveProblem:
+                raise
+            except Exception as exc:  # zipfile, zlib, numpy's header parser: damaged bytes raise many types
+                raise ArchiveProblem(key, f"cannot be read (truncated or corrupt data): {exc}") from exc
+            if dtype.hasobject:
+                raise ArchiveProblem(key, "holds Python objects (needs pickle); the format allows only plain arrays")
+            need = header_bytes + math.prod(shape) * dtype.itemsize
+            if info.file_size != need:
+                raise ArchiveProblem(key, f"is corrupt: the archive says it expands to {info.file_size} bytes, its "
+                                          f"array header ({dtype}, shape {shape}) needs {need}")
+            spec = (shapes or {}).get(key)
+            if spec == () and math.prod(shape) != 1:
+                raise ArchiveProblem(key, f"must be a single value, got shape {tuple(shape)}")
+            if spec and math.prod(shape) > 0:  # an empty array has nothing to expand
+                want = _expected_shape(spec, sizes, tuple(shape))
+                if want != tuple(shape):
+                    raise ArchiveProblem(key, f"must have shape {_shape_text(want)}, got {tuple(shape)}")
+            total += need
+        limit = memory_bytes() if limit_bytes is None else limit_bytes
+        if limit is not None and total > limit:
+            raise ArchiveProblem(None, f"its arrays expand to {total / 1e9:.1f} GB, more than this machine's "
+                                       f"{limit / 1e9:.1f} GB of memory")
+        arrays: dict[str, np.ndarray] = {}
+        for key in wanted:
+            try:
+                with archive.open(members[key]) as fh:
+                    arrays[key] = np.lib.format.read_array(fh, allow_pickle=False)
+            except Exception as exc:  # zipfile, zlib, EOFError, OSError...: damaged bytes raise many types
+                raise ArchiveProblem(key, f"cannot be read (truncated or corrupt data): {exc}") from exc
+    return arrays
 
 
 def scene_from_arrays(arrays: Mapping[str, Any]) -> Scene:
@@ -374,6 +508,39 @@ def _check_confidences(key: str, conf: np.ndarray) -> None:
         raise SceneFormatError(key, "confidences must be >= 0")
     if (conf > MAX_CONFIDENCE).any():  # sums of squares of such weights overflow in the graph analysis
         raise SceneFormatError(key, f"confidences must be <= {MAX_CONFIDENCE:g}, got {conf.max():g}")
+    tiny = (conf > 0) & (conf < MIN_CONFIDENCE)
+    if tiny.any():  # their squares underflow to 0 in the graph analysis (Louvain divides by them)
+        raise SceneFormatError(key, f"confidences must be 0 or at least {MIN_CONFIDENCE:g}, got {conf[tiny].min():g} "
+                                    f"({int(tiny.sum())} of {len(conf)})")
+
+
+def _check_keypoints(names: np.ndarray, sizes: np.ndarray, offsets: np.ndarray, xy: np.ndarray,
+                     pts3d: np.ndarray, conf: np.ndarray) -> None:
+    """Keypoints lie in their image; a view with keypoints has a pointmap value to work with.
+
+    GVP and the optimisers would otherwise fail far downstream with a message about
+    something else ("the views share nothing").
+    """
+    view = np.repeat(np.arange(len(names)), np.diff(offsets))
+    w, h = sizes[view, 0], sizes[view, 1]
+    # pixel centres are integers, so the image covers [-0.5, W - 0.5] x [-0.5, H - 0.5]
+    outside = (xy[:, 0] < -0.5) | (xy[:, 0] > w - 0.5) | (xy[:, 1] < -0.5) | (xy[:, 1] > h - 0.5)
+    if outside.any():
+        k = int(np.flatnonzero(outside)[0])
+        raise SceneFormatError("kp_xy", f"{int(outside.sum())} of {len(xy)} keypoints lie outside their image; the "
+                                        f"first, row {k} ({xy[k, 0]:g}, {xy[k, 1]:g}), outside view {view[k]} "
+                                        f"('{names[view[k]]}', {w[k]}x{h[k]}: x and y in [-0.5, W - 0.5] x "
+                                        "[-0.5, H - 0.5])")
+    count = np.diff(offsets)
+    for key, usable, what in (
+            ("kp_pts3d", pts3d[:, 2] > 0, "no keypoint whose point lies in front of the camera (z > 0): the "
+                                          "pointmap gives no focal length and no depth"),
+            ("kp_conf", conf > 0, "a confidence of 0 at every keypoint: the pointmap carries no weight (the focal "
+                                  "fit and the alignment weigh points by confidence)")):
+        bad = np.flatnonzero((np.bincount(view[usable], minlength=len(names)) == 0) & (count > 0))
+        if len(bad):
+            raise SceneFormatError(key, f"{len(bad)} view(s) with keypoints have {what}; the first is view {bad[0]} "
+                                        f"('{names[bad[0]]}', {count[bad[0]]} keypoints)")
 
 
 def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | None]:
@@ -410,6 +577,7 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
     kp_conf = _as_float("kp_conf", arrays["kp_conf"])
     _check_shape("kp_conf", kp_conf, (k,))
     _check_confidences("kp_conf", kp_conf)
+    _check_keypoints(names, sizes, kp_offsets, kp_xy, kp_pts3d, kp_conf)
     out.update(kp_xy=kp_xy, kp_offsets=kp_offsets, kp_pts3d=kp_pts3d, kp_conf=kp_conf)
 
     pairs = _as_int("pair_index", arrays["pair_index"])

@@ -323,3 +323,309 @@ def test_closed_stdout_stops_quietly():
     proc.stdout.close()  # before the process has written anything
     err = proc.stderr.read()
     assert proc.wait(timeout=60) == 141 and err == ""
+
+
+# ----------------------------------------------------------------------------- issue 25: data inside the ranges
+
+
+def gmsfm_lite(argv: list[str], cwd: Path) -> tuple[int, list[str]]:
+    """A real ``gmsfm-lite`` process: its exit code and its non-empty stderr lines."""
+    exe = Path(sys.executable).with_name("gmsfm-lite")
+    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "gmsfm_lite.cli"]
+    proc = subprocess.run(cmd + argv, cwd=cwd, capture_output=True, text=True, timeout=300)
+    return proc.returncode, [line for line in proc.stderr.splitlines() if line.strip()]
+
+
+def unchecked_file(scene: Scene, path: Path, **changes) -> Path:
+    """``scene`` written with ``changes`` that are not validated (a file that breaks a rule)."""
+    np.savez_compressed(path, **{**scene.to_arrays(), **changes})
+    return path
+
+
+def test_robust_kernel_exponent_is_checked_at_the_config():
+    """g = 1 divided by zero inside the LM solver mid-run; g > 2 breaks IRLS's descent argument. Both configs refuse.
+
+    The range is the mathematical one: IRLS needs ``rho'(r) / r`` non-increasing, which holds
+    exactly for g <= 2 (checked here on a grid of r, where g = 2.5 fails it).
+    """
+    import torch
+
+    from gmsfm_lite.alignment import AlignmentConfig
+    from gmsfm_lite.bundle_adjustment import BAConfig
+    from gmsfm_lite.errors import ConfigError
+    from gmsfm_lite.levenberg_marquardt import irls_weight
+
+    for config in (BAConfig, AlignmentConfig):
+        for g, words in [(1, "g - 1 = 0"), (1.0, "g - 1 = 0"), (2.5, "not concave"), (3, "not concave"),
+                         (0, "g <= 0"), (-0.5, "g <= 0"), (float("nan"), "finite"), (float("inf"), "finite")]:
+            with pytest.raises(ConfigError, match=words) as info:
+                config(robust_g=g)
+            assert f"{config.__name__}.robust_g" in str(info.value) and "0 < g <= 2" in str(info.value)
+        for g in (0.5, 0.999, 1.001, 1.5, 2):
+            assert config(robust_g=g).robust_g == g
+    r = torch.linspace(1e-3, 50, 2000, dtype=torch.float64)
+    for g in (0.5, 1.5, 2.0):
+        assert (torch.diff(irls_weight(r, torch.ones_like(r), g, 1e-6)) <= 1e-12).all()
+    assert (torch.diff(irls_weight(r, torch.ones_like(r), 2.5, 1e-6)) > 0).any()
+
+
+def test_zero_overlap_pair_keeps_the_floor_of_the_confidence_scale(images, monkeypatch):
+    """A pair with two-view geometry whose overlap measures 0 had every match confidence set to 0.
+
+    Now its triangulated inliers sum to MIN_PAIR_SUM (one MASt3R match at its lowest
+    confidence, far below GVP's 1,000), and its matches keep their relative weights.
+    """
+    import dataclasses
+
+    from gmsfm_lite.datasets import load_images_folder
+    from gmsfm_lite.frontends import classical
+    from gmsfm_lite.gvp import GVPConfig
+    from gmsfm_lite.scene import MIN_CONFIDENCE
+
+    loaded = load_images_folder(images)
+    config = classical.ClassicalConfig(max_side=320, max_keypoints=300)
+    plain = classical.run_classical(loaded, dataclasses.replace(config, pair_sum_model=None), progress=False)
+    monkeypatch.setattr(classical, "pair_overlap", lambda *args, **kwargs: 0.0)
+    floored = classical.run_classical(loaded, config, progress=False)
+    geometry = np.flatnonzero(floored.pair_geometry_inliers > 0)
+    assert len(geometry) >= 2  # the crops overlap: their pairs have two-view geometry
+    np.testing.assert_allclose(floored.pair_inlier_confidence[geometry], classical.MIN_PAIR_SUM, rtol=1e-9)
+    for p in geometry:
+        rows = floored.scene.match_rows(p)
+        conf, before = floored.scene.match_conf[rows], plain.scene.match_conf[rows]
+        assert conf.min() >= MIN_CONFIDENCE
+        np.testing.assert_allclose(conf / conf.sum(), before / before.sum(), rtol=1e-9)
+    assert floored.pair_inlier_confidence.max() < GVPConfig().conf_threshold / 100
+
+
+@pytest.mark.parametrize("name,change,words", [
+    ("tiny_conf", lambda s: {"match_conf": np.full(s.n_matches, 1e-300)}, ["'match_conf'", "at least 1e-12", "1e-300"]),
+    ("zero_pointmaps", lambda s: {"kp_pts3d": np.zeros_like(s.kp_pts3d)}, ["'kp_pts3d'", "in front of the camera"]),
+    ("zero_kp_conf", lambda s: {"kp_conf": np.zeros(s.n_keypoints)}, ["'kp_conf'", "confidence of 0 at every"]),
+    ("keypoints_outside", lambda s: {"kp_xy": s.kp_xy + 1e5}, ["'kp_xy'", "outside their image", "view_000"]),
+])
+def test_values_no_run_can_use_are_refused_at_load_naming_the_key(scene_file, tmp_path, capsys, name, change, words):
+    """Before: 1e-300 confidences crashed Louvain (exit 1); the others ran GVP into "the views share nothing"."""
+    scene = read_scene(scene_file)
+    bad = unchecked_file(scene, tmp_path / f"{name}.npz", **change(scene))
+    for method in ("g-mast3r-sfm", "mast3r-sfm"):
+        t0 = time.perf_counter()
+        assert main(["run", str(bad), "--method", method, "--out", str(tmp_path / "o")] + FAST) == 2
+        one_error_line(capsys, str(bad), *words)
+        assert time.perf_counter() - t0 < 5 and not (tmp_path / "o").exists()  # refused on reading
+
+
+def test_verified_matches_without_confidence_are_called_that(scene_file):
+    """GVP said "the views share nothing" when matches pass the verification but weigh 0."""
+    from gmsfm_lite.errors import ReconstructionError
+    from gmsfm_lite.gvp import gvp, verify_pairs
+
+    scene = read_scene(scene_file)
+    inlier = verify_pairs(scene).inlier
+    weightless = scene.replace(match_conf=np.where(inlier, 0.0, scene.match_conf))
+    assert weightless.match_conf.any()  # the pipeline's "every confidence is 0" does not apply
+    with pytest.raises(ReconstructionError, match=f"{int(inlier.sum())} matches pass the geometric verification, "
+                                                  "but every one has confidence 0"):
+        gvp(weightless)
+
+
+def test_gvp_without_any_verified_weight_names_the_stage_that_stopped_the_matches():
+    """Each way a verification can end with nothing: too few matches, or the count each step kept."""
+    from gmsfm_lite.gvp import GVPConfig, Verification, no_edge_reason
+
+    def verification(n_matches, n_ransac, n_cheirality, n_in_image):
+        p = len(n_matches)
+        return Verification(focals=np.ones(3), intrinsics=np.tile(np.eye(3), (3, 1, 1)), inlier=np.zeros(0, bool),
+                            raw_conf=np.ones(p), inlier_conf=np.zeros(p), n_matches=np.array(n_matches),
+                            n_ransac=np.array(n_ransac), n_cheirality=np.array(n_cheirality),
+                            n_in_image=np.array(n_in_image), n_inliers=np.zeros(p, np.int64),
+                            cam_j_from_cam_i=np.full((p, 4, 4), np.nan))
+
+    few = no_edge_reason(verification([3, 14, 9], [0, 0, 0], [0, 0, 0], [0, 0, 0]), GVPConfig())
+    assert "no pair has the 15 matches" in few and "the most: 14" in few
+    stages = no_edge_reason(verification([40, 30, 2], [25, 12, 0], [20, 3, 0], [4, 0, 0]), GVPConfig())
+    assert all(w in stages for w in ("of the 2 pairs with at least 15 matches (70 matches)", "F-RANSAC kept 37",
+                                     "23 lie in front of both cameras", "4 inside both images",
+                                     "0 pass the pointmap transfer check"))
+
+
+def test_given_focals_inside_the_range_are_taken(images):
+    """The range is 0.25-10 x the diagonal (400 px for these 320 x 240 images), ends included."""
+    from gmsfm_lite.datasets import load_images_folder
+    from gmsfm_lite.errors import ConfigError
+    from gmsfm_lite.frontends.classical import ClassicalConfig, _working_intrinsics
+
+    loaded = load_images_folder(images)
+    for focal in (100.0, 480.0, 4000.0):
+        K, label = _working_intrinsics(loaded, focal, ClassicalConfig())
+        np.testing.assert_allclose(K[:, 0, 0], focal)
+        assert label == f"focal {focal:g} px (files)"
+    for focal in (99.9, 4000.1):
+        with pytest.raises(ConfigError, match="outside 0.25-10 x the image diagonal"):
+            _working_intrinsics(loaded, focal, ClassicalConfig())
+    K = np.tile(np.diag([480.0, 480.0, 1.0]), (3, 1, 1))
+    K[2, 1, 1] = 5000.0  # fy of the last view
+    with pytest.raises(ConfigError, match="5000 px .* for v2.png"):
+        _working_intrinsics(loaded, K, ClassicalConfig())
+
+
+@pytest.mark.parametrize("focal", ["1e-300", "1e300", "50"])
+def test_given_focal_outside_what_the_pointmaps_can_hold_is_refused(images, tmp_path, capsys, focal):
+    """Before: 1e-300 crashed (exit 1) and 1e300 wrote a nonsense scene (exit 0). The images are 320 x 240."""
+    out = tmp_path / "s.npz"
+    assert main(["predict", str(images), "--out", str(out), "--intrinsics", focal, "--quiet"]) == 2
+    one_error_line(capsys, "focal length", "0.25-10 x the image diagonal", "100-4000 px", "v0.png")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("kind", ["all NaN", "all identity"])
+def test_ground_truth_that_cannot_evaluate_is_said_before_the_run(scene_file, tmp_path, capsys, monkeypatch, kind):
+    """Before: the whole run, then "tau must be > 0" (identity) or "need at least 3 registered views" (NaN), exit 2.
+
+    Now the run warns before any work, goes ahead, and writes everything but metrics.
+    """
+    import warnings
+
+    import gmsfm_lite.pipeline
+    from gmsfm_lite.errors import GmsfmWarning
+
+    scene = read_scene(scene_file)
+    n = scene.n_views
+    gt = np.full((n, 4, 4), np.nan) if kind == "all NaN" else np.tile(np.eye(4), (n, 1, 1))
+    path = write_scene(scene.replace(gt_cam_from_world=gt), tmp_path / "gt.npz")
+    assert main(["run", str(path), "--out", str(tmp_path / "o")] + FAST) == 0
+    notes = warning_lines(capsys.readouterr().err)
+    assert len(notes) == 1 and "ground truth:" in notes[0] and "not evaluated" in notes[0], notes
+    report = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert report["warnings"] == [notes[0].removeprefix("gmsfm-lite: warning: ")]
+    assert set(report["metrics"]) == ({"pruning"} if scene.gt_outlier is not None else set())  # no pose metrics
+
+    def stop(*args, **kwargs):
+        raise RuntimeError("the first step of the work")
+
+    monkeypatch.setattr(gmsfm_lite.pipeline, "prepare", stop)
+    with warnings.catch_warnings(record=True) as caught, pytest.raises(RuntimeError, match="first step"):
+        warnings.simplefilter("always")
+        gmsfm_lite.pipeline.run(read_scene(path))
+    assert any(issubclass(w.category, GmsfmWarning) and "ground truth:" in str(w.message) for w in caught)
+
+
+@pytest.mark.parametrize("content", ["text", "sparse 2 GB", "a .npy"])
+def test_a_file_that_is_not_an_npz_is_called_that_never_a_pickle(tmp_path, content):
+    """A text file or a 2 GB sparse file was "pickled data ... load it unsafely using allow_pickle"."""
+    bad = tmp_path / "bad.npz"
+    if content == "text":
+        bad.write_text("view_names,image_sizes\na.jpg,640x480\n")
+    elif content == "sparse 2 GB":
+        with open(bad, "wb") as fh:
+            fh.truncate(2 * 1024**3)
+    else:
+        with open(bad, "wb") as fh:
+            np.save(fh, np.zeros(3))
+    t0 = time.perf_counter()
+    code, lines = gmsfm_lite(["run", str(bad), "--out", "o", "--quiet"], tmp_path)
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("gmsfm-lite: error:"), lines
+    assert "pickle" not in lines[0] and str(bad) in lines[0]
+    expect = {"text": "not a .npz archive", "sparse 2 GB": "not a .npz archive", "a .npy": "a single array (.npy)"}
+    assert expect[content] in lines[0], lines[0]
+    assert time.perf_counter() - t0 < 60 and sorted(os.listdir(tmp_path)) == ["bad.npz"]
+
+
+def _add_zero_member(path: Path, key: str, n_values: int) -> None:
+    """Append member ``key`` to the archive: a float64 array of ``n_values`` zeros, streamed (it compresses ~1000x)."""
+    header = {"descr": "<f8", "fortran_order": False, "shape": (n_values,)}
+    chunk = bytes(8 * 2**17)
+    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_DEFLATED) as archive:
+        with archive.open(f"{key}.npy", "w", force_zip64=True) as fh:
+            np.lib.format.write_array_header_1_0(fh, header)
+            for _ in range(n_values // 2**17):
+                fh.write(chunk)
+
+
+def test_a_member_that_expands_to_hundreds_of_mb_is_refused_before_it_is_read(scene_file, tmp_path, monkeypatch):
+    """Its declared size and .npy header are checked first: a wrong shape, an unknown key or too much memory."""
+    import tracemalloc
+
+    import gmsfm_lite.scene
+    from gmsfm_lite.errors import SceneFormatError
+
+    scene = read_scene(scene_file)
+    n_values = 40 * 2**20  # 320 MB of float64 once read
+    arrays = scene.to_arrays()
+    bomb, unknown = tmp_path / "bomb.npz", tmp_path / "unknown.npz"
+    np.savez_compressed(bomb, **{k: v for k, v in arrays.items() if k != "kp_conf"})
+    _add_zero_member(bomb, "kp_conf", n_values)
+    np.savez_compressed(unknown, **arrays)
+    _add_zero_member(unknown, "notes", n_values)
+    assert bomb.stat().st_size < 5e6  # small on disk
+    tracemalloc.start()
+    try:
+        with pytest.raises(SceneFormatError, match=rf"'kp_conf': must have shape \({scene.n_keypoints},\), "
+                                                   rf"got \({n_values},\)"):
+            read_scene(bomb)
+        assert read_scene(unknown).n_views == scene.n_views  # keys the format does not know are not read at all
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6, f"{peak / 1e6:.0f} MB allocated while reading"
+    monkeypatch.setattr(gmsfm_lite.scene, "memory_bytes", lambda: 100_000)  # a consistent scene, too large
+    with pytest.raises(SceneFormatError, match="more than this machine's"):
+        read_scene(scene_file)
+
+
+def test_broken_colmap_text_model_names_the_file_and_line(tmp_path):
+    """A broken cameras.txt beside no images.txt was "COLMAP model file missing: cameras.bin"."""
+    from gmsfm_lite.colmap_io import read_colmap
+    from gmsfm_lite.datasets import load_dataset
+    from gmsfm_lite.errors import DatasetError
+
+    scene = tmp_path / "scene"
+    (scene / "images" / "dslr_images_undistorted").mkdir(parents=True)
+    calib = scene / "dslr_calibration_undistorted"
+    calib.mkdir()
+    (calib / "cameras.txt").write_text("# a comment\n1 PINHOLE 640 480 500 500 320\n")
+    with pytest.raises(DatasetError, match=r"cameras.txt line 2: PINHOLE needs 4 params"):
+        load_dataset(scene)
+    (calib / "cameras.txt").write_text("1 PINHOLE 640 480 500 500 320 240\n")
+    with pytest.raises(DatasetError, match="COLMAP model file missing: .*images.txt"):
+        load_dataset(scene)
+    (calib / "cameras.txt").write_bytes(b"1 PINHOLE 640 480 500 500 320 240\n\xff\xfe\n")
+    (calib / "images.txt").write_text("")
+    with pytest.raises(DatasetError, match=r"cameras.txt line 2: not UTF-8 text"):
+        read_colmap(calib)
+    with pytest.raises(DatasetError, match="no COLMAP model in"):
+        read_colmap(tmp_path)
+
+
+@pytest.mark.parametrize("argv", [["eth3d", "--root", "FILE", "--no-colmap"],
+                                  ["eth3d", "--root", "FILE", "--scenes", "s", "--no-colmap"],
+                                  ["predict", "FILE/images", "--out", "s.npz"],
+                                  ["predict", "FILE/images", "--frontend", "mast3r", "--out", "s.npz"]])
+def test_a_file_given_as_a_folder_is_called_a_file(tmp_path, capsys, monkeypatch, argv):
+    """A plain file as --root (or on the way to a dataset) "does not exist"."""
+    (tmp_path / "FILE").write_text("not a folder")
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    one_error_line(capsys, "FILE is a file, not a folder")
+
+
+def test_mast3r_run_files_are_read_as_safely_as_scene_files(tmp_path):
+    """A text file was "pickled data ... allow_pickle"; a pointmap larger than its image was read whole first."""
+    from gmsfm_lite.errors import DatasetError
+    from gmsfm_lite.frontends import load_mast3r_folder, save_mast3r_folder
+
+    rng = np.random.default_rng(0)
+    sizes = np.array([[8, 6], [8, 6]])
+    pms = [np.concatenate([rng.normal(0, 1, (6, 8, 2)), rng.uniform(1, 3, (6, 8, 1))], axis=2) for _ in sizes]
+    confs = [rng.uniform(1, 10, (6, 8)) for _ in sizes]
+    xy = np.array([[1.0, 1.0], [2.0, 3.0], [5.0, 4.0]])
+    run = save_mast3r_folder(tmp_path / "run", ["a", "b"], sizes, pms, confs, {(0, 1): (xy, xy + 1, np.ones(3))})
+    assert load_mast3r_folder(run).n_matches == 3
+    (run / "pointmap_0001.npz").write_text("pts3d: see the other file\n")
+    with pytest.raises(DatasetError, match="pointmap_0001.npz: file: is not a .npz archive .*: it holds text") as info:
+        load_mast3r_folder(run)
+    assert "pickle" not in str(info.value)
+    np.savez_compressed(run / "pointmap_0001.npz", pts3d=np.ones((600, 800, 3)), conf=confs[1])
+    with pytest.raises(DatasetError, match=r"pointmap_0001.npz: array 'pts3d': must have shape \(6, 8, 3\), "
+                                           r"got \(600, 800, 3\)"):
+        load_mast3r_folder(run)

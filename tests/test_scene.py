@@ -15,7 +15,7 @@ def numpy_only_scene_arrays():
     rng = np.random.default_rng(0)
     counts = [4, 5, 3]
     K = sum(counts)
-    kp_xy = rng.uniform(0, 100, (K, 2))
+    kp_xy = rng.uniform(0, 79, (K, 2))  # inside every image (the smallest is 100 x 80)
     kp_pts3d = np.column_stack([rng.normal(size=(K, 2)), rng.uniform(1, 5, K)])
     return {
         "format": np.array("gmsfm-scene"),

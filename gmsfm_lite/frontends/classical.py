@@ -56,6 +56,16 @@ from .focal import FocalEstimate, FocalSearchConfig, estimate_focal
 
 
 INTRINSICS_MODES = ("auto", "guess", "gt")
+#: the least a pair with two-view geometry sums to after the pair-sum scaling (MASt3R units): one match at
+#: MASt3R's lowest confidence (its confidences are >= 1), three orders below GVP's 1,000. A pair whose overlap
+#: measures 0, or whose triangulation angle makes the model's sum vanish, keeps its verified matches at the
+#: bottom of the scale instead of at 0, which would drop them from every weighted sum (and left a scene whose
+#: pairs all measured 0 with no confidence at all)
+MIN_PAIR_SUM = 1.0
+#: a given focal length must lie within these multiples of the image diagonal: the range to which the focal
+#: that GVP and the bundle adjustment's start read off the pointmaps is clipped (pointmaps.intrinsics_from_pointmap),
+#: i.e. fields of view across the diagonal from about 127 degrees down to about 5.7 degrees
+FOCAL_RANGE_DIAGONALS = (0.25, 10.0)
 
 
 @dataclass(frozen=True)
@@ -78,7 +88,8 @@ class ClassicalConfig:
             scaled so that they sum, over its triangulated inliers, to
             :func:`emulator_pair_sum` of its overlap (:func:`pair_overlap`) and median
             triangulation angle — what the MASt3R emulator's verified pairs sum to (A fitted on
-            the GVP suite's scenes, θ_0 the emulator's ``match_angle_deg``; docs/gvp.md). None: no scaling.
+            the GVP suite's scenes, θ_0 the emulator's ``match_angle_deg``; docs/gvp.md), but at
+            least :data:`MIN_PAIR_SUM`. None: no scaling.
         fuse_slopes: bring each pair's depths to one slope across the image before fusing
             (:func:`fuse_view_depths` with ``rays``); False: one scale per pair only.
         overlap_radius: :func:`view_overlap`'s search radius, a share of the longer image side.
@@ -227,7 +238,26 @@ def _working_intrinsics(imageset: ImageSet, spec, config: ClassicalConfig) -> tu
         raise ConfigError(f"intrinsics array must be a focal, (3, 3) or ({n}, 3, 3), got shape {a.shape}")
     if not np.isfinite(K_file).all() or (K_file[:, 0, 0] <= 0).any() or (K_file[:, 1, 1] <= 0).any():
         raise ConfigError("given intrinsics must be finite with positive focal lengths")
+    _check_focal_range(K_file, imageset)
     return np.stack([scale_intrinsics(K, x, y) for K, x, y in zip(K_file, sx, sy)]), label
+
+
+def _check_focal_range(K_file: np.ndarray, imageset: ImageSet) -> None:
+    """ConfigError unless every given focal (K_file (N, 3, 3), pixels of the files) is within
+    :data:`FOCAL_RANGE_DIAGONALS` of its image's diagonal."""
+    lo, hi = FOCAL_RANGE_DIAGONALS
+    diag = np.hypot(*imageset.original_sizes.T.astype(np.float64))
+    focal = K_file[:, [0, 1], [0, 1]]  # (N, 2) fx, fy
+    bad = np.flatnonzero(((focal < lo * diag[:, None]) | (focal > hi * diag[:, None])).any(1))
+    if len(bad):
+        v = int(bad[0])
+        w, h = (int(x) for x in imageset.original_sizes[v])
+        f = focal[v, 0] if not lo * diag[v] <= focal[v, 0] <= hi * diag[v] else focal[v, 1]
+        raise ConfigError(f"the given focal length {f:g} px (intrinsics) is outside {lo:g}-{hi:g} x the image diagonal "
+                          f"for {imageset.names[v]} ({w}x{h}: {lo * diag[v]:.0f}-{hi * diag[v]:.0f} px, a field of "
+                          f"view across the diagonal of {2 * math.degrees(math.atan(0.5 / lo)):.0f} down to "
+                          f"{2 * math.degrees(math.atan(0.5 / hi)):.1f} degrees), the range of the focal that GVP and the "
+                          "bundle adjustment's start read off the pointmaps")
 
 
 def camera_groups(imageset: ImageSet) -> dict[str, np.ndarray]:
@@ -793,7 +823,7 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
             j_from_i = _fused_j_from_i(points[i], points[j], a[g.rows], b[g.rows], g)
             overlap[p] = pair_overlap(seen_pts[i], seen_pts[j], seen_xy[i], seen_xy[j], j_from_i, K[i], K[j],
                                       images.image_sizes[[i, j]], config)
-            target = emulator_pair_sum(overlap[p], angle[p], config.pair_sum_model)
+            target = max(emulator_pair_sum(overlap[p], angle[p], config.pair_sum_model), MIN_PAIR_SUM)
             factor = target / inlier_conf[p]
             conf[(i, j)] = conf[(i, j)] * factor
             inlier_conf[p] *= factor

@@ -38,10 +38,12 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..datasets import ImageSet, scale_intrinsics
+from ..datasets import ImageSet, require_folder, scale_intrinsics
 from ..errors import ConfigError, DatasetError
-from ..scene import Scene
+from ..scene import ArchiveProblem, Scene, read_npz_members
 
+#: the optional arrays of views.npz
+VIEW_OPTIONAL = ("image_paths", "gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier")
 _MATCH_FILE = re.compile(r"matches_(\d+)_(\d+)\.npz")
 
 
@@ -225,7 +227,7 @@ def save_mast3r_folder(folder: str | os.PathLike, view_names: Sequence[str], ima
 
     ``optional``: image_paths, gt_K, gt_cam_from_world, gt_points3d, gt_outlier.
     """
-    allowed = {"image_paths", "gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier"}
+    allowed = set(VIEW_OPTIONAL)
     unknown = set(optional) - allowed
     if unknown:
         raise ConfigError(f"unknown optional arrays {sorted(unknown)}; allowed: {sorted(allowed)}")
@@ -242,19 +244,21 @@ def save_mast3r_folder(folder: str | os.PathLike, view_names: Sequence[str], ima
     return folder
 
 
-def _load_npz(path: Path, keys: Sequence[str]) -> dict[str, np.ndarray]:
+def _load_npz(path: Path, keys: Sequence[str], optional: Sequence[str] = (),
+              shapes: dict[str, tuple] | None = None) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` (required) and ``optional`` of one run file, read safely (headers and
+    sizes checked before any data, :func:`~gmsfm_lite.scene.read_npz_members`); others are not read."""
     if not path.is_file():
         raise DatasetError(f"MASt3R run file missing: {path}")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in keys if k not in z.files]
-            if missing:
-                raise DatasetError(f"{path} lacks the arrays {missing} (has {z.files})")
-            return {k: z[k] for k in z.files}
-    except DatasetError:
-        raise
-    except Exception as exc:  # damaged archive, pickled objects, ...
-        raise DatasetError(f"cannot read {path} as a NumPy .npz of plain arrays: {exc}") from exc
+        arrays = read_npz_members(path, tuple(keys) + tuple(optional), shapes)
+    except ArchiveProblem as exc:
+        where = f"array '{exc.key}'" if exc.key is not None else "file"
+        raise DatasetError(f"{path}: {where}: {exc.problem}") from exc
+    missing = [k for k in keys if k not in arrays]
+    if missing:
+        raise DatasetError(f"{path} lacks the arrays {missing}")
+    return arrays
 
 
 def load_mast3r_folder(folder: str | os.PathLike, imageset: ImageSet | None = None,
@@ -270,15 +274,17 @@ def load_mast3r_folder(folder: str | os.PathLike, imageset: ImageSet | None = No
         scene_path: the file the scene will be written to (image paths are made
             relative to its folder).
     """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise DatasetError(f"MASt3R run folder {folder} does not exist")
-    views = _load_npz(folder / "views.npz", ("names", "image_sizes"))
+    folder = require_folder(folder, "MASt3R run folder")
+    views = _load_npz(folder / "views.npz", ("names", "image_sizes"), VIEW_OPTIONAL)
     names = [str(s) for s in views["names"].reshape(-1)]
     n = len(names)
+    sizes = views["image_sizes"].reshape(-1, 2) if views["image_sizes"].size == 2 * n else None
+    known = sizes is not None and sizes.dtype.kind in "iu" and bool((sizes > 0).all())  # else refused below
     pms, cms = [], []
     for v in range(n):
-        z = _load_npz(folder / f"pointmap_{v:04d}.npz", ("pts3d", "conf"))
+        hw = (int(sizes[v, 1]), int(sizes[v, 0])) if known else (None, None)
+        z = _load_npz(folder / f"pointmap_{v:04d}.npz", ("pts3d", "conf"), (),
+                      {"pts3d": hw + (3,), "conf": hw})  # a pointmap is as large as its image, no larger
         pms.append(z["pts3d"])
         cms.append(z["conf"])
     matches = {}
@@ -286,7 +292,7 @@ def load_mast3r_folder(folder: str | os.PathLike, imageset: ImageSet | None = No
         hit = _MATCH_FILE.fullmatch(path.name)
         if not hit:
             raise DatasetError(f"{path.name}: match files must be named matches_IIII_JJJJ.npz")
-        z = _load_npz(path, ("xy_i", "xy_j", "conf"))
+        z = _load_npz(path, ("xy_i", "xy_j", "conf"), (), {"xy_i": ("M", 2), "xy_j": ("M", 2), "conf": ("M",)})
         key = (int(hit.group(1)), int(hit.group(2)))
         if key in matches:
             raise DatasetError(f"pair {key} appears in two match files")
