@@ -12,7 +12,11 @@ scope grows from local to global consistency, using the scene graph's communitie
   community. If that is more than half the views, ``round(N/2)`` are used: the
   community's own views, topped up with a uniform random sample (seeded) of its
   neighbours' views — drawn first from those that share an edge with the
-  community, since views that do not touch it would bring no pair across.
+  community, since views that do not touch it would bring no pair across. A
+  community that alone holds ``round(N/2)`` views or more gives its neighbours
+  their share of the cap (as a uniform sample of all the target views would,
+  at least one view) and fills the rest with its own views, those next to the
+  neighbour views drawn first: every Neighbor sub-problem holds a pair across.
 * **Global** — all views, the GA anchor holding its pose.
 
 Each sub-problem runs until converged, then the next; after Global the cycle
@@ -129,6 +133,14 @@ def _hub(views, graph: nx.Graph) -> int:
     return max(sorted(views), key=lambda v: sub.degree(v, weight="weight"))
 
 
+def _draw(rng: np.random.Generator, first: list[int], then: list[int], n: int) -> list[int]:
+    """``n`` views drawn uniformly without replacement, from ``first`` before any of ``then``."""
+    picked = rng.choice(first, min(n, len(first)), replace=False).tolist()
+    if n > len(picked):
+        picked += rng.choice(then, n - len(picked), replace=False).tolist()
+    return picked
+
+
 def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: int,
                 config: MSOConfig = MSOConfig()) -> dict[str, list[SubProblem]]:
     """The sub-problems of each stage for the view groups (communities or Random groups).
@@ -158,25 +170,27 @@ def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: 
         if u in member and v in member and member[u] != member[v]:
             adjacent[member[u]].add(member[v])
             adjacent[member[v]].add(member[u])
-    cap = int(round(n_views * config.neighbor_fraction))
+    cap = max(2, int(round(n_views * config.neighbor_fraction)))  # a pair needs two views
     for g, own in enumerate(groups):
         if not adjacent[g]:
             continue  # an isolated group has no neighbours to become consistent with
         others = sorted(v for h in sorted(adjacent[g]) for v in groups[h])
+        # neighbour views that share an edge with the community come first: a sample of views
+        # that do not touch it would carry no cross pair at all
+        touching = [v for v in others if any(graph.has_edge(v, u) for u in own)]
+        rest = [v for v in others if v not in touching]
         if len(own) + len(others) <= cap:
             views = sorted(own + others)
-        elif len(own) >= cap:
-            views = sorted(rng.choice(own, cap, replace=False).tolist())
+        elif len(own) < cap:
+            views = sorted(own + _draw(rng, touching, rest, cap - len(own)))
         else:
-            # uniform sampling, first among the neighbours' views that share an edge with the
-            # community: a sample of views that do not touch it would carry no cross pair at all
-            touching = [v for v in others if any(graph.has_edge(v, u) for u in own)]
-            rest = [v for v in others if v not in touching]
-            room = cap - len(own)
-            picked = rng.choice(touching, min(room, len(touching)), replace=False).tolist()
-            if room > len(picked):
-                picked += rng.choice(rest, room - len(picked), replace=False).tolist()
-            views = sorted(own + picked)
+            # the community alone fills the cap: keeping only its views would leave the stage no
+            # pair across. The neighbours get their share of a uniform sample of the target views,
+            # the community the rest, drawn first among its views next to the neighbours drawn
+            share = min(max(int(round(cap * len(others) / (len(own) + len(others)))), 1), cap - 1)
+            theirs = _draw(rng, touching, rest, share)
+            near = [v for v in own if any(graph.has_edge(v, u) for u in theirs)]
+            views = sorted(theirs + _draw(rng, near, [v for v in own if v not in near], cap - share))
         plan["neighbor"].append(SubProblem("neighbor", g, [views], hold(views)))
     plan["global"].append(SubProblem("global", -1, [everyone], hold(everyone)))
     return plan

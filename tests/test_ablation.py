@@ -44,12 +44,31 @@ def test_a_run_of_another_scene_or_method_is_refused():
         ablation.run_scene(*SCENE, CONFIG, methods=METHODS, done={"g-mast3r-sfm": other})
 
 
+def _scene_runs(seed: int, mso_px: float, single_px: float, rre: dict[str, float]) -> ablation.SceneRuns:
+    """A scene's runs with chosen numbers: RRE per method (RTE twice it), final e_rep of MSO and single-stage."""
+    metrics = {m: {protocol: {"rre_mean": rre.get(m, 1.0), "rte_mean": 2 * rre.get(m, 1.0), "auc5": 50.0,
+                              "sfm_rate": 1.0} for protocol in ("paper", "scene_views")} for m in METHODS}
+    final = {m: 9.0 for m in METHODS} | {"g-mast3r-sfm": mso_px, "mast3r-sfm+gvp": single_px}
+    return ablation.SceneRuns("made-up", seed, metrics, final, {m: 1.0 for m in METHODS}, {}, [])
+
+
 def test_summary_counts_scenes_and_the_mso_check(fresh):
     summary = ablation.summarise([fresh])
     assert summary["scenes"] == ["orbit-small-outliers seed 0"]
     assert set(summary["paper_protocol"]) == set(METHODS)
-    b = summary["mso_final_error_le_single_stage"]
-    assert b["of"] == 1 and b["count"] == int(fresh.final_error["g-mast3r-sfm"] <= fresh.final_error["mast3r-sfm+gvp"])
+    assert summary["mso_final_error_le_single_stage"]["of"] == 1
+    # numbers whose summary is known: MSO below, equal to (a tie counts) and above single-stage BA;
+    # the third scene's G-MASt3R-SfM RRE is NaN (a failed metric), left out of the mean
+    runs = [_scene_runs(0, 1.0, 1.1, {"g-mast3r-sfm": 0.5, "mast3r-sfm+mso": 40.0}),
+            _scene_runs(1, 1.2, 1.2, {"g-mast3r-sfm": 1.0, "mast3r-sfm+mso": 60.0}),
+            _scene_runs(2, 1.3, 1.25, {"g-mast3r-sfm": float("nan"), "mast3r-sfm+mso": 50.0})]
+    summary = ablation.summarise(runs)
+    assert summary["scenes"] == ["made-up seed 0", "made-up seed 1", "made-up seed 2"]
+    assert summary["mso_final_error_le_single_stage"] == {"count": 2, "of": 3, "fraction": pytest.approx(2 / 3)}
+    assert summary["paper_protocol"]["g-mast3r-sfm"]["rre_mean"] == pytest.approx(0.75)
+    assert summary["scene_views"]["mast3r-sfm+mso"]["rte_mean"] == pytest.approx(100.0)
+    assert summary["gvp_factor"] == {"rre": pytest.approx(50 / 0.75), "rte": pytest.approx(100 / 1.5)}
+    assert summary["final_error_px"]["g-mast3r-sfm"] == [1.0, 1.2, 1.3]
 
 
 def test_the_written_report_names_the_solvers(fresh, tmp_path):

@@ -74,7 +74,29 @@ def test_subset_moves_only_its_views(orbit_clean):
     outside = ~np.isin(kv, group) & np.isfinite(before_d)
     np.testing.assert_array_equal(after_d[outside], before_d[outside])
     assert history[-1] < history[0]
-    assert ba.mean_error(rows) == pytest.approx(ba.mean_error(rows))
+    assert ba.mean_error(rows) == pytest.approx(_reprojection_error(scene, ba, rows), rel=1e-4)  # float32 inside
+
+
+def _reprojection_error(scene, ba, rows) -> float:
+    """e_rep over match ``rows`` from the adjuster's read-out poses, focals and depths, in numpy:
+    each keypoint lifted along its pixel's ray to its depth, projected into the other view."""
+    T, K, depth = ba.cam_from_world(), ba.intrinsics(), ba.depths()
+    kv, xy = scene.keypoint_view(), scene.kp_xy
+    a, b = ba.corr.kp_a[rows], ba.corr.kp_b[rows]
+
+    def lifted(kp):  # (n, 3) world points
+        v = kv[kp]
+        ray = np.einsum("nij,nj->ni", np.linalg.inv(K[v]), np.c_[xy[kp], np.ones(len(kp))])
+        X_cam = ray * depth[kp, None]
+        return np.einsum("nji,nj->ni", T[v, :3, :3], X_cam - T[v, :3, 3])
+
+    def projected(X, v):  # (n, 2) pixels
+        x = np.einsum("nij,nj->ni", K[v], np.einsum("nij,nj->ni", T[v, :3, :3], X) + T[v, :3, 3])
+        return x[:, :2] / x[:, 2:]
+
+    into_a = np.linalg.norm(projected(lifted(b), kv[a]) - xy[a], axis=1)
+    into_b = np.linalg.norm(projected(lifted(a), kv[b]) - xy[b], axis=1)
+    return float(np.concatenate([into_a, into_b]).mean())
 
 
 def test_parameters_without_a_term_do_not_drift_on_momentum(orbit_clean):

@@ -20,10 +20,16 @@ def test_compare_lists_every_method_with_its_metrics(lund, tmp_path):
     pytest.importorskip("pycolmap", reason="pycolmap not installed (pip install gmsfm-lite[colmap])")
     rows = compare_imageset(lund, methods=("g-mast3r-sfm",), workdir=tmp_path / "colmap", keep_results=True)
     assert set(rows) == {"g-mast3r-sfm", "colmap"}
-    for row in rows.values():
+    # lund_door at 480 px, true K. Measured (torch threads 1 and 2, ClassicalConfig and MSOConfig seeds 0-2):
+    # ours AUC@5 97.88 and RRE 0.025° in every run; COLMAP 99.7-100.0 and 0.038-0.050°. At 12 views (66 pairs)
+    # one pair crossing a 1° step of the AUC moves it by 0.3 points: the bounds leave three such pairs each
+    # (COLMAP's own spread, 0.3, once more), and 4x the RRE
+    bounds = {"g-mast3r-sfm": (97.0, 0.1), "colmap": (98.5, 0.2)}
+    for name, row in rows.items():
         m = row["metrics"]["paper"]
         assert row["registered"] == 12 and row["seconds"] > 0
-        assert m["auc5"] > 80 and m["rre_mean"] < 1.5, row
+        auc_min, rre_max = bounds[name]
+        assert m["auc5"] > auc_min and m["rre_mean"] < rre_max, (name, m)
     assert "| colmap |" in table(rows)
     ours = rows["g-mast3r-sfm"]  # keep_results: what a 3D view of each method needs
     assert ours["result"].reconstruction.n_registered == 12 and ours["scene"].n_views == 12

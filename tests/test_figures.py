@@ -50,6 +50,31 @@ def test_figures_are_plain_figures_that_pyplot_does_not_track(small):
     assert plt.get_fignums() == before
     for f in figs:  # every figure renders
         f.canvas.draw()
+    # and holds what it was given
+    (above, against, lines, matrix, histogram, kernel, conv, arrows, focal, depth) = figs
+    assert [len(f.axes) for f in figs] == [1, 1, 1, 2, 1, 2, 1, 2, 1, 1]  # the 2s: a colour bar, a length histogram
+    ax = above.axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("world x", "world y")
+    centres = invert_rigid(scene.gt_cam_from_world)[:, :3, 3]
+    np.testing.assert_allclose(np.sort(offsets(ax, "outlier-cameras")[:, 1]), np.sort(centres[scene.gt_outlier, 1]))
+    pts = offsets(ax, "points")
+    assert len(pts) > 0 and (pts.min(0) >= scene.gt_points3d[:, :2].min(0) - 1e-9).all()
+    assert (pts.max(0) <= scene.gt_points3d[:, :2].max(0) + 1e-9).all()
+    (errors,) = by_gid(against.axes[0], "position-errors")
+    assert len(errors.get_segments()) == scene.n_views
+    n0 = int(scene.matches_per_pair()[0])
+    assert len(by_gid(lines.axes[0], "matches")[0].get_segments()) == n0 and f"{n0} matches" in lines.axes[0].get_title()
+    (image,) = by_gid(matrix.axes[0], "confidence-matrix")
+    M = np.asarray(image.get_array())
+    assert M.shape == (scene.n_views,) * 2 and np.nanmax(M) == pytest.approx(scene.confidence_per_pair().max())
+    assert histogram.axes[0].get_title().startswith(f"{scene.n_pairs} pairs")
+    assert [len(a.get_lines()) for a in kernel.axes] == [4, 4]
+    np.testing.assert_allclose(by_gid(conv.axes[0], "history-a")[0].get_ydata(), [3.0, 2.0, 1.0])
+    (quiver,) = by_gid(arrows.axes[0], "residuals")
+    assert quiver.N == 3 and "median 1.41 px" in arrows.axes[0].get_title()  # |(1, 1) - (0, 0)| = sqrt 2
+    np.testing.assert_allclose(by_gid(focal.axes[0], "focal-a")[0].get_ydata(), 100 * (430 / 420 - 1))
+    (outline,) = by_gid(depth.axes[0], "depth-a")  # a step outline over ±limit (6 %): 1 %, -2 %, 0 % in bins of one
+    assert outline.get_xy()[:, 1].max() == 1 and np.ptp(outline.get_xy()[:, 0]) == 12
 
 
 def test_cameras_from_above_marks_scene_and_outlier_views(small):
@@ -280,6 +305,23 @@ def test_new_figures_are_plain_figures_that_pyplot_does_not_track(small, small_g
     assert plt.get_fignums() == before
     for f in figs:
         f.canvas.draw()
+    # and holds what it was given
+    (verification, transfer, weights, scores, graph, stages, rule, cdf, scene_graph, trace) = figs
+    n_sub = sum(len(subs) for subs in plan.values())
+    assert [sum(a.get_visible() for a in f.axes) for f in figs] == [1, 1, 1, 1, 1, 1 + n_sub, 2, 1, 1, 1]
+    assert len(by_gid(verification.axes[0], "matches")[0].get_segments()) == n
+    assert len(offsets(transfer.axes[0], "transfer-passed")) == 3
+    np.testing.assert_allclose(offsets(weights.axes[0], "pairs-pairs"), [[10.0, 10.0], [2000.0, 1500.0]])  # 0 at the floor
+    assert weights.axes[0].get_ylabel() == "sum of confidences, verified inliers"
+    np.testing.assert_allclose([b.get_height() for b in by_gid(scores.axes[0], "scores-a")], [0.5, 3.0])
+    assert sum(len(c.get_offsets()) for c in by_gid(graph.axes[0], "views")) == scene.n_views  # one per group
+    np.testing.assert_allclose(by_gid(rule.axes[0], "errors")[0].get_ydata(), np.linspace(3.0, 1.0, 40))
+    np.testing.assert_allclose(by_gid(cdf.axes[0], "auc-points-a")[0].get_ydata(),
+                               [np.mean(np.array([0.5, 2.0, np.inf]) < k) for k in range(1, 6)])  # below k degrees
+    assert scene_graph.axes[0].get_title().startswith("scene graph (GVP)")
+    np.testing.assert_allclose(by_gid(trace.axes[0], "mso")[0].get_ydata(), [3.0, 2.0, 1.5, 1.2])
+    np.testing.assert_allclose(by_gid(trace.axes[0], "single-stage")[0].get_ydata(), [3.0, 2.5, 2.0, 1.0])
+    assert trace.axes[0].get_xlabel() == "iteration i (all stages counted)"
 
 
 def test_verification_stage_counts_the_nested_masks():

@@ -16,7 +16,7 @@ from gmsfm_lite.datasets import ImageSet, load_dataset, scale_intrinsics
 from gmsfm_lite.errors import ConfigError, DatasetError, GmsfmError
 from gmsfm_lite.frontends import (ClassicalConfig, load_mast3r_folder, predict_scene, run_classical,
                                   save_mast3r_folder, scene_from_mast3r_arrays)
-from gmsfm_lite.frontends.classical import (emulator_pair_sum, extract_features, fuse_view_depths, guess_intrinsics,
+from gmsfm_lite.frontends.classical import (extract_features, fuse_view_depths, guess_intrinsics,
                                             match_all_pairs, view_overlap)
 from gmsfm_lite.frontends.mast3r_adapter import intrinsics_for_run
 from gmsfm_lite.geometry import intrinsics_matrix, look_at_cam_from_world
@@ -159,18 +159,19 @@ def test_classical_front_end_is_deterministic(planes):
 
 
 def test_classical_front_end_is_the_same_on_one_thread_and_two(planes):
-    import torch
+    from gmsfm_lite import parallel
 
     images, _ = planes
     cfg = ClassicalConfig(max_side=None, max_keypoints=300)
-    threads = torch.get_num_threads()
+    before = parallel.thread_policy()
     try:
-        torch.set_num_threads(1)  # SIFT, two-view geometry and the focal sweep run on torch's thread count
+        # SIFT, two-view geometry and the focal sweep run on the policy's loop threads
+        assert parallel.apply_thread_policy(torch_threads=1, loop_threads=1)["loop"] == 1
         one = predict_scene(images.subset([0, 1, 2, 3, 4]), cfg, progress=False)
-        torch.set_num_threads(2)
+        assert parallel.apply_thread_policy(torch_threads=2, loop_threads=2)["loop"] == 2
         two = predict_scene(images.subset([0, 1, 2, 3, 4]), cfg, progress=False)
     finally:
-        torch.set_num_threads(threads)
+        parallel.apply_thread_policy(torch_threads=before["torch"], loop_threads=before["loop"])
     for key in ("kp_xy", "kp_pts3d", "kp_conf", "match_kp", "match_conf", "intrinsics_K"):
         np.testing.assert_array_equal(getattr(one, key), getattr(two, key), err_msg=key)
 
@@ -365,10 +366,20 @@ def test_threshold_1000_keeps_overlap_and_drops_foreign_views(shared_data):
                          progress=False)
     lookup = ring.scene.pair_lookup()
     conf, cover = ring.pair_inlier_confidence, ring.pair_overlap
-    assert (ring.pair_geometry_inliers > 0).all()
-    model = ClassicalConfig().pair_sum_model
-    np.testing.assert_allclose(conf, [emulator_pair_sum(c, a, model) for c, a in zip(cover, ring.pair_angle_deg)],
+    assert (ring.pair_geometry_inliers > 0).all() and (cover > 0).all()
+    scale, angle0 = ClassicalConfig().pair_sum_model
+    target = scale * cover * np.exp(-1.5 * (ring.pair_angle_deg / angle0) ** 4)  # the emulator's sum, written out
+    np.testing.assert_allclose(conf, target, rtol=1e-9)
+    # what GVP reads is the scene's confidences: the same run without the scaling has the same matches,
+    # and each pair's confidences must be those times target / their inlier sum there
+    plain = run_classical(temple.subset(range(5)), ClassicalConfig(max_keypoints=1024, pair_sum_model=None),
+                          intrinsics="guess", progress=False)
+    np.testing.assert_array_equal(plain.scene.match_kp, ring.scene.match_kp)
+    np.testing.assert_allclose(plain.pair_angle_deg, ring.pair_angle_deg, rtol=1e-12)
+    factor = target / plain.pair_inlier_confidence
+    np.testing.assert_allclose(ring.scene.match_conf, plain.scene.match_conf * factor[ring.scene.match_pair()],
                                rtol=1e-9)
+    assert np.ptp(factor) > 0.1 * factor.mean()  # pairs are scaled by different factors: not one global rescale
     assert min(conf[lookup[(k, k + 1)]] for k in range(4)) > 1000  # 7.6 degrees apart
     by_step = [np.mean([cover[lookup[(k, k + d)]] for k in range(5 - d)]) for d in range(1, 5)]
     assert by_step == sorted(by_step, reverse=True) and by_step[0] > 0.8 > by_step[-1]  # less overlap further apart

@@ -38,6 +38,14 @@ def _tiny_problem(seed=0):
     return cams, rows
 
 
+def _cameras_float64(ba, scene):
+    """The adjuster's current cameras, depths and keypoints as float64 :class:`ReprojectionCameras`."""
+    with torch.no_grad():
+        return ReprojectionCameras(R=ba._R_base.double(), t=ba._t.double(), logf=ba._logf.double(),
+                                   pp=(ba._pp * ba._pp_unit).T.double(), logd=ba._logd.double(),
+                                   xy=torch.tensor(scene.kp_xy[ba.used_kp].T), kv=ba._kv)
+
+
 def test_analytic_jacobian_matches_autograd():
     cams, rows = _tiny_problem()
     n, ku = cams.R.shape[0], cams.logd.shape[0]
@@ -69,6 +77,65 @@ def test_analytic_jacobian_matches_autograd():
     assert A32.dtype == torch.float32
     torch.testing.assert_close(A32.double(), A, rtol=1e-5, atol=1e-4)
 
+
+@pytest.fixture(scope="module")
+def schur_problem():
+    """A 6-view scene's LM linearisation (float64 rows, some depths held) and, independently of its
+    analytic Jacobian, the dense normal equations: J by autograd, ``J^T W J`` and ``J^T W e``."""
+    from gmsfm_lite.levenberg_marquardt import MIN_RESIDUAL_PX, ReprojectionProblem, SchurStructure, irls_weight
+
+    scene, _ = synthesize(SynthConfig(n_views=6, keypoints_per_view=50), seed=0)
+    corr = Correspondences.from_scene(scene)
+    ga = global_alignment(scene, corr)
+    c, K, d = start_from_alignment(scene, ga)
+    views = np.flatnonzero(ga.aligned)
+    ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver="lm"))
+    rows, _ = ba._lm_plan(np.arange(len(ba.corr)))
+    n, ku = scene.n_views, len(ba.used_kp)
+    cams = _cameras_float64(ba, scene)
+    camera_free = torch.zeros(n, 7, dtype=torch.bool)
+    camera_free[views] = True
+    camera_free[ga.anchor, :6] = False  # the gauge view's pose is held, its focal is not
+    depth_free = torch.ones(ku, dtype=torch.bool)
+    depth_free[::7] = False  # some depths held too, so that held columns are tested
+    structure = SchurStructure(rows, ba._kv.numpy(), n, "cpu")
+    system = ReprojectionProblem(cams, rows, camera_free, depth_free, 0.5, structure, cams.logd.clone(),
+                                 F64).linearise()
+
+    def residuals(theta):  # e (2, R) at the parameters moved by the full step vector theta
+        dc = theta[: n * 7].reshape(n, 7)
+        return reprojection_residuals(cams._replace(R=axis_angle_to_rotmat(dc[:, :3]) @ cams.R, t=cams.t + dc[:, 3:6],
+                                                    logf=cams.logf + dc[:, 6], logd=cams.logd + theta[n * 7:]), rows)[0]
+
+    zero = torch.zeros(n * 7 + ku, dtype=F64)
+    J = torch.autograd.functional.jacobian(residuals, zero, vectorize=True).reshape(2 * len(rows.src), -1)
+    e, r, _, usable = reprojection_residuals(cams, rows, jacobian=True)
+    W = (irls_weight(r, rows.weight, 0.5, MIN_RESIDUAL_PX) * usable).repeat(2)  # x rows, then y rows
+    H, g = J.T @ (W[:, None] * J), J.T @ (W * e.reshape(-1))
+    free = torch.cat([camera_free.reshape(-1), depth_free])
+    return system, H, g, free, n * 7
+
+
+@pytest.mark.parametrize("mu", [1e-4, 1e-2, 1.0])
+def test_schur_step_is_the_dense_solve_of_the_damped_normal_equations(schur_problem, mu):
+    # the Schur path (reduced camera system, then the depths by back-substitution) against one dense
+    # solve of (J^T W J + μ D) δ = −J^T W e over every free parameter, all in float64
+    from gmsfm_lite.levenberg_marquardt import marquardt_diagonal
+
+    system, H, g, free, n_cam = schur_problem
+    assert H.shape[0] < 2 * len(system.problem.rows.src)  # more residuals than unknowns
+    solved = system.solve(mu)
+    assert solved is not None, f"the reduced camera system at mu = {mu:g} is not positive definite"
+    step, predicted = solved
+    diag = torch.diagonal(H)  # Marquardt's D, floored per block as the solver floors it
+    D = torch.cat([marquardt_diagonal(diag[:n_cam]), marquardt_diagonal(diag[n_cam:])])
+    dense = torch.zeros_like(g)
+    dense[free] = torch.linalg.solve((H + mu * torch.diag(D))[free][:, free], -g[free])
+    assert (step[~free] == 0).all()
+    print(f"mu {mu:g}: |schur - dense| / |dense| = {float((step - dense).norm() / dense.norm()):.1e}")
+    assert float((step - dense).norm() / dense.norm()) < 1e-8
+    # the decrease the model predicts is the quadratic model's, −g^T δ − ½ δ^T H δ
+    assert predicted == pytest.approx(float(-g @ dense - 0.5 * dense @ H @ dense), rel=1e-8)
 
 @pytest.fixture(scope="module")
 def orbit_small():
@@ -103,11 +170,35 @@ def test_float32_jacobian_rows_reach_the_float64_optimum(orbit_small):
     print(f"Eq. 2: float32 rows {mixed_ba.cost():.8f} ({len(mixed.error_history)} iterations), "
           f"float64 {full_ba.cost():.8f} ({len(full.error_history)})")
     assert mixed_ba.cost() == pytest.approx(full_ba.cost(), rel=LMConfig().ftol)
+    # How far may a focal move while Eq. 2 stays within ftol of its minimum? With the depths eliminated
+    # (the reduced camera system S at the float64 optimum, the IRLS curvature), raising Eq. 2 by
+    # ftol·cost along the focal alone takes |δ log f| = sqrt(2 ftol cost (S⁻¹)_ff). The float32 rows may
+    # move a focal by no more than that: the claim "the same minimum within ftol", for the focals.
+    # Measured: 0.38 of it on this scene (seed 0) with torch threads 1 and 2 (0.1127 px, the figure that
+    # failed the older bound "a tenth of the focal's error", 0.1097 px, on another machine); 0.54 on seed 1,
+    # 0.08 on seed 2 (one thread). (On seed 2 the float32 rows stop 3.2e-5 above the float64 cost, outside
+    # ftol: the cost check above holds for this scene, not for every one.)
+    from gmsfm_lite.levenberg_marquardt import ReprojectionProblem
+
     views = np.flatnonzero(ga.aligned)
-    moved = np.abs(mixed.K[views, 0, 0] - full.K[views, 0, 0])
-    error = np.abs(full.K[views, 0, 0] - scene.gt_K[views, 0, 0])
-    print(f"focal: float32 rows move it by {moved.max():.4f} px at most; its error is {error.mean():.3f} px on average")
-    assert moved.max() < 0.1 * error.mean()  # far inside the focal's own error
+    n = scene.n_views
+    rows, structure = full_ba._lm_plan(np.arange(len(full_ba.corr)))
+    at = _cameras_float64(full_ba, scene)
+    camera_free = torch.zeros(n, 7, dtype=torch.bool)
+    camera_free[views] = True
+    camera_free[ga.anchor, :6] = False
+    system = ReprojectionProblem(at, rows, camera_free, torch.ones(len(full_ba.used_kp), dtype=torch.bool), 0.5,
+                                 structure, at.logd.clone(), F64).linearise()
+    S = system.reduced_system(1e-12)[0]  # a depth without a usable row has H_dd = 0: a trace of damping
+    free = torch.nonzero(camera_free.reshape(-1)).squeeze(1)
+    variance = torch.zeros(n * 7, dtype=F64)
+    variance[free] = torch.diagonal(torch.linalg.pinv(S[free][:, free]))  # Eq. 2's free scale: S is singular
+    f = full.K[views, 0, 0]
+    allowed = f * np.sqrt(2 * LMConfig().ftol * full_ba.cost() * variance[views * 7 + 6].numpy())
+    moved = np.abs(mixed.K[views, 0, 0] - f)
+    print(f"focal: float32 rows move it by {moved.max():.4f} px at most, {np.max(moved / allowed):.2f} of what "
+          f"ftol allows ({allowed.min():.3f}-{allowed.max():.3f} px)")
+    assert (moved < allowed).all()
 
 
 def test_lm_recovers_a_focal_that_starts_twice_too_small():
@@ -147,10 +238,13 @@ def test_same_optimum_as_scipy_least_squares():
     with the weights ``W* = w ρ'(r*) / r*`` at LM's end, ``½ Σ W* ‖e‖²`` has its stationary
     point where Eq. 2 has one (the gradients agree there). scipy minimises that smooth
     problem from the same start, independently of LM's Jacobians (finite differences on
-    the sparsity pattern). Tolerance: Eq. 2 within 1e-6 relative, focals within 1e-4 relative
-    (measured: 3.5e-7 and 5.0e-5). It cannot be tighter for LM's 300 iterations: IRLS on a kernel
-    that is L1-like near 0 (ρ'(0) = 1) converges only linearly at the end. Translations are
-    not compared: Eq. 2 leaves the scale free.
+    the sparsity pattern). LM stops at its 300-iteration cap, not at a tolerance: IRLS on a kernel
+    that is L1-like near 0 (ρ'(0) = 1) converges only linearly at the end. So Eq. 2 is compared at
+    where LM stops, by LM's own measure of what is left (below); focals within 1e-4 relative.
+    Measured (float32 rows, here and on the machine where a fixed rel=1e-6 failed: LM 1.2908857,
+    scipy 1.2908842): Eq. 2 falls 1.47e-6 from LM's end to scipy's, 3.5 times the 4.2e-7 LM's model
+    predicts (the bounds: 1 to 2/g = 4 times); focals 6.0e-5. Translations are not compared: Eq. 2
+    leaves the scale free.
     """
     from scipy.optimize import least_squares
     from scipy.sparse import lil_matrix
@@ -164,11 +258,8 @@ def test_same_optimum_as_scipy_least_squares():
     views = np.flatnonzero(ga.aligned)
     ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver="lm", lm=LMConfig(ftol=1e-12, xtol=1e-12)))
     rows, _ = ba._lm_plan(np.arange(len(ba.corr)))
-    with torch.no_grad():
-        start = ReprojectionCameras(R=ba._R_base.double(), t=ba._t.double(), logf=ba._logf.double(),
-                                    pp=(ba._pp * ba._pp_unit).T.double(), logd=ba._logd.double(),
-                                    xy=torch.tensor(scene.kp_xy[ba.used_kp].T), kv=ba._kv)
-    ba.optimize(300, fixed_views=[ga.anchor])
+    start = _cameras_float64(ba, scene)
+    iterations = len(ba.optimize(300, fixed_views=[ga.anchor]))
 
     n, ku = scene.n_views, len(ba.used_kp)
     free = np.zeros((n, 7), bool)
@@ -205,8 +296,23 @@ def test_same_optimum_as_scipy_least_squares():
     lm_f, scipy_f = torch.exp(lm_end.logf)[views], torch.exp(scipy_end.logf)[views]
     print(f"Eq. 2: LM {lm_cost:.10f}, scipy trf {scipy_cost:.10f} ({fit.nfev} evaluations, {fit.message}); "
           f"largest focal difference {float((lm_f / scipy_f - 1).abs().max()):.1e}")
+    # How far LM's end is from the optimum, in its own terms: the decrease its Gauss-Newton model
+    # predicts for the next (undamped) step of the weighted problem at its end. scipy's point is that
+    # problem's minimum, and the weighted problem majorises Eq. 2 there (ρ(√s) is concave in s), so
+    # Eq. 2 falls by at least that decrease (less scipy's own ftol); and by at most 2/g = 4 times it
+    # (a residual that falls to 0 gains at most 2/g times its model's decrease for g = 0.5).
+    from gmsfm_lite.levenberg_marquardt import ReprojectionProblem, SchurStructure
+
+    camera_free = torch.tensor(free)
+    structure = SchurStructure(rows, ba._kv.numpy(), n, "cpu")
+    system = ReprojectionProblem(lm_end, rows, camera_free, torch.ones(ku, dtype=torch.bool), 0.5, structure,
+                                 lm_end.logd.clone(), F64).linearise()
+    _, predicted = system.solve(1e-9)
+    gap = lm_cost - scipy_cost
+    print(f"LM {iterations} iterations; Eq. 2 falls {gap:.3e} from LM's end to scipy's, its model "
+          f"predicts {predicted:.3e} (ratio {gap / predicted:.2f})")
     assert fit.success
-    assert lm_cost == pytest.approx(scipy_cost, rel=1e-6)
+    assert predicted * (1 - 1e-3) - 1e-10 * lm_cost <= gap <= 4 * predicted
     torch.testing.assert_close(lm_f, scipy_f, rtol=1e-4, atol=0)
 
 

@@ -69,6 +69,25 @@ def test_neighbor_groups_are_capped_at_half_the_views():
     assert [s.views for s in again["neighbor"]] == [s.views for s in plan["neighbor"]]
 
 
+@pytest.mark.parametrize("links", [[(14, 15)], [(14, 15), (13, 16), (2, 19)]])
+def test_a_community_of_half_the_views_or_more_still_meets_its_neighbours(links):
+    # 15 + 5 views, cap round(20/2) = 10: community 0 alone fills the cap, and its Neighbor
+    # sub-problem must still hold neighbour views and a pair across (an earlier version sampled
+    # 10 of its own views and nothing else)
+    groups = [list(range(15)), list(range(15, 20))]
+    g = _graph(groups, links)
+    for seed in range(10):
+        plan = plan_stages(groups, g, anchor=0, n_views=20, config=MSOConfig(seed=seed))
+        for sub in plan["neighbor"]:
+            views = set(sub.views)
+            assert len(views) <= 10
+            assert views & set(groups[0]) and views & set(groups[1]), (seed, sub.group, sub.views)
+            across = [(a, b) for a, b in links if a in views and b in views]
+            assert across, f"seed {seed}: the Neighbor sub-problem of community {sub.group} holds no pair across"
+        big = next(sub for sub in plan["neighbor"] if sub.group == 0)
+        assert len(big.views) == 10 and len(set(big.views) & set(groups[1])) == 2  # round(10 * 5 / 20): their share
+
+
 def test_isolated_group_has_no_neighbor_stage():
     groups = [[0, 1], [2, 3]]
     plan = plan_stages(groups, _graph(groups, []), anchor=0, n_views=4)
@@ -88,8 +107,17 @@ def test_g_mast3r_sfm_spends_the_budget_in_stages(g_run):
     starts = [r[2] for r in trace["runs"]]
     lengths = [r[3] for r in trace["runs"]]
     assert starts == list(np.cumsum([0] + lengths[:-1]))
-    # every run but the one the budget cut short either converged or ran >= k + l iterations
-    assert all(n >= 15 for n in lengths[:-1])
+    # every run but the closing Global stage ended at the first iteration where the rule says converged,
+    # or (Local, Neighbor) where the budget kept for the closing Global stage began, not converged before
+    errors, reserve = trace["stage_error"], 15  # the reserve: the last Global stage's length, at least k + l
+    for stage, group, start, n in trace["runs"][:-1]:
+        h = errors[start:start + n]
+        first = next((m for m in range(1, n + 1) if converged(h[:m])), None)
+        cut = stage != "global" and start + n == 500 - reserve and first is None
+        assert first == n or cut, f"the {stage} run of group {group} at {start} ran {n} iterations, converged at {first}"
+        if stage == "global":
+            reserve = max(n, 15)
+    assert any(n > 15 for n in lengths[:-1])  # a run that went on past k + l: the rule, not a count, ended it
     assert result.metrics["pruning"]["recall"] == 1.0
     assert result.metrics["scene_views"]["rre_mean"] < 1.0
 

@@ -11,6 +11,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from gmsfm_lite import widgets as gw  # noqa: E402
 from gmsfm_lite.alignment import AlignmentConfig, global_alignment  # noqa: E402
+from gmsfm_lite.bundle_adjustment import BAConfig, bundle_adjust  # noqa: E402
 from gmsfm_lite.correspondences import Correspondences  # noqa: E402
 from gmsfm_lite.metrics import pose_metrics  # noqa: E402
 from gmsfm_lite.pointmaps import focals_from_scene as gm_focals  # noqa: E402
@@ -58,9 +59,12 @@ def test_failure_modes_panel_numbers_follow_the_knobs(capsys):
     assert no_hallucination["n_matches"] < without["n_matches"]
 
     noisy = gw.failure_modes_panel(n_outlier_views=0, depth_noise=0.05, **SMALL)
-    assert noisy["rre_start_scene_views"] != without["rre_start_scene_views"]
+    # noisier pointmaps, a worse start: 2.1-3.4 x the start RRE on seeds 0-4 (0.38-0.62° -> 1.04-1.77°)
+    assert noisy["rre_start_scene_views"] > 1.5 * without["rre_start_scene_views"]
     other_seed = gw.failure_modes_panel(n_outlier_views=0, seed=1, **SMALL)
-    assert other_seed["n_matches"] != without["n_matches"]
+    seed_1, _ = synthesize(preset("orbit-small", n_views=6, keypoints_per_view=150, n_outlier_views=0, pixel_noise=0.7,
+                                  depth_noise=0.01, nonoverlap_matches=True), 1)  # the panel's defaults
+    assert other_seed["n_matches"] == seed_1.n_matches and other_seed["n_views"] == seed_1.n_views == 6
     # same knobs, same numbers
     np.testing.assert_equal(gw.failure_modes_panel(n_outlier_views=0, **SMALL).numbers, without.numbers)  # NaN == NaN here
 
@@ -75,10 +79,16 @@ def test_global_alignment_panel(orbit_small):
     scene, corr, _ = orbit_small
     short = gw.global_alignment_panel(scene, iterations=25, corr=corr)
     check_result(short)
-    assert short["final_loss"] <= short["start_loss"] * 1.05
+    # the panel is the library's run with its knobs: the same loss history and the same cameras
+    library = global_alignment(scene, corr, AlignmentConfig(iterations=25))
+    assert (short["start_loss"], short["final_loss"]) == (library.loss_history[0], library.loss_history[-1])
+    assert short["final_loss"] < short["start_loss"]  # 0.01869 -> 0.01861 (Adam's warm-up first raises it)
+    assert short["rre_mean"] == pose_metrics(library.cam_from_world, scene.gt_cam_from_world, library.aligned).rre_mean
     assert 0 <= short["rre_mean"] < 3 and 0 <= short["auc5"] <= 100
     none = gw.global_alignment_panel(scene, iterations=0, corr=corr)
-    assert np.isnan(none["final_loss"]) and none["rre_mean"] != short["rre_mean"]
+    start = global_alignment(scene, corr, AlignmentConfig(iterations=0))  # the spanning-tree start alone
+    assert np.isnan(none["final_loss"])
+    assert none["rre_mean"] == pose_metrics(start.cam_from_world, scene.gt_cam_from_world, start.aligned).rre_mean
     assert "nan" not in none.table and "the start alone" in none.table  # says why there is no loss
     ident = gw.global_alignment_panel(scene, iterations=25, init="identity", lr=0.07, corr=corr)
     assert ident["rre_mean"] > short["rre_mean"]
@@ -106,7 +116,10 @@ def test_bundle_adjustment_panel(orbit_small):
     f_true = scene.gt_K[ga.aligned, 0, 0]
     assert np.isclose(shared["focal_error_start"], 100 * np.median(np.abs(f0 / f_true - 1)), rtol=1e-4)
     faster = gw.bundle_adjustment_panel(scene, ga, iterations=25, lr=0.02, corr=corr)
-    assert faster["e_rep_final"] != result["e_rep_final"]
+    # the lr knob reaches the optimiser: the panel's run is the library's with that lr
+    library, _ = bundle_adjust(scene, corr, ga, BAConfig(iterations=25, lr=0.02))
+    assert faster["e_rep_final"] == library.final_error and faster["e_rep_start"] == library.error_history[0]
+    assert faster["steps"] == 25
 
 
 def test_metrics_table_formats_rows_and_columns(orbit_small):
@@ -360,4 +373,6 @@ def test_real_pair_panel_draws_on_images_and_headless(small_outliers):
                                    view_i=(0, scene.n_views - 1), view_j=(0, scene.n_views - 1))
     first = panel.result
     {w.description: w for w in panel.kwargs_widgets}["view_j"].value = 5
-    assert panel.result["view_j"] == 5 and panel.result.numbers != first.numbers
+    direct = gw.real_pair_panel(scene, result.verification, None, first["view_i"], 5)
+    assert panel.result["view_j"] == 5
+    np.testing.assert_equal(panel.result.numbers, direct.numbers)  # the slider reran the callback with view_j = 5
