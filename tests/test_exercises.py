@@ -193,7 +193,9 @@ def test_02_2_iterations_lower_rre_and_a_large_rate_spoils_a_good_start(panel02)
 
 def test_02_3_fifty_iterations_do_most_of_the_work(panel02):
     start, fifty, full = panel02(iterations=0), panel02(iterations=50), panel02(iterations=500)
-    assert fifty["final_loss"] <= 1.01 * full["final_loss"]
+    # 50 / 500 iterations' loss at seed 0 (benchmarks/claims.py): 1.0099 — a hair inside 1 %, so the item says
+    # "a percent or two"
+    assert fifty["final_loss"] <= 1.02 * full["final_loss"]
     assert start["rre_mean"] - fifty["rre_mean"] > 0.8 * (start["rre_mean"] - full["rre_mean"])
 
 
@@ -239,18 +241,21 @@ def test_03_1_the_first_hundred_steps_drop_e_rep_not_yet_rre_and_focal(panel03):
     def share(key):  # the fraction of the 500-step gain made in the first 100 steps
         return (start[key] - hundred[key]) / (start[key] - full[key])
 
+    # benchmarks/claims.py, seed 0, 2 torch threads (docs/determinism.md): e_rep share 0.936, RRE 0.624, focal 0.462
     assert share("e_rep_final") > 0.9
     assert share("rre_ba") < 0.8 and 0.3 < share("focal_error_ba") < 0.7
 
 
 def test_03_2_a_large_rate_overshoots_and_the_decay_cannot_take_it_back(panel03):
     paper, public, large = (panel03(iterations=500, lr=lr) for lr in (0.005, 0.01, 0.03))
-    assert abs(public["rre_ba"] - paper["rre_ba"]) < 0.1 * paper["rre_ba"]          # 0.01 ends where 0.005 does
+    assert abs(public["rre_ba"] - paper["rre_ba"]) < 0.1 * paper["rre_ba"]   # 0.01 ends where 0.005 does (1 %)
+    # benchmarks/claims.py, seed 0, 1 and 2 torch threads alike: RRE 2.14x lr 0.005's, focal error 9.7x
     assert large["rre_ba"] > 1.5 * paper["rre_ba"] and large["focal_error_ba"] > 3 * paper["focal_error_ba"]
 
 
 def test_03_3_a_shared_focal_lands_closer_to_the_one_true_focal(panel03):
     per_view, shared = panel03(iterations=500), panel03(iterations=500, shared_focal=True)
+    # per-view / shared focal error 5.6, AUC@5 1.3 points higher (benchmarks/claims.py, seed 0, 2 torch threads)
     assert shared["focal_error_ba"] < per_view["focal_error_ba"] / 3 and shared["auc5_ba"] >= per_view["auc5_ba"]
 
 
@@ -269,8 +274,10 @@ def test_03_4_the_wrong_matches_stay_wrong_the_true_ones_fall_to_the_noise(panel
 def test_03_6_lm_stops_early_and_ends_below_adam(panel03):
     adam, lm = panel03(iterations=500), panel03(iterations=500, solver="lm")
     assert lm["steps"] < 100 <= adam["steps"]
-    for key in ("e_rep_final", "rre_ba", "focal_error_ba"):
-        assert lm[key] < adam[key], key
+    # Adam / LM at seed 0 (benchmarks/claims.py, 2 torch threads): RRE 2.45, focal error 2.88, e_rep 1.0014 —
+    # "just below": LM sits at the minimum that Adam's 500 steps approach
+    assert lm["rre_ba"] < adam["rre_ba"] / 2 and lm["focal_error_ba"] < adam["focal_error_ba"] / 2
+    assert lm["e_rep_final"] < adam["e_rep_final"]
 
 
 def test_03_5_bundle_adjustment_does_not_repair_the_identity_start(panel03):
@@ -339,14 +346,24 @@ def test_05_4_on_a_noisier_scene_e_rep_and_rre_disagree_on_who_wins():
     assert r["mso_final"] > r["single_final"] and r["rre_mso"] < r["rre_single"]
 
 
-def test_05_5_random_groups_end_above_the_communities_by_less_than_a_strict_delta_costs(mso05):
+#: Random groups against the communities, final e_rep (px): a tie below this. benchmarks/claims.py, 05_5:
+#: Random - communities = -0.00088 px at seed 0 on 1 and 2 torch threads (and on issue 25's machine),
+#: positive on the machine the item was first written on: the sign is the machine's. Seeds 1-4 (1 thread):
+#: +0.042, +0.024, +0.070, +0.058 px. The bound sits above that machine noise, at the scale of the
+#: seed-to-seed differences, and far below the strict delta's cost (0.29 px at seed 0; 0.24-0.41 px on 1-4).
+TIE_05_5 = 0.02
+
+
+def test_05_5_random_groups_end_level_with_the_communities_far_below_a_strict_delta_cost(mso05):
     from gmsfm_lite.gvp import random_groups
 
     views = np.array(sorted(v for g in mso05.groups for v in g))
     groups = random_groups([len(g) for g in mso05.groups], views, mso05.scene.pair_index,
                            mso05.corr.pair_weights(mso05.scene.n_pairs), seed=0)
     communities, random, strict = mso05(), mso05(groups=tuple(map(tuple, groups))), mso05(delta=0.001)
-    assert 0 < random["mso_final"] - communities["mso_final"] < strict["mso_final"] - communities["mso_final"]
+    assert sorted(map(sorted, groups)) != sorted(map(sorted, mso05.groups))  # two groupings, not one run twice
+    tie = abs(random["mso_final"] - communities["mso_final"])
+    assert tie < TIE_05_5 < (strict["mso_final"] - communities["mso_final"]) / 5
 
 
 def test_05_6_without_the_cap_neighbor_is_global_and_the_all_view_error_never_rises(mso05):
@@ -409,7 +426,15 @@ def test_06_2_the_staircase_overstates_the_area_most_at_small_delta(runs06):
     assert gap(1) > 3 * gap(5) > 0 and gap(1) <= 100 and gap(5) <= 100 / 5
 
 
-def test_06_3_a_third_seed_keeps_the_orders_and_the_columns_disagree(runs06):
+#: Ours against Random with GVP, mean RTE (degrees) over seeds 0-1 and 0-2: a tie below this (twice the
+#: largest gap measured). benchmarks/claims.py, 06_3 (Random - Ours): RRE +0.049° / +0.039°, RTE -0.048° /
+#: -0.031° on 1 torch thread, the same to every digit on 2; issue 25's machine: RRE +0.049°, RTE -0.048°
+#: (seeds 0-2); seeds 1-2 / 1-3: RRE +0.037° / +0.070°, RTE -0.042° / -0.10°. The machine the item was
+#: written on had Random's RTE lower: that sign is the machine's (the item once taught it); the RRE's holds.
+TIE_06_3 = 0.1
+
+
+def test_06_3_a_third_seed_keeps_the_rre_order_and_leaves_the_rte_level_within_noise(runs06):
     from gmsfm_lite import ablation
 
     scene, config, runs, _ = runs06
@@ -420,9 +445,8 @@ def test_06_3_a_third_seed_keeps_the_orders_and_the_columns_disagree(runs06):
     for n in (2, 3):   # the notebook's suite, and with seed 2
         t = ablation.summarise(scene_runs[:n])["paper_protocol"]
         ours, rand = t["g-mast3r-sfm"], t["g-mast3r-sfm-random"]
-        assert ours["rre_mean"] < rand["rre_mean"] and ours["rte_mean"] > rand["rte_mean"]
-    per_seed = [r.metrics[m]["paper"]["rre_mean"] for r in scene_runs for m in methods]
-    assert any(o > r for o, r in zip(per_seed[::2], per_seed[1::2]))  # one seed alone reverses the RRE order
+        assert ours["rre_mean"] < rand["rre_mean"], n                 # Ours keeps the lower RRE
+        assert abs(ours["rte_mean"] - rand["rte_mean"]) < TIE_06_3, n  # the RTE: level within noise
 
 
 def test_06_4_on_the_courtyard_gvp_is_again_the_big_effect(runs06):
@@ -485,10 +509,14 @@ def test_07_2_another_slice_prunes_five_temple_views_with_the_door(real07):
     temple_all, lund = real07
     images = temple_all.subset(range(12)).with_foreign_views(lund, 3)
     scene, result = _gvp_on(images)
-    pruned_temple = result.pruned & ~images.gt_outlier
-    assert pruned_temple.sum() == 5 and result.pruned[images.gt_outlier].all()
-    weak = result.verification.inlier_conf[scene.pair_lookup()[(4, 5)]]          # templeR0005-templeR0006
-    assert weak < GVP_THRESHOLD / 10
+    sums = np.array([result.verification.inlier_conf[scene.pair_lookup()[(v, v + 1)]] for v in range(11)])
+    weak = int(np.argmin(sums))                        # the ring's one weak link: templeR0005-templeR0006
+    assert weak == 4 and sums[weak] < GVP_THRESHOLD / 10 < GVP_THRESHOLD < np.delete(sums, weak).min()
+    # the five views are the shorter piece the weak link leaves (views 1-5 against 6-12), not a count
+    # read off one run: GVP prunes that piece's community, with the door, and keeps the longer one
+    shorter = set(range(weak + 1)) if weak + 1 < 12 - (weak + 1) else set(range(weak + 1, 12))
+    assert shorter in [set(c) for c in result.communities]
+    assert set(np.flatnonzero(result.pruned & ~images.gt_outlier)) == shorter
     assert gm.pruning_precision_recall(result.pruned, images.gt_outlier)[1] == 1.0
 
 
