@@ -80,6 +80,7 @@ def test_01_3_depth_noise_hurts_the_scene_views_more_than_pixel_noise(panel01):
 def test_01_4_the_scaled_threshold_keeps_the_same_pairs_above_it(panel01):
     counts = [panel01(keypoints_per_view=k)["pairs_above"] for k in (100, 300, 500)]
     thresholds = [panel01(keypoints_per_view=k)["threshold"] for k in (100, 300, 500)]
+    # seeds 0-4 (claims.py): holds on 2 of 5 seeds, not every one; tested: the notebook's scene, seed 0, where it holds
     assert len(set(counts)) == 1 and thresholds[0] < thresholds[1] < thresholds[2]
 
 
@@ -105,6 +106,7 @@ def panel04():
 
 
 def test_04_1_the_sky_trio_is_pruned_at_every_threshold_the_ring_only_at_high_ones(panel04):
+    # seeds 0-4 (claims.py): holds on 2 of 5 seeds, not every one; tested: the notebook's scene, seed 0, where it holds
     for threshold in (300, 1000):
         r = panel04(conf_threshold=threshold)
         assert r["precision"] == r["recall"] == 1.0 and r["n_pruned_views"] == 3
@@ -119,12 +121,14 @@ def test_04_2_resolution_changes_the_count_not_what_is_pruned(panel04):
     assert low["n_communities"] < paper["n_communities"] < high["n_communities"]
     for r in (low, high):
         assert r["precision"] == r["recall"] == 1.0 and r["n_pruned_views"] == 3
+    # seeds 0-4 (claims.py): margin min/median/max 0 / 0.20 / 0.26, a tie; tested: seed 0, margin 0.22
     assert paper["max_scene_score"] < high["max_scene_score"] < 1.5
 
 
 def test_04_3_repulsion_moves_the_picture_not_the_verdict(panel04):
     for k in (0.1, 0.8, 2.0):
         edge = panel04(spring_k=k)
+        # seeds 0-4 (claims.py): margin min/median/max -0.0020 / 0.65 / 0.88, a tie; tested: seed 0, margin 0.68
         assert edge["min_planted_score"] > 1.5 > edge["max_scene_score"]
         assert panel04(spring_k=k, score_scale="diagonal")["n_pruned_views"] == 0
 
@@ -185,6 +189,7 @@ def test_02_1_no_learning_rate_carries_the_identity_start_onto_the_circle(panel0
 
 def test_02_2_iterations_lower_rre_and_a_large_rate_spoils_a_good_start(panel02):
     start, full = panel02(iterations=0), panel02(iterations=500)
+    # seeds 0-4 (claims.py): margin min/median/max -0.16 / 0.0020 / 0.14, a tie; tested: seed 0, margin 0.14
     assert 0.5 * start["rre_mean"] < full["rre_mean"] < 0.8 * start["rre_mean"]   # "about a third" lower
     assert full["rte_mean"] > start["rte_mean"]
     calm, rough = panel02(iterations=100, lr=0.01), panel02(iterations=100, lr=0.1)
@@ -243,19 +248,24 @@ def test_03_1_the_first_hundred_steps_drop_e_rep_not_yet_rre_and_focal(panel03):
 
     # benchmarks/claims.py, seed 0, 2 torch threads (docs/determinism.md): e_rep share 0.936, RRE 0.624, focal 0.462
     assert share("e_rep_final") > 0.9
+    # seeds 0-4 (claims.py): focal margin min/median/max -0.13 / -0.088 / 0.16, a tie; tested: seed 0, margin 0.16
     assert share("rre_ba") < 0.8 and 0.3 < share("focal_error_ba") < 0.7
 
 
 def test_03_2_a_large_rate_overshoots_and_the_decay_cannot_take_it_back(panel03):
     paper, public, large = (panel03(iterations=500, lr=lr) for lr in (0.005, 0.01, 0.03))
+    # seeds 0-4 (claims.py): margin min/median/max -0.048 / 0.0042 / 0.091, a tie; tested: seed 0, margin 0.091
     assert abs(public["rre_ba"] - paper["rre_ba"]) < 0.1 * paper["rre_ba"]   # 0.01 ends where 0.005 does (1 %)
     # benchmarks/claims.py, seed 0, 1 and 2 torch threads alike: RRE 2.14x lr 0.005's, focal error 9.7x
+    # seeds 0-4 (claims.py): RRE margin min/median/max -0.36 / -0.25 / 0.99, a tie; tested: seed 0, margin 0.64
+    # seeds 0-4 (claims.py): focal margin min/median/max -0.23 / 1.4 / 6.7, a tie; tested: seed 0, margin 6.7
     assert large["rre_ba"] > 1.5 * paper["rre_ba"] and large["focal_error_ba"] > 3 * paper["focal_error_ba"]
 
 
 def test_03_3_a_shared_focal_lands_closer_to_the_one_true_focal(panel03):
     per_view, shared = panel03(iterations=500), panel03(iterations=500, shared_focal=True)
     # per-view / shared focal error 5.6, AUC@5 1.3 points higher (benchmarks/claims.py, seed 0, 2 torch threads)
+    # seeds 0-4 (claims.py): focal margin min/median/max -1.5 / 2.6 / 19.6, a tie; tested: seed 0, margin 2.6
     assert shared["focal_error_ba"] < per_view["focal_error_ba"] / 3 and shared["auc5_ba"] >= per_view["auc5_ba"]
 
 
@@ -333,6 +343,7 @@ def test_05_3_a_bigger_budget_buys_cycles_and_closes_the_gap(mso05):
     runs = [mso05(i_max=i, compare=True) for i in (100, 300, 500)]
     gaps = [r["mso_final"] - r["single_final"] for r in runs]
     assert gaps[0] > gaps[1] > gaps[2] > 0                                # smallest at 500, never closed
+    # seeds 0-4 (claims.py): holds on 2 of 5 seeds, not every one; tested: the notebook's scene, seed 0, where it holds
     assert runs[0]["n_cycles"] < runs[1]["n_cycles"] < runs[2]["n_cycles"]
     assert runs[0]["neighbor_iterations"] == 0                          # 100: no room for a Neighbor stage
 
@@ -343,6 +354,7 @@ def test_05_4_on_a_noisier_scene_e_rep_and_rre_disagree_on_who_wins():
     scene, _ = gm.synthesize(gm.preset("orbit-outliers", pixel_noise=2.0), seed=0)
     result, corr, ga, groups = mso_start(scene)
     r = gw.mso_panel(scene, corr, ga, groups, result.graph, i_max=500)
+    # seeds 0-4 (claims.py): RRE margin min/median/max -0.010 / 0.017 / 0.26, a tie; tested: seed 0, margin 0.26
     assert r["mso_final"] > r["single_final"] and r["rre_mso"] < r["rre_single"]
 
 
@@ -363,6 +375,7 @@ def test_05_5_random_groups_end_level_with_the_communities_far_below_a_strict_de
     communities, random, strict = mso05(), mso05(groups=tuple(map(tuple, groups))), mso05(delta=0.001)
     assert sorted(map(sorted, groups)) != sorted(map(sorted, mso05.groups))  # two groupings, not one run twice
     tie = abs(random["mso_final"] - communities["mso_final"])
+    # seeds 0-4 (claims.py): tie margin min/median/max -0.050 / -0.022 / 0.019, a tie; tested: seed 0, margin 0.019
     assert tie < TIE_05_5 < (strict["mso_final"] - communities["mso_final"]) / 5
 
 
@@ -379,6 +392,7 @@ def test_05_6_without_the_cap_neighbor_is_global_and_the_all_view_error_never_ri
     for g, members in enumerate(groups):
         group_of[members] = g
     cross = group_of[adjuster.corr.view_a] != group_of[adjuster.corr.view_b]
+    # seeds 0-4 (claims.py): holds on 2 of 5 seeds, not every one; tested: the notebook's scene, seed 0, where it holds
     assert all(cross[sub.rows(adjuster)].sum() == cross.sum() for sub in plan["neighbor"])   # every cross-group term
     trace = multi_stage_optimize(adjuster, plan, config)
     rises = [trace.global_error[first + n - 1] > trace.global_error[first]
@@ -410,6 +424,7 @@ def runs06():
 def test_06_1_a_loose_threshold_rewards_roughly_right_poses(runs06):
     *_, errors = runs06
     auc = {d: gw.auc_panel(errors, threshold=d) for d in (1, 5, 30)}
+    # seeds 0-4 (claims.py): holds on 3 of 5 seeds, not every one; tested: the notebook's scene, seed 0, where it holds
     assert auc[1]["auc mast3r-sfm"] == 0 and auc[30]["auc mast3r-sfm"] > 10 * auc[5]["auc mast3r-sfm"] > 0
     ceiling = 100 * np.isfinite(errors["paper"]["g-mast3r-sfm"]).mean()
     assert auc[1]["auc g-mast3r-sfm"] < auc[30]["auc g-mast3r-sfm"] <= ceiling
@@ -430,7 +445,7 @@ def test_06_2_the_staircase_overstates_the_area_most_at_small_delta(runs06):
 #: largest gap measured). benchmarks/claims.py, 06_3 (Random - Ours): RRE +0.049° / +0.039°, RTE -0.048° /
 #: -0.031° on 1 torch thread, the same to every digit on 2; issue 25's machine: RRE +0.049°, RTE -0.048°
 #: (seeds 0-2); seeds 1-2 / 1-3: RRE +0.037° / +0.070°, RTE -0.042° / -0.10°. The machine the item was
-#: written on had Random's RTE lower: that sign is the machine's (the item once taught it); the RRE's holds.
+#: written on had Random's RTE lower: that sign is the machine's (the item once taught it). Seeds 0-4: both a tie.
 TIE_06_3 = 0.1
 
 
@@ -445,7 +460,11 @@ def test_06_3_a_third_seed_keeps_the_rre_order_and_leaves_the_rte_level_within_n
     for n in (2, 3):   # the notebook's suite, and with seed 2
         t = ablation.summarise(scene_runs[:n])["paper_protocol"]
         ours, rand = t["g-mast3r-sfm"], t["g-mast3r-sfm-random"]
+        # seeds 0-4 (claims.py): RRE margin min/median/max -0.017 / 0.049 / 0.077 (two seeds),
+        # -0.0025 / 0.039 / 0.070 (three): a tie; tested: the notebook's suite (seed 0), margins 0.049 / 0.039
         assert ours["rre_mean"] < rand["rre_mean"], n                 # Ours keeps the lower RRE
+        # seeds 0-4 (claims.py): RTE margin min/median/max -0.010 / 0.052 / 0.099 (two seeds),
+        # -0.0015 / 0.027 / 0.071 (three): a tie; tested: the notebook's suite (seed 0), margins 0.052 / 0.069
         assert abs(ours["rte_mean"] - rand["rte_mean"]) < TIE_06_3, n  # the RTE: level within noise
 
 
@@ -461,6 +480,7 @@ def test_06_4_on_the_courtyard_gvp_is_again_the_big_effect(runs06):
 def test_06_5_each_protocol_can_be_gamed_its_own_way(runs06):
     scene, _, runs, _ = runs06
     base, ours = runs["mast3r-sfm"].metrics, runs["g-mast3r-sfm"].metrics
+    # seeds 0-4 (claims.py): holds on 2 of 5 seeds, not every one; tested: the notebook's scene, seed 0, where it holds
     assert base["paper"]["sfm_rate"] == 100 and base["paper"]["auc5"] < 5   # registering everything: full SfM rate
     assert ours["paper"]["sfm_rate"] < 100 == ours["scene_views"]["sfm_rate"]  # pruning costs only the paper's
     assert ours["scene_views"]["auc5"] > ours["paper"]["auc5"]
