@@ -92,6 +92,11 @@ def panel02(seed: int, name: str = "orbit-clean", **kw):
     return memo(("02", name, seed, knobs(kw)), lambda: gw.global_alignment_panel(s, corr=corr, **kw))
 
 
+def ident02(seed: int, lr: float, number: str) -> float:
+    """Notebook 02 item 1: one number of the identity start's 500 iterations at rate ``lr``."""
+    return panel02(seed, iterations=500, init="identity", lr=lr)[number]
+
+
 def ga03(seed: int, init: str = "spanning-tree"):
     s = scene("orbit-clean", seed)[0]
     corr = memo(("corr", "orbit-clean", seed), lambda: gm.Correspondences.from_scene(s))
@@ -210,9 +215,15 @@ CLAIMS = [
     Claim("02_1", "identity start, lr 0.02/0.07/0.2: RRE > 20°", "°",
           lambda s: min(panel02(s, iterations=500, init="identity", lr=lr)["rre_mean"] for lr in (0.02, 0.07, 0.2))
           - 20),
-    Claim("02_1", "identity start: lr 0.2 gets further than 0.02 (RRE)", "°",
-          lambda s: panel02(s, iterations=500, init="identity", lr=0.02)["rre_mean"]
-          - panel02(s, iterations=500, init="identity", lr=0.2)["rre_mean"]),
+    Claim("02_1", "identity start: RRE falls with the rate, 0.02 > 0.07 > 0.2 (smaller step)", "°",
+          lambda s: min(ident02(s, 0.02, "rre_mean") - ident02(s, 0.07, "rre_mean"),
+                        ident02(s, 0.07, "rre_mean") - ident02(s, 0.2, "rre_mean"))),
+    Claim("02_1", "identity start, lr 0.02/0.07/0.2: RTE > 20°", "°",
+          lambda s: min(ident02(s, lr, "rte_mean") for lr in (0.02, 0.07, 0.2)) - 20),
+    Claim("02_1", "identity start: RTE highest at lr 0.2", "°",
+          lambda s: ident02(s, 0.2, "rte_mean") - max(ident02(s, lr, "rte_mean") for lr in (0.02, 0.07))),
+    Claim("02_1", "identity start: AUC@5 lowest at lr 0.2", "AUC",
+          lambda s: min(ident02(s, lr, "auc5") for lr in (0.02, 0.07)) - ident02(s, 0.2, "auc5")),
     Claim("02_2", "500 iterations: RRE / start RRE in (0.5, 0.8), nearer edge", "ratio",
           lambda s: min(panel02(s, iterations=500)["rre_mean"] / panel02(s, iterations=0)["rre_mean"] - 0.5,
                         0.8 - panel02(s, iterations=500)["rre_mean"] / panel02(s, iterations=0)["rre_mean"])),

@@ -17,15 +17,17 @@ says what the colours mean; :func:`write_scene_glb` is the ``scene.glb`` of ``gm
 Node names, so a test or a student can find things: ``camera_0007`` (estimated frustum of view 7),
 ``gt_camera_0007`` (its true frustum), ``anchor`` (a small sphere at the anchor's centre), ``points``.
 
-Colours (colour-blind friendly where it matters, the series' ``figures.COLORS``):
+Colours (all from :mod:`gmsfm_lite.figures.base`: ``COLORS``, ``COMMUNITY_COLORS_3D``, ``ERROR_CMAP``;
+picked to stay apart for a colour-blind eye too, ``figures.colour_distance``):
 
-* estimated frusta: by community (:data:`COMMUNITY_COLORS`, cycled after 12; dark grey for a view
-  in none), by per-view error (matplotlib's ``viridis`` from 0 to ``error_max``, clipped), or all blue;
+* estimated frusta: solid lines, by community (:data:`COMMUNITY_COLORS`, cycled after 7; light grey
+  for a view in none), by per-view error (``viridis`` cut to its blue-to-green part,
+  ``ERROR_CMAP_RANGE``, from 0 to ``error_max``, clipped), or all blue;
 * a planted view the method registered: vermillion;
-* ground truth: black; a pruned view has no estimate, so its *true* frustum is drawn in
-  vermillion with a cross over its image rectangle (struck out);
-* points: like the view that saw them first, by confidence (``viridis`` over the log confidence,
-  5th to 95th percentile), or grey.
+* ground truth: black **dashed** lines; a pruned view has no estimate, so its *true* frustum is drawn
+  in vermillion, dashed, with a cross over its image rectangle (struck out);
+* points: like the view that saw them first, by confidence (the same cut ``viridis`` over the log
+  confidence, 5th to 95th percentile), or grey.
 """
 
 from __future__ import annotations
@@ -36,19 +38,20 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .errors import ConfigError
+from .figures.base import COLORS, COMMUNITY_COLORS_3D, ERROR_CMAP, ERROR_CMAP_RANGE
 from .geometry import camera_centers, invert_rigid, rotation_angle_deg
 from .metrics import align_to_ground_truth, transform_cameras
 
-#: Okabe–Ito without vermillion and black (reserved for planted views and the truth), then
-#: six more distinct hues; community c gets ``COMMUNITY_COLORS[c % 12]``.
-COMMUNITY_COLORS = ("#0072B2", "#E69F00", "#009E73", "#56B4E9", "#CC79A7", "#F0E442",
-                    "#8C564B", "#17BECF", "#BCBD22", "#7F3C8D", "#2CA02C", "#E377C2")
-ESTIMATE_COLOR = "#0072B2"  # blue, as figures.COLORS["scene"]
-NO_GROUP_COLOR = "#666666"  # dark grey: a registered view in no community (blue is community 0's)
-TRUTH_COLOR = "#000000"
-PLANTED_COLOR = "#D55E00"   # vermillion, as figures.COLORS["outlier"]
-POINT_COLOR = "#999999"
-ERROR_CMAP = "viridis"
+#: community c gets ``COMMUNITY_COLORS[c % 7]`` (``figures.base.COMMUNITY_COLORS_3D``: no amber, no yellow,
+#: no black or grey — those are the planted views', the background's, the truth's and no community's).
+COMMUNITY_COLORS = COMMUNITY_COLORS_3D
+ESTIMATE_COLOR = COLORS["scene"]      # blue
+NO_GROUP_COLOR = COLORS["ungrouped"]  # light grey: a registered view in no community (blue is community 0's)
+TRUTH_COLOR = COLORS["truth"]         # black, drawn dashed
+PLANTED_COLOR = COLORS["outlier"]     # vermillion
+POINT_COLOR = COLORS["points"]        # grey
+#: dashes per edge of a true frustum (the estimate's edges are solid)
+TRUTH_DASHES = 5
 
 #: Most points a scene holds: a seeded random subset above it keeps a GLB and a notebook small
 #: (20,000 points are about 320 kB of GLB).
@@ -62,11 +65,13 @@ def _rgba(hex_color: str) -> np.ndarray:
 
 
 def _colormap(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
-    """(M,) values -> (M, 4) uint8 RGBA through :data:`ERROR_CMAP`, clipped to [vmin, vmax]."""
+    """(M,) values -> (M, 4) uint8 RGBA through :data:`ERROR_CMAP` cut to ``ERROR_CMAP_RANGE``, clipped to
+    [vmin, vmax]: vmin is the cut's bottom (blue), vmax its top (green)."""
     from matplotlib import colormaps
 
     t = np.clip((np.asarray(values, float) - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
-    return (255 * colormaps[ERROR_CMAP](t)).round().astype(np.uint8)
+    lo, hi = ERROR_CMAP_RANGE
+    return (255 * colormaps[ERROR_CMAP](lo + (hi - lo) * t)).round().astype(np.uint8)
 
 
 def _finite_poses(T: np.ndarray) -> np.ndarray:
@@ -135,15 +140,28 @@ def frustum_corners(cam_from_world: np.ndarray, K: np.ndarray, image_size, depth
     return in_cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
 
 
-def _frustum_path(corners: np.ndarray, color: np.ndarray, struck_out: bool):
-    """A Path3D of the 4 edges from the apex, the image rectangle and (struck out) its two diagonals."""
+def _frustum_path(corners: np.ndarray, color: np.ndarray, struck_out: bool, dashed: bool = False):
+    """A Path3D of the 4 edges from the apex, the image rectangle and (struck out) its two diagonals.
+
+    Solid: 5 entities (4 apex edges, the rectangle as one closed line), 7 struck out. ``dashed`` (the
+    truth): every edge as :data:`TRUTH_DASHES` separate dashes, half the edge drawn.
+    """
     import trimesh
     from trimesh.path.entities import Line
 
-    lines = [Line([0, 1]), Line([0, 2]), Line([0, 3]), Line([0, 4]), Line([1, 2, 3, 4, 1])]
-    if struck_out:
-        lines += [Line([1, 3]), Line([2, 4])]
-    return trimesh.path.Path3D(entities=lines, vertices=corners, colors=np.tile(color, (len(lines), 1)),
+    if not dashed:
+        lines = [Line([0, 1]), Line([0, 2]), Line([0, 3]), Line([0, 4]), Line([1, 2, 3, 4, 1])]
+        if struck_out:
+            lines += [Line([1, 3]), Line([2, 4])]
+        return trimesh.path.Path3D(entities=lines, vertices=corners, colors=np.tile(color, (len(lines), 1)),
+                                   process=False)
+    edges = [(0, 1), (0, 2), (0, 3), (0, 4), (1, 2), (2, 3), (3, 4), (4, 1)] + ([(1, 3), (2, 4)] if struck_out else [])
+    # dash k covers [k, k + 0.5] / TRUTH_DASHES of the edge, so each edge starts with a dash at its first end
+    starts = np.arange(TRUTH_DASHES) / TRUTH_DASHES
+    t = np.stack([starts, starts + 0.5 / TRUTH_DASHES], 1).reshape(-1)
+    vertices = np.concatenate([corners[a] + t[:, None] * (corners[b] - corners[a]) for a, b in edges])
+    lines = [Line([2 * k, 2 * k + 1]) for k in range(len(edges) * TRUTH_DASHES)]
+    return trimesh.path.Path3D(entities=lines, vertices=vertices, colors=np.tile(color, (len(lines), 1)),
                                process=False)
 
 
@@ -212,11 +230,11 @@ def camera_scene(cam_from_world: np.ndarray, K: np.ndarray, image_sizes: np.ndar
         point_colors: (Q, 3 or 4) uint8 colours of the points (default grey).
         groups: (N,) int community label per view (-1: none); colours the estimated frusta.
         errors: (N,) non-negative per-view error (NaN: unknown, drawn as the worst); colours the
-            estimated frusta through ``viridis`` from 0 to ``error_max`` (clipped).
+            estimated frusta through the cut ``viridis`` (blue to green) from 0 to ``error_max`` (clipped).
         anchor: the view that fixed the gauge: a small black sphere at its estimated centre.
-        pruned: (N,) bool, views removed by GVP: drawn as their true frustum, vermillion, struck out.
+        pruned: (N,) bool, views removed by GVP: drawn as their true frustum, vermillion, dashed, struck out.
         planted: (N,) bool, views planted as outliers: an estimate of one is drawn vermillion.
-        gt_cam_from_world: (N, 4, 4) true poses in the same world (NaN where unknown): black frusta.
+        gt_cam_from_world: (N, 4, 4) true poses in the same world (NaN where unknown): black dashed frusta.
         gt_K: (N, 3, 3) true intrinsics for the true frusta (default ``K``; where that is not
             finite, e.g. a pruned view, the median focal with the principal point at the centre).
         frustum_depth: the frustum's depth in world units; default :func:`frustum_depth_rule` on
@@ -291,7 +309,8 @@ def camera_scene(cam_from_world: np.ndarray, K: np.ndarray, image_sizes: np.ndar
                 gK[v] = [[f, 0, sizes[v, 0] / 2], [0, f, sizes[v, 1] / 2], [0, 0, 1]]
         for v in np.flatnonzero(_finite_poses(gt)):
             color = _rgba(PLANTED_COLOR) if pruned[v] else _rgba(TRUTH_COLOR)
-            scene.add_geometry(_frustum_path(frustum_corners(gt[v], gK[v], sizes[v], depth), color, pruned[v]),
+            scene.add_geometry(_frustum_path(frustum_corners(gt[v], gK[v], sizes[v], depth), color, pruned[v],
+                                             dashed=True),
                                node_name=f"gt_camera_{v:04d}", geom_name=f"gt_camera_{v:04d}")
     if anchor is not None:
         sphere = trimesh.creation.icosphere(subdivisions=1, radius=0.12 * depth)
@@ -316,20 +335,21 @@ def _legend(n, registered, groups, errors, error_max, anchor, pruned, planted, g
         labels = sorted({int(g) for g in np.asarray(groups)[registered] if g >= 0})
         lines.append("frustum colour = community: " + ", ".join(
             f"C{g} {COMMUNITY_COLORS[g % len(COMMUNITY_COLORS)]}" for g in labels)
-            + (f"; dark grey {NO_GROUP_COLOR}: in no community" if (np.asarray(groups)[registered] < 0).any() else ""))
+            + (f"; light grey {NO_GROUP_COLOR}: in no community" if (np.asarray(groups)[registered] < 0).any() else ""))
     elif errors is not None:
-        lines.append(f"frustum colour = error, viridis: dark purple 0 -> yellow {error_max:g} and above")
+        lines.append(f"frustum colour = error, viridis cut to blue-green: blue 0 -> green {error_max:g} and above")
     else:
         lines.append(f"frustum colour: blue {ESTIMATE_COLOR} (estimate)")
     if (planted & registered).any():
         lines.append(f"vermillion {PLANTED_COLOR} frustum: a planted outlier view the method registered "
                      f"(views {np.flatnonzero(planted & registered).tolist()})")
     if gt is not None:
-        lines.append(f"black {TRUTH_COLOR} frusta: ground truth ({int(_finite_poses(gt).sum())} views)")
+        lines.append(f"black {TRUTH_COLOR} dashed frusta: ground truth ({int(_finite_poses(gt).sum())} views; "
+                     "estimates are solid)")
     if pruned.any():
         drawn = gt is not None and _finite_poses(gt)[pruned].any()
         lines.append(f"pruned by GVP: views {np.flatnonzero(pruned).tolist()}"
-                     + (f"; their true frusta in vermillion {PLANTED_COLOR}, struck out" if drawn
+                     + (f"; their true frusta in vermillion {PLANTED_COLOR}, dashed, struck out" if drawn
                         else " (not drawn: no true pose given)"))
     if anchor is not None:
         lines.append(f"black sphere: the anchor, view {anchor} (it fixes the gauge)")
@@ -378,7 +398,7 @@ def point_colors_by_view(recon, keypoint_view: np.ndarray, view_colors: np.ndarr
 
 
 def point_colors_by_confidence(conf: np.ndarray) -> np.ndarray:
-    """(Q, 4) uint8 ``viridis`` over log confidence, from its 5th (purple) to its 95th percentile (yellow)."""
+    """(Q, 4) uint8 the cut ``viridis`` over log confidence, from its 5th (blue) to its 95th percentile (green)."""
     logc = np.log(np.maximum(np.asarray(conf, float), 1e-12))
     if not len(logc):
         return np.zeros((0, 4), np.uint8)
@@ -404,7 +424,7 @@ def reconstruction_scene(recon, *, gt_cam_from_world: np.ndarray | None = None, 
         planted: (N,) bool views planted as outliers (``Scene.gt_outlier``).
         groups: (N,) int community per view (-1: none), for ``color_by="community"``.
         color_by: "community" (``groups``; all blue without them), "error" (rotation error in
-            degrees against the truth after the alignment, ``viridis`` from 0° to ``error_max``,
+            degrees against the truth after the alignment, the cut ``viridis`` from 0° (blue) to ``error_max``,
             default 5°, the AUC@5 threshold) or "none".
         points_by: "view" (the colour of the first view of the point's track; needs
             ``keypoint_view`` (K,)), "confidence" (``Reconstruction.point_conf``) or "none" (grey).
@@ -447,7 +467,8 @@ def reconstruction_scene(recon, *, gt_cam_from_world: np.ndarray | None = None, 
         legend_extra.append("points coloured like the first view of their track")
     elif points_by == "confidence":
         point_colors = point_colors_by_confidence(recon.point_conf)
-        legend_extra.append("points coloured by confidence: viridis, 5th (purple) to 95th (yellow) percentile")
+        legend_extra.append("points coloured by confidence: viridis cut to blue-green, 5th (blue) to 95th (green) "
+                            "percentile")
     return camera_scene(T, recon.K, recon.image_sizes, recon.registered, points3d=P, point_colors=point_colors,
                         groups=view_groups, errors=errors, error_max=error_max, anchor=anchor, pruned=recon.pruned,
                         planted=planted_mask, gt_cam_from_world=gt_cam_from_world, gt_K=gt_K,

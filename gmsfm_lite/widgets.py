@@ -458,7 +458,8 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
         "recall": float(recall),
         "seconds": round(seconds, 3),
     }
-    fig, (ax0, ax1) = figures.make_figure((13.0, 5.6), ncols=2)
+    # the graph is framed on its nodes (wider than tall on a ring with a far-off cluster): the wider panel
+    fig, (ax0, ax1) = figures.make_figure((13.0, 5.6), ncols=2, gridspec_kw={"width_ratios": [1.7, 1.0]})
     figures.scene_graph(result, labels=[str(v) for v in range(scene.n_views)], planted=planted, ax=ax0)
     name = "Scale = median edge" if score_scale == "edge" else "Scale = diagonal"
     figures.separation_scores({name: result.scores}, result.communities, threshold=config.separation_threshold,

@@ -183,8 +183,20 @@ def panel02():
 
 
 def test_02_1_no_learning_rate_carries_the_identity_start_onto_the_circle(panel02):
-    rre = [panel02(iterations=500, init="identity", lr=lr)["rre_mean"] for lr in (0.02, 0.07, 0.2)]
-    assert min(rre) > 20 and rre[2] < rre[0]            # tens of degrees; a larger rate gets further
+    runs = [panel02(iterations=500, init="identity", lr=lr) for lr in (0.02, 0.07, 0.2)]
+    rre, rte, auc = ([r[k] for r in runs] for k in ("rre_mean", "rte_mean", "auc5"))
+    # at seed 0 (lr 0.02 / 0.07 / 0.2): RRE 76.7 / 65.5 / 50.1°, RTE 28.8 / 29.0 / 36.7°, AUC@5 9.6 / 13.2 / 3.2.
+    # Margins over seeds 0-4 (claims.py, one thread) min/median/max, and at seed 0, tested:
+    # 19.7 / 29.9 / 37.2, seed 0: 30.1
+    assert min(rre) > 20                                  # none finds the circle: tens of degrees for all three
+    # 4.3 / 11.2 / 17.6, seed 0: 11.2
+    assert rre[0] > rre[1] > rre[2]                       # a larger rate lowers the RRE
+    # 8.3 / 12.8 / 15.7, seed 0: 8.8
+    assert min(rte) > 20                                  # but not the RTE: tens of degrees whatever the rate
+    # -4.3 / 2.4 / 7.9, a tie over seeds ("on this scene"); seed 0: 7.8
+    assert rte[2] > max(rte[0], rte[1])                   # on this scene even the highest at 0.2
+    # 0.42 / 1.05 / 6.4 (AUC@5 points), seed 0: 6.4
+    assert auc[2] < min(auc[0], auc[1])                   # and the AUC@5 the lowest at 0.2
 
 
 def test_02_2_iterations_lower_rre_and_a_large_rate_spoils_a_good_start(panel02):

@@ -482,8 +482,58 @@ def test_scene_graph_marks_pruned_and_planted_views(small, small_gvp):
     for c, text in zip(range(len(small_gvp.communities)), labels):
         spread = np.ptp(small_gvp.positions[small_gvp.communities[c]], axis=0).max()
         named = "(" in text.get_text()
-        assert named == (len(small_gvp.communities[c]) > 1 and spread < 0.04 * np.ptp(small_gvp.positions, axis=0).max())
-        assert text.get_horizontalalignment() == "center"  # centred on its node: it cannot run out sideways
+        assert named == (len(small_gvp.communities[c]) > 1
+                         and spread < gf.gvp.HUDDLE * np.ptp(small_gvp.positions, axis=0).max())
+
+
+def _box(artist):
+    return artist.get_window_extent().get_points()
+
+
+def test_scene_graph_is_framed_on_its_nodes_with_readable_labels_clear_of_the_nodes(small, small_gvp):
+    """Issue 26: the ring filled a corner, node labels were about 5 px tall, a community label hid under nodes."""
+    scene, _ = small
+    fig = gf.scene_graph(small_gvp, labels=[str(v) for v in range(scene.n_views)], planted=scene.gt_outlier)
+    (ax,) = fig.axes
+    fig.draw_without_rendering()
+    pos = np.asarray(small_gvp.positions)
+    lo, hi = pos.min(0), pos.max(0)
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    assert x0 < lo[0] and hi[0] < x1 and y0 < lo[1] and hi[1] < y1            # every node inside
+    # framed on them: the nodes' box spans most of the frame (labels and discs take the rest)
+    assert (hi[0] - lo[0]) / (x1 - x0) > 0.5 and (hi[1] - lo[1]) / (y1 - y0) > 0.3
+    node_labels = [t for t in ax.texts if t.get_gid() == "node-label"]
+    community = [t for t in ax.texts if t.get_gid() == "community-label"]
+    assert node_labels and min(t.get_fontsize() for t in node_labels) >= 8
+    assert community and min(t.get_fontsize() for t in community) >= 8
+    frame = ax.get_window_extent().get_points()
+    centres = ax.transData.transform(pos)
+    r = 0.5 * np.sqrt(gf.gvp.GRAPH_NODE_S) * fig.dpi / 72
+    for t in community:
+        (bx0, by0), (bx1, by1) = _box(t)
+        assert frame[0, 0] - 1 <= bx0 and bx1 <= frame[1, 0] + 1 and frame[0, 1] - 1 <= by0 and by1 <= frame[1, 1] + 1
+        # no node disc reaches into a community label
+        nearest_x = np.clip(centres[:, 0], bx0, bx1)
+        nearest_y = np.clip(centres[:, 1], by0, by1)
+        assert np.hypot(centres[:, 0] - nearest_x, centres[:, 1] - nearest_y).min() >= r - 0.5, t.get_text()
+        assert t.get_bbox_patch() is not None and t.get_zorder() > 6             # a white box, above the nodes
+    boxes = [_box(t) for t in community]
+    for k, a in enumerate(boxes):                                                 # and the labels apart
+        for b in boxes[k + 1:]:
+            assert not (a[0, 0] < b[1, 0] and b[0, 0] < a[1, 0] and a[0, 1] < b[1, 1] and b[0, 1] < a[1, 1])
+
+
+def test_cameras_from_above_labels_do_not_collide(small):
+    scene, _ = small
+    fig = gf.cameras_from_above(scene.gt_cam_from_world, outlier=scene.gt_outlier)
+    (ax,) = fig.axes
+    fig.draw_without_rendering()
+    labels = [t for t in ax.texts if t.get_gid() == "camera-label"]
+    assert len(labels) == scene.n_views and min(t.get_fontsize() for t in labels) >= 8
+    boxes = [_box(t) for t in labels]
+    overlapping = [(i, j) for i, a in enumerate(boxes) for j, b in enumerate(boxes[i + 1:], i + 1)
+                   if a[0, 0] < b[1, 0] and b[0, 0] < a[1, 0] and a[0, 1] < b[1, 1] and b[0, 1] < a[1, 1]]
+    assert not overlapping
 
 
 def test_graph_groups_colours_follow_the_community_ids(small, small_gvp):
@@ -593,3 +643,21 @@ def test_sparsity_patterns_keeps_the_depth_block_one_entry_per_row():
     np.testing.assert_allclose(depth, [[22, 0], [23, 1], [22, 2], [24, 3]])
     camera = [c for c in fig.axes[0].collections if c.get_gid() == "camera-block"][0].get_offsets()
     assert len(camera) == 14 * len(rows) and camera[:, 0].max() < 7 * n
+
+
+def test_sparsity_patterns_has_whole_view_ticks_a_key_for_the_shades_and_legends_off_the_plots():
+    n = 20
+    reduced = np.eye(n, dtype=bool) | np.eye(n, k=1, dtype=bool) | np.eye(n, k=-1, dtype=bool)
+    r = np.repeat(np.arange(4), 15)
+    c = np.concatenate([[7 * a + j for j in range(7)] + [7 * b + j for j in range(7)] + [7 * n + k]
+                        for k, (a, b) in enumerate([(0, 1), (1, 2), (2, 3), (3, 4)])])
+    fig = gf.sparsity_patterns(np.array([r, c]), reduced)
+    ax0, ax1 = fig.axes
+    fig.draw_without_rendering()
+    for ticks in (ax1.get_xticks(), ax1.get_yticks()):
+        assert len(ticks) >= 5 and np.allclose(ticks, np.round(ticks)) and ticks.min() >= 0 and ticks.max() < n
+    texts = [t.get_text() for t in ax1.get_legend().get_texts()]
+    assert any(t.startswith("non-zero block") for t in texts) and any(t.startswith("zero block") for t in texts)
+    for ax in (ax0, ax1):  # each legend below its plot, not over it
+        legend, frame = ax.get_legend().get_window_extent().get_points(), ax.get_window_extent().get_points()
+        assert legend[1, 1] <= frame[0, 1] + 1

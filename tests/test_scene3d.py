@@ -25,13 +25,19 @@ def small():
 
 
 def frusta(scene, prefix="camera_"):
-    """{view: (5, 3) world vertices} of the frusta whose node name starts with ``prefix``."""
+    """{view: (5, 3) world vertices, apex then image corners} of the frusta whose node name starts with ``prefix``.
+
+    A true frustum is dashed: each edge ``TRUTH_DASHES`` dashes of two vertices, the edges from the apex
+    first, then the rectangle's from corner 1; each edge's first dash starts at its first end.
+    """
     out = {}
+    two_d = 2 * scene3d.TRUTH_DASHES
     for node in scene.graph.nodes_geometry:
         if re.fullmatch(prefix + r"\d{4}", node):
             transform, geom = scene.graph[node]
             path = scene.geometry[geom]
-            out[int(node[-4:])] = trimesh.transform_points(path.vertices, transform)
+            verts = path.vertices if len(path.vertices) == 5 else path.vertices[[0] + [k * two_d for k in (4, 5, 6, 7)]]
+            out[int(node[-4:])] = trimesh.transform_points(verts, transform)
     return out
 
 
@@ -101,7 +107,9 @@ def test_pruned_views_are_struck_out_truths_and_planted_estimates_vermillion(sma
     assert f"camera_{p:04d}" not in s.graph.nodes_geometry
     assert entity_colors(s, f"gt_camera_{p:04d}") == {vermillion}
     n_lines = {v: len(s.geometry[f"gt_camera_{v:04d}"].entities) for v in range(small.n_views)}
-    assert n_lines[p] == 7 and n_lines[kept_sky] == 5  # struck out: the rectangle's two diagonals
+    dashes = scene3d.TRUTH_DASHES  # the truth is dashed: every edge in dashes
+    assert n_lines[p] == 10 * dashes and n_lines[kept_sky] == 8 * dashes  # struck out: the rectangle's two diagonals
+    assert len(s.geometry[f"camera_{kept_sky:04d}"].entities) == 5        # an estimate is solid
     assert entity_colors(s, f"camera_{kept_sky:04d}") == {vermillion}
     assert entity_colors(s, f"gt_camera_{kept_sky:04d}") == {black}
     assert f"views [{p}]" in scene3d.legend_text(s)
@@ -116,10 +124,38 @@ def test_error_colours_run_from_the_bottom_to_the_top_of_the_colour_map(small):
         (c,) = entity_colors(s, f"camera_{v:04d}")
         return np.array(c)
 
-    assert np.allclose(colour(0), 255 * np.array(colormaps["viridis"](0.0)), atol=1)
-    assert np.allclose(colour(3), 255 * np.array(colormaps["viridis"](1.0)), atol=1)
+    lo, hi = scene3d.ERROR_CMAP_RANGE  # the map cut to its blue-to-green part
+    assert np.allclose(colour(0), 255 * np.array(colormaps["viridis"](lo)), atol=1)
+    assert np.allclose(colour(3), 255 * np.array(colormaps["viridis"](hi)), atol=1)
     assert np.array_equal(colour(3), colour(4))  # clipped at error_max
     assert not np.array_equal(colour(1), colour(2))
+
+
+def test_the_colours_a_student_must_tell_apart_stay_apart_for_a_colour_blind_eye_too():
+    """Issue 26: low-error frusta looked like the black truth, community amber like planted vermillion.
+
+    ``colour_distance`` is the smallest CIELAB ΔE over normal vision and simulated protanopia,
+    deuteranopia and tritanopia. The viridis bottom (0.0) sits 29 from black, amber 18 from vermillion.
+    """
+    from matplotlib import colormaps
+    from gmsfm_lite.figures import colour_distance
+
+    cmap = colormaps[scene3d.ERROR_CMAP]
+    lo, hi = scene3d.ERROR_CMAP_RANGE
+    error_colours = [cmap(lo + (hi - lo) * t)[:3] for t in np.linspace(0, 1, 11)]
+    communities = list(scene3d.COMMUNITY_COLORS)
+    reserved = {"truth": scene3d.TRUTH_COLOR, "planted": scene3d.PLANTED_COLOR, "background": "#FFFFFF"}
+    for name, colour in reserved.items():
+        assert min(colour_distance(c, colour) for c in communities) >= 30, name
+        assert min(colour_distance(c, colour) for c in error_colours) >= 30, name
+    assert colour_distance(scene3d.TRUTH_COLOR, scene3d.PLANTED_COLOR) >= 30
+    assert colour_distance(scene3d.NO_GROUP_COLOR, scene3d.TRUTH_COLOR) >= 30
+    assert colour_distance(scene3d.NO_GROUP_COLOR, scene3d.PLANTED_COLOR) >= 30
+    pairs = [(a, b) for k, a in enumerate(communities) for b in communities[k + 1:]]
+    assert min(colour_distance(a, b) for a, b in pairs) >= 14           # the communities from each other
+    assert colour_distance(error_colours[0], error_colours[-1]) >= 30   # and the map's two ends
+    # what the issue saw, as a check that the measure can fail
+    assert colour_distance(cmap(0.0)[:3], "#000000") < 30 and colour_distance("#E69F00", "#D55E00") < 30
 
 
 def test_reconstruction_scene_aligns_the_estimate_onto_the_truth(small):

@@ -36,6 +36,10 @@ from .base import (  # noqa: F401
     cameras_against_truth,
     convergence,
     GROUP_PALETTE,
+    COMMUNITY_COLORS_3D,
+    ERROR_CMAP,
+    ERROR_CMAP_RANGE,
+    colour_distance,
 )
 from .frontend import (  # noqa: F401
     match_lines,

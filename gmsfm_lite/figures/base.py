@@ -22,7 +22,62 @@ COLORS = {
     "hallucinated": "#CC79A7",  # purple: matches of non-overlapping pairs
     "points": "#999999",  # grey: 3D points, keypoints
     "threshold": "#D55E00",
+    "ungrouped": "#AAAAAA",  # light grey: a view in no community (3D views)
 }
+
+
+#: Community colours of the 3D views (:mod:`gmsfm_lite.scene3d`), community c gets ``[c % 7]``: drawn as
+#: 1-px lines on the viewer's white background, so no yellow; no amber or orange, which a colour-blind
+#: eye (and a quick look) takes for the vermillion of planted views; no black or grey (the truth, no
+#: community). Okabe–Ito blue, bluish green, reddish purple, sky blue, then Tol's indigo and wine and a
+#: brown. Each differs from vermillion, black and white by ΔE >= 30 and from each other by ΔE >= 14 under
+#: normal vision and simulated protanopia, deuteranopia and tritanopia (:func:`colour_distance`).
+COMMUNITY_COLORS_3D = ("#0072B2", "#009E73", "#CC79A7", "#56B4E9", "#332288", "#882255", "#8C564B")
+
+#: The 3D views' error colours: matplotlib's ``viridis`` cut to ``ERROR_CMAP_RANGE``, blue (0) to green
+#: (the top): the full map starts at a near-black purple that looks like the black truth, and its
+#: yellow-green top is what a deuteranope sees in vermillion.
+ERROR_CMAP = "viridis"
+ERROR_CMAP_RANGE = (0.25, 0.65)
+
+
+# Machado, Oliveira & Fernandes (2009), full severity, on linear RGB
+_DICHROMACY = {
+    "protanopia": ((0.152286, 1.052583, -0.204868), (0.114503, 0.786281, 0.099216), (-0.003882, -0.048116, 1.051998)),
+    "deuteranopia": ((0.367322, 0.860646, -0.227968), (0.280085, 0.672501, 0.047413), (-0.011820, 0.042940, 0.968881)),
+    "tritanopia": ((1.255528, -0.076749, -0.178779), (-0.078411, 0.930809, 0.147602), (0.004733, 0.691367, 0.303900)),
+}
+
+
+def _to_lab(rgb_linear: np.ndarray) -> np.ndarray:
+    """(..., 3) linear sRGB -> CIELAB (D65)."""
+    xyz = rgb_linear @ np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]]).T
+    xyz = xyz / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > 0.008856, np.cbrt(xyz), 7.787 * xyz + 16 / 116)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1)
+
+
+def colour_distance(a, b) -> float:
+    """The smallest CIELAB ΔE (1976) between two colours, over normal vision and the three simulated
+    dichromacies (protanopia, deuteranopia, tritanopia; Machado et al. 2009): how far apart the two look
+    to the viewer who finds them most alike. ``a``, ``b``: anything matplotlib reads ("#D55E00", RGB in
+    [0, 1]). Around 10 is hard to tell apart in a thin line, 30 plainly different.
+    """
+    from matplotlib.colors import to_rgb
+
+    def linear(c):
+        c = np.asarray(to_rgb(c), float)
+        return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+    def srgb_linear_clipped(c):  # a simulated colour outside the gamut, clipped as a screen would
+        c = np.clip(c, 0.0, 1.0)
+        g = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+        return np.where(g <= 0.04045, g / 12.92, ((g + 0.055) / 1.055) ** 2.4)
+
+    la, lb = linear(a), linear(b)
+    views = [(la, lb)] + [(srgb_linear_clipped(la @ np.array(m).T), srgb_linear_clipped(lb @ np.array(m).T))
+                          for m in _DICHROMACY.values()]
+    return float(min(np.linalg.norm(_to_lab(x) - _to_lab(y)) for x, y in views))
 
 
 #: Pair kinds of :func:`pair_kinds`, in the order figures list them.
@@ -135,19 +190,78 @@ def cameras_from_above(cam_from_world: np.ndarray, *, points: np.ndarray | None 
         ax.add_collection(PolyCollection(tri, facecolors=colour, edgecolors=colour, alpha=0.25, gid=gid + "-frusta"))
         ax.scatter(centres[mask, a], centres[mask, b], s=40 if marker == "o" else 70, c=colour, marker=marker,
                    edgecolors="white", linewidths=0.6, zorder=3, gid=gid, label=f"{name} ({int(mask.sum())})")
-    if labels is not False:
-        text = [str(v) for v in range(n)] if labels is True else list(labels)
-        for v in np.flatnonzero(ok):
-            ax.annotate(text[v], centres[v, [a, b]], xytext=(4, 4), textcoords="offset points", fontsize=7,
-                        color=COLORS["outlier"] if outlier[v] else COLORS["scene"])
     names = "xyz"
     ax.set_xlabel(f"world {names[a]}")
     ax.set_ylabel(f"world {names[b]}")
     ax.set_aspect("equal", adjustable="datalim")
+    ax.margins(0.07)  # room for the labels outside the ring
     ax.legend(loc="upper right", fontsize=8, markerscale=1.0)
     if title:
         ax.set_title(title)
+    if labels is not False and ok.any():
+        text = [str(v) for v in range(n)] if labels is True else list(labels)
+        xy = centres[:, [a, b]]
+        middle = np.median(xy[ok], axis=0)
+        texts, directions = [], []
+        for v in np.flatnonzero(ok):
+            # outwards from the middle of the cameras: on an orbit, away from the frustum (it looks inwards)
+            d = xy[v] - middle
+            d = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-9 else np.array([0.0, 1.0])
+            texts.append(ax.annotate(text[v], xy[v], xytext=(9 * d[0], 9 * d[1]), textcoords="offset points",
+                                     fontsize=8, ha="center", va="center", gid="camera-label",
+                                     color=COLORS["outlier"] if outlier[v] else COLORS["scene"]))
+            directions.append(d)
+        _push_labels_apart(ax, texts, directions, xy[ok], marker_r_pt=5.0)
     return fig
+
+
+def _text_box_px(text, pad_px: float = 0.0) -> np.ndarray:
+    """The display box ``[[x0, y0], [x1, y1]]`` of a drawn text, grown by ``pad_px``."""
+    box = text.get_window_extent().get_points().copy()
+    box[0] -= pad_px
+    box[1] += pad_px
+    return box
+
+
+def _overlaps(box: np.ndarray, boxes: Sequence[np.ndarray]) -> bool:
+    """Whether the display box ``box`` overlaps any of ``boxes``."""
+    return any(box[0, 0] < o[1, 0] and o[0, 0] < box[1, 0] and box[0, 1] < o[1, 1] and o[0, 1] < box[1, 1]
+               for o in boxes)
+
+
+def _push_labels_apart(ax, texts: Sequence, directions: Sequence[np.ndarray], markers: np.ndarray,
+                       marker_r_pt: float) -> None:
+    """Put each label (an offset-points annotation, offset along its direction) where it overlaps neither a
+    marker (discs of ``marker_r_pt`` at the data points ``markers``) nor a label placed before it.
+
+    The first free place among: its own offset, that offset turned by ±35°, ±70°, ±110°, then the same at
+    1.5, 2.2 and 3 times the distance (the label stays beside its marker). Measures the texts in a draw
+    (``Figure.draw_without_rendering``); the axes' limits are left alone.
+    """
+    fig = ax.get_figure(root=True)
+    fig.draw_without_rendering()
+    renderer = fig._get_renderer()
+    r = marker_r_pt * fig.dpi / 72.0
+    discs = [np.array([p - r, p + r]) for p in ax.transData.transform(np.asarray(markers, float))]
+    placed: list[np.ndarray] = []
+    for text, d in zip(texts, directions):
+        radius = float(np.hypot(*text.xyann))
+        first = text.xyann
+        for scale in (1.0, 1.5, 2.2, 3.0):
+            for turn in (0, 35, -35, 70, -70, 110, -110):
+                c, s_ = np.cos(np.radians(turn)), np.sin(np.radians(turn))
+                text.xyann = (scale * radius * (c * d[0] - s_ * d[1]), scale * radius * (s_ * d[0] + c * d[1]))
+                text.update_positions(renderer)
+                box = _text_box_px(text, 1.0)
+                if not (_overlaps(box, placed) or _overlaps(box, discs)):
+                    break
+            else:
+                continue
+            break
+        else:  # nowhere free: back where it started
+            text.xyann = first
+            text.update_positions(renderer)
+        placed.append(_text_box_px(text, 1.0))
 
 
 def cameras_against_truth(est_cam_from_world: np.ndarray, gt_cam_from_world: np.ndarray,

@@ -231,9 +231,30 @@ def sparsity_patterns(jacobian: np.ndarray, reduced: np.ndarray, *, max_rows: in
     ax0.set_xlabel("parameter (column)")
     ax0.set_ylabel(f"residual (row; {len(pick)} of {n_rows} drawn)")
     ax0.set_title("Jacobian of Eq. 2: each row touches two views and one depth")
-    ax0.legend(fontsize=8, loc="lower left", markerscale=6)
-    ax1.imshow(np.asarray(reduced, bool), cmap="Greys", vmin=0, vmax=1.4, interpolation="nearest", gid="reduced")
+    # below the axes: inside, it would hide the rows it explains
+    ax0.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncols=2, markerscale=6, frameon=False)
+    filled = np.asarray(reduced, bool)
+    ax1.imshow(filled, cmap="Greys", vmin=0, vmax=1.4, interpolation="nearest", gid="reduced")
+    # one tick per view up to 12 views, else every 2nd / 5th: whole view numbers only
+    step = 1 if n <= 12 else 2 if n <= 24 else 5 * int(np.ceil(n / 60))
+    ticks = np.arange(0, n, step)
+    ax1.set_xticks(ticks)
+    ax1.set_yticks(ticks)
+    ax1.set_xticks(np.arange(-0.5, n, 1), minor=True)
+    ax1.set_yticks(np.arange(-0.5, n, 1), minor=True)
+    ax1.tick_params(which="minor", length=0)
+    ax1.tick_params(labelsize=8)
+    ax1.grid(which="minor", color="white", linewidth=0.4)
     ax1.set_xlabel("view")
     ax1.set_ylabel("view")
-    ax1.set_title(f"reduced camera system: {int(np.asarray(reduced).sum())} of {n * n} 7x7 blocks")
+    ax1.set_title(f"reduced camera system: {int(filled.sum())} of {n * n} 7x7 blocks")
+    from matplotlib import colormaps
+    from matplotlib.patches import Patch
+
+    shade = colormaps["Greys"]
+    ax1.legend(handles=[Patch(facecolor=shade(1 / 1.4), edgecolor="0.3", label=f"non-zero block ({int(filled.sum())}): "
+                              "views v, w coupled by a match or a shared keypoint"),
+                        Patch(facecolor=shade(0.0), edgecolor="0.3", label=f"zero block ({int((~filled).sum())}): "
+                              "no term of Eq. 2 links them")],
+               fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), frameon=False)
     return fig

@@ -14,6 +14,82 @@ from matplotlib.patches import Rectangle
 from .base import COLORS, GROUP_PALETTE, PAIR_KINDS, PAIR_KIND_COLORS, _axes, _show_image, _subsample
 
 
+#: Sizes of :func:`scene_graph`: node disc (points², about 17 pt across: room for a three-character label
+#: at :data:`GRAPH_LABEL_PT`), the dashed ring of a planted view, the label font sizes (points).
+GRAPH_NODE_S = 290.0
+GRAPH_PLANTED_S = 760.0
+GRAPH_LABEL_PT = 8.0
+GRAPH_COMMUNITY_PT = 9.0
+#: A community whose nodes span less than this share of the layout is drawn as a huddle: its views are
+#: named in its label (the nodes would hide each other's labels).
+HUDDLE = 0.07
+
+
+def _disc_radius_px(s: float, dpi: float) -> float:
+    """Display radius (pixels) of a scatter marker of area ``s`` points²."""
+    return 0.5 * np.sqrt(s) * dpi / 72.0
+
+
+def _overlaps(box: np.ndarray, boxes: Sequence[np.ndarray]) -> bool:
+    """Whether the display box ``[[x0, y0], [x1, y1]]`` overlaps any of ``boxes``."""
+    return any(box[0, 0] < b[1, 0] and b[0, 0] < box[1, 0] and box[0, 1] < b[1, 1] and b[0, 1] < box[1, 1]
+               for b in boxes)
+
+
+def _text_box_px(text, pad_px: float = 0.0) -> np.ndarray:
+    """The display box of a drawn text, grown by ``pad_px`` (its white box's padding)."""
+    b = text.get_window_extent().get_points().copy()
+    b[0] -= pad_px
+    b[1] += pad_px
+    return b
+
+
+def _frame_on_nodes(ax, pos: np.ndarray, texts: Sequence, directions: Sequence[np.ndarray], node_r_px: float,
+                    pad: float = 0.04) -> None:
+    """Axis limits from the node positions, grown just enough to hold every node disc and label.
+
+    Each label in ``texts`` sits some points away from its node along its direction; a label that
+    overlaps a node disc or a label placed before it is moved further out along that direction. The
+    limits are the nodes' bounding box (with ``pad`` of its extent, and room for the discs), grown
+    to contain the labels. Texts are measured in a draw; with an equal-aspect box the scale moves
+    with the limits, so the rounds repeat until the limits settle.
+    """
+    fig = ax.get_figure(root=True)
+    lo, hi = pos.min(0), pos.max(0)
+    extent = max(float((hi - lo).max()), 1e-9)
+    base = np.array([lo - pad * extent, hi + pad * extent])
+    ax.set_xlim(base[:, 0])
+    ax.set_ylim(base[:, 1])
+    step = 5.0  # points a colliding label moves outwards per try
+    box_pad = 3.0 * fig.dpi / 72.0
+    previous = base
+    for round_ in range(8):
+        fig.draw_without_rendering()
+        renderer = fig._get_renderer()
+        xy = ax.transData.transform(pos)
+        discs = [np.array([p - node_r_px, p + node_r_px]) for p in xy]
+        placed: list[np.ndarray] = []
+        for text, d in zip(texts, directions):
+            for _ in range(16):
+                box = _text_box_px(text, box_pad)
+                if not (_overlaps(box, discs) or _overlaps(box, placed)):
+                    break
+                text.xyann = (text.xyann[0] + step * d[0], text.xyann[1] + step * d[1])
+                text.update_positions(renderer)
+            placed.append(_text_box_px(text, box_pad))
+        inv = ax.transData.inverted()
+        corners = [xy.min(0) - node_r_px, xy.max(0) + node_r_px] + placed
+        data = inv.transform(np.concatenate([np.reshape(c, (-1, 2)) for c in corners]))
+        want = np.array([np.minimum(base[0], data.min(0)), np.maximum(base[1], data.max(0))])
+        # grow only: a shrinking frame would undo a collision just resolved
+        want = np.array([np.minimum(want[0], previous[0]), np.maximum(want[1], previous[1])]) if round_ else want
+        ax.set_xlim(want[:, 0])
+        ax.set_ylim(want[:, 1])
+        if round_ and np.allclose(want, previous, rtol=0, atol=0.005 * extent):
+            break
+        previous = want
+
+
 def scene_graph(gvp_result, *, labels: Sequence[str] | None = None, planted: np.ndarray | None = None,
                 title: str | None = "scene graph (GVP)", ax=None, figsize: tuple[float, float] = (7.0, 6.0)) -> Figure:
     """The paper's Fig. 4: the verified scene graph in its spring layout.
@@ -22,9 +98,16 @@ def scene_graph(gvp_result, *, labels: Sequence[str] | None = None, planted: np.
     pruned communities are drawn hollow with a cross; edge width grows with the
     edge weight (summed inlier confidence); each community is labelled with its
     Eq. 3 score. ``planted`` (N,) bool rings the views planted as outliers.
+
+    The axes are framed on the nodes (the limits are the nodes' bounding box, grown just
+    enough for the discs and the labels; equal aspect, so the layout's distances — those of
+    Eq. 3 — are not distorted). Node labels are :data:`GRAPH_LABEL_PT` points; a community's
+    label sits outside the node cloud, beyond the member furthest out in the direction of the
+    community from the layout's centre, in a white box, and moves further out where it would
+    touch a node or an earlier label.
     """
     fig, ax = _axes(ax, figsize)
-    pos = np.asarray(gvp_result.positions)
+    pos = np.asarray(gvp_result.positions, float)
     graph = gvp_result.graph
     edges = list(graph.edges(data="weight"))
     if edges:
@@ -36,48 +119,63 @@ def scene_graph(gvp_result, *, labels: Sequence[str] | None = None, planted: np.
     extent = float(np.ptp(pos, axis=0).max()) if len(pos) else 1.0
     # a community whose nodes sit on top of each other gets its view names in its label, not on the nodes
     huddled = {c for c, views in enumerate(gvp_result.communities)
-               if len(views) > 1 and np.ptp(pos[views], axis=0).max() < 0.04 * extent}
+               if len(views) > 1 and np.ptp(pos[views], axis=0).max() < HUDDLE * extent}
+    centre = np.median(pos, axis=0) if len(pos) else np.zeros(2)
+    is_planted = np.zeros(len(pos), bool) if planted is None else np.asarray(planted, bool)
+    ring = is_planted.any()
+    node_r_pt = 0.5 * np.sqrt(GRAPH_PLANTED_S if ring else GRAPH_NODE_S)
+    texts, directions = [], []
     for c, views in enumerate(gvp_result.communities):
         colour = GROUP_PALETTE[c % len(GROUP_PALETTE)]
         p = pos[views]
         if c in pruned:
-            ax.scatter(p[:, 0], p[:, 1], s=120, facecolors="white", edgecolors=colour, linewidths=2, zorder=3,
-                       gid="pruned-views")
-            ax.scatter(p[:, 0], p[:, 1], s=60, marker="x", color=colour, zorder=4)
+            ax.scatter(p[:, 0], p[:, 1], s=GRAPH_NODE_S, facecolors="white", edgecolors=colour, linewidths=2,
+                       zorder=3, gid="pruned-views")
+            if labels is None or c in huddled:
+                ax.scatter(p[:, 0], p[:, 1], s=0.5 * GRAPH_NODE_S, marker="x", color=colour, zorder=4)
         else:
-            ax.scatter(p[:, 0], p[:, 1], s=120, color=colour, edgecolors="white", zorder=3, gid="kept-views")
-        # label the community beside its member furthest from the layout's centre, pushed outwards,
-        # so that the label does not sit on the nodes of a ring
-        away = p - pos.mean(0)
-        far = int(np.argmax(np.linalg.norm(away, axis=1)))
-        d = away[far] / max(float(np.linalg.norm(away[far])), 1e-12)
+            ax.scatter(p[:, 0], p[:, 1], s=GRAPH_NODE_S, color=colour, edgecolors="white", zorder=3,
+                       gid="kept-views")
+        # outwards: from the layout's centre towards the community (straight up when it is the centre)
+        away = p.mean(0) - centre
+        norm = float(np.linalg.norm(away))
+        d = away / norm if norm > 1e-6 * max(extent, 1e-12) else np.array([0.0, 1.0])
+        far = int(np.argmax((p - p.mean(0)) @ d))
         text = f"C{c}: s={gvp_result.scores[c]:.2f}" + (" pruned" if c in pruned else "")
         if labels is not None and c in huddled:
             text += "\n(" + " ".join(str(labels[v]) for v in views) + ")"
-        # above or below the node, centred on it: a label never runs sideways out of the frame
-        ax.annotate(text, p[far], xytext=(0, 12 if d[1] >= 0 else -12), textcoords="offset points", fontsize=8,
-                    color=colour, zorder=5, ha="center", va="bottom" if d[1] >= 0 else "top", fontweight="bold",
-                    gid="community-label")
-    if planted is not None and np.any(planted):
-        p = pos[np.asarray(planted, bool)]
-        ax.scatter(p[:, 0], p[:, 1], s=320, facecolors="none", edgecolors=COLORS["outlier"], linestyle="--",
-                   linewidths=1.2, zorder=2, gid="planted", label="planted outlier")
+        off = node_r_pt + 4.0
+        ha = "left" if d[0] > 0.38 else "right" if d[0] < -0.38 else "center"
+        va = "bottom" if d[1] > 0.38 else "top" if d[1] < -0.38 else "center"
+        t = ax.annotate(text, p[far], xytext=(off * d[0], off * d[1]), textcoords="offset points",
+                        fontsize=GRAPH_COMMUNITY_PT, color=colour, zorder=7, ha=ha, va=va, fontweight="bold",
+                        gid="community-label", annotation_clip=False,
+                        bbox=dict(boxstyle="round,pad=0.25", facecolor="white", edgecolor=colour, linewidth=0.8,
+                                  alpha=0.92))
+        texts.append(t)
+        directions.append(d)
+    if ring:
+        p = pos[is_planted]
+        ax.scatter(p[:, 0], p[:, 1], s=GRAPH_PLANTED_S, facecolors="none", edgecolors=COLORS["outlier"],
+                   linestyle="--", linewidths=1.2, zorder=2, gid="planted", label="planted outlier")
         # below the frame, where it hides no node and no label
-        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0), frameon=False)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0), frameon=False, markerscale=0.5)
     if labels is not None:
         pruned_views = {v for c in pruned for v in gvp_result.communities[c]}
         shown = [v for c, views in enumerate(gvp_result.communities) if c not in huddled for v in views]
         for v in shown:
-            ax.annotate(str(labels[v]), pos[v], fontsize=6, ha="center", va="center", zorder=6,
+            ax.annotate(str(labels[v]), pos[v], fontsize=GRAPH_LABEL_PT, ha="center", va="center_baseline",
+                        zorder=6, gid="node-label", fontweight="bold" if v in pruned_views else "normal",
                         color="0.15" if v in pruned_views else "white")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.margins(0.3, 0.25)  # room for the community labels
-    ax.autoscale_view()
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xticks([])
     ax.set_yticks([])
     if title:
         ax.set_title(f"{title}: threshold {gvp_result.config.separation_threshold:g}, "
                      f"Scale = {gvp_result.config.score_scale}")
+    if len(pos):
+        _frame_on_nodes(ax, pos, texts, directions, _disc_radius_px(GRAPH_PLANTED_S if ring else GRAPH_NODE_S,
+                                                                     fig.dpi))
     return fig
 
 

@@ -291,11 +291,14 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
         est = estimate_focal([f[0] for f in feats], matches, imageset.image_sizes, prior, config.focal_search,
                              views=views.tolist(), progress=progress)
         estimates[key] = est
-        file_focal = est.focal / float(np.median(imageset.scales[views].mean(1)))
+        scale = float(np.median(imageset.scales[views].mean(1)))  # working size / the files' size
+        file_focal = est.focal / scale
         if est.decided:
             K[views, 0, 0] = K[views, 1, 1] = est.focal
-            text = (f"estimated from the images: {est.focal:.1f} px ({file_focal:.1f} px in the files; sweep and bundle "
-                    f"adjustment of {len(est.views)} views; prior {prior:.1f} px: {prior_label})")
+            text = (f"estimated from the images: {est.focal:.1f} px at the working size"
+                    + (f" (= {file_focal:.1f} px in the full-size files: the working images are {scale:.3g} x "
+                       "the files' size)" if abs(scale - 1) > 1e-6 else "")
+                    + f"; sweep and bundle adjustment of {len(est.views)} views; prior {prior:.1f} px: {prior_label}")
         else:
             text = f"prior kept, {prior:.1f} px ({prior_label}): the images could not decide ({est.note})"
         sources[views] = text
