@@ -139,10 +139,37 @@ def _print_metrics(metrics: dict) -> None:
             say(f"  {label:<27} RRE {m['rre_mean']:.3f}° (median {m['rre_median']:.3f})  "
                 f"RTE {m['rte_mean']:.3f}° (median {m['rte_median']:.3f})  AUC@5 {m['auc5']:.1f}  "
                 f"SfM rate {m['sfm_rate']:.0f}%")
-    if metrics.get("pruning") and metrics["pruning"]["n_planted"]:
-        p = metrics["pruning"]
-        say(f"  pruning: {p['n_pruned']} pruned, {p['n_planted']} planted, precision {p['precision']:.2f}, "
-            f"recall {p['recall']:.2f}")
+    p = metrics.get("pruning")
+    if p and (p["n_planted"] or p["n_pruned"]):  # nothing planted, nothing pruned: the header's "pruned 0" says it
+        say(f"  pruning: {pruning_words(p)}")
+
+
+def pruning_words(p: dict) -> str:
+    """The pruning line in words: precision with nothing pruned and recall with nothing planted are 0/0
+    (``metrics.pruning_precision_recall`` returns 1 for them by convention), so they are said as n/a."""
+    pruned, planted = p["n_pruned"], p["n_planted"]
+    if not pruned and not planted:
+        return "nothing planted, nothing pruned"
+    if not pruned:
+        return f"nothing pruned, {planted} planted views kept (precision n/a, recall 0.00)"
+    if not planted:
+        return f"{pruned} pruned, nothing planted (precision 0.00: every pruned view a scene view, recall n/a)"
+    return f"{pruned} pruned, {planted} planted, precision {p['precision']:.2f}, recall {p['recall']:.2f}"
+
+
+def _demo_clean_scene_note(results: dict, scene) -> str | None:
+    """One line when G-MASt3R-SfM ends above MASt3R-SfM's RRE on a scene where GVP pruned nothing: why."""
+    ours, base = results.get("g-mast3r-sfm"), results.get("mast3r-sfm")
+    if ours is None or base is None or ours.gvp is None or ours.reconstruction.pruned.any():
+        return None
+    a, b = (r.metrics.get("paper", {}).get("rre_mean") for r in (ours, base))
+    if a is None or b is None or not a > b:
+        return None
+    edges = int(ours.gvp.edge_pairs.sum())
+    return (f"  note: GVP pruned nothing, but kept only the {edges} of {scene.n_pairs} pairs whose verified sum "
+            f"passes {ours.gvp.config.conf_threshold:g}, and MSO ends each stage on its own rule: fewer matches, "
+            f"another end point, RRE {a:.2f}° against {b:.2f}°"
+            + (" — both well under 1°: not a failure of GVP" if max(a, b) < 1 else ""))
 
 
 def _cmd_ablation(args) -> int:
@@ -191,8 +218,9 @@ def _cmd_compare(args) -> int:
     for method, row in rows.items():
         if "pruning" in row:
             p = row["pruning"]
-            say(f"{method}: pruned {p['pruned']} views, precision {p['precision']:.2f}, recall {p['recall']:.2f} "
-                "against the mixed-in views")
+            quality = (f"precision {p['precision']:.2f}, recall {p['recall']:.2f}" if p["pruned"]
+                       else f"precision n/a (nothing pruned), recall {p['recall']:.2f}")
+            say(f"{method}: pruned {p['pruned']} views, {quality} against the mixed-in views")
     return 0
 
 
@@ -242,11 +270,14 @@ def _cmd_demo(args) -> int:
         scene = load_saved_scene(name)
         say(f"== scene '{name}' (data/synthetic/{name}.npz)")
         say(scene.summary())
+        results = {}
         for method in args.methods:
-            result = run(scene, method=method, device=args.device, progress=not args.quiet)
+            result = results[method] = run(scene, method=method, device=args.device, progress=not args.quiet)
             say(f"-- {method}: registered {result.reconstruction.n_registered}/{scene.n_views}, "
                 f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s")
             _print_metrics(result.metrics)
+        if (note := _demo_clean_scene_note(results, scene)) is not None:
+            say(note)
         say()
     return 0
 
@@ -256,7 +287,7 @@ def build_parser() -> Parser:
         "G-MASt3R-SfM for teaching: synthetic MASt3R-like scenes, graph-based view pruning (GVP), "
         "multi-stage optimisation (MSO) and the paper's evaluation."))
     sub = parser.add_subparsers(dest="command", required=True)
-    from . import cli_real
+    from . import cli_classroom, cli_real
 
     cli_real.add_commands(sub)  # predict: images -> scene file
 
@@ -325,6 +356,8 @@ def build_parser() -> Parser:
     p.add_argument("--device", type=device, default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_demo)
+
+    cli_classroom.add_commands(sub)  # classroom build / grade: student edition, autograder, grades (nbgrader)
     return parser
 
 

@@ -51,5 +51,10 @@ class DatasetError(GmsfmError, ValueError):
     """A dataset on disk (COLMAP, ETH3D, Middlebury layout) is missing or malformed."""
 
 
+class ClassroomError(GmsfmError, ValueError):
+    """A classroom input is unusable (``gmsfm_lite.classroom``): a source or submissions folder, a
+    notebook, an autograder folder, or an exercise cell that breaks the conventions of docs/classroom.md."""
+
+
 class GmsfmWarning(UserWarning):
     """A data problem the pipeline works around (it names the file, view or pair)."""

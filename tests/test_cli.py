@@ -50,3 +50,37 @@ def test_bad_threshold_is_one_clear_line(tmp_path, capsys):
     assert main(["run", str(scene_file), "--out", str(tmp_path / "o"), "--conf-threshold", "-1", "--quiet"]) == 2
     assert "argument --conf-threshold: expected a finite number > 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_pruning_words_say_n_a_where_precision_or_recall_is_0_over_0():
+    """Issue 26: the demo printed "precision 1.00, recall 0.00" for a method that pruned nothing."""
+    from gmsfm_lite.cli import pruning_words
+    from gmsfm_lite.metrics import pruning_precision_recall
+
+    def words(pruned, planted):
+        pruned, planted = np.array(pruned, bool), np.array(planted, bool)
+        p, r = pruning_precision_recall(pruned, planted)
+        return pruning_words({"precision": p, "recall": r, "n_pruned": int(pruned.sum()),
+                              "n_planted": int(planted.sum())})
+
+    assert words([0, 0, 0], [0, 0, 0]) == "nothing planted, nothing pruned"
+    assert words([0, 0, 0], [1, 1, 0]) == "nothing pruned, 2 planted views kept (precision n/a, recall 0.00)"
+    assert words([1, 0, 0], [0, 0, 0]).startswith("1 pruned, nothing planted (precision 0.00")
+    assert words([1, 1, 0], [1, 0, 1]) == "2 pruned, 2 planted, precision 0.50, recall 0.50"
+
+
+def test_the_demo_says_why_g_mast3r_sfm_ends_above_on_a_clean_scene():
+    from types import SimpleNamespace
+
+    from gmsfm_lite.cli import _demo_clean_scene_note
+
+    def run(rre, pruned=0, gvp=None):
+        recon = SimpleNamespace(pruned=np.arange(4) < pruned)
+        return SimpleNamespace(reconstruction=recon, metrics={"paper": {"rre_mean": rre}}, gvp=gvp)
+
+    gvp = SimpleNamespace(edge_pairs=np.array([True, False, True]), config=SimpleNamespace(conf_threshold=1000.0))
+    scene = SimpleNamespace(n_pairs=3)
+    note = _demo_clean_scene_note({"mast3r-sfm": run(0.191), "g-mast3r-sfm": run(0.366, gvp=gvp)}, scene)
+    assert "2 of 3 pairs" in note and "0.37° against 0.19°" in note and "not a failure of GVP" in note
+    assert _demo_clean_scene_note({"mast3r-sfm": run(0.5), "g-mast3r-sfm": run(0.366, gvp=gvp)}, scene) is None
+    assert _demo_clean_scene_note({"mast3r-sfm": run(0.1), "g-mast3r-sfm": run(0.4, 3, gvp)}, scene) is None
