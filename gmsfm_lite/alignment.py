@@ -200,6 +200,17 @@ def spanning_tree_init(scene: Scene, corr: Correspondences, pts_norm: np.ndarray
     return T, s
 
 
+def eq1_terms(x_a: torch.Tensor, x_b: torch.Tensor, conf: torch.Tensor, g: float) -> torch.Tensor:
+    """Eq. 1's term of each match: ``c^p ρ(‖X_n^p − X_m^p‖)``. (3, M), (3, M) world points, (M,) -> (M,).
+
+    The columns of ``x_a`` and ``x_b`` are the world positions of a match's two keypoints (each
+    view's pointmap moved by its ``world_from_cam`` similarity); ``conf`` their confidences.
+    """
+    diff = x_a - x_b
+    dist = torch.sqrt((diff * diff).sum(0) + 1e-20)  # written out: norm(dim=0) is slow on CPU
+    return conf * robust_kernel(dist, g)
+
+
 def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfig = AlignmentConfig(),
                      device: str | torch.device | None = None, progress: bool = False) -> AlignmentResult:
     """Minimise Eq. 1 over the poses and pointmap scales of the views ``corr`` connects.
@@ -283,9 +294,7 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
             group["lr"] = cosine_lr(config.learning_rate, it, config.iterations, config.warmup)
         R, c, s = current()
         X = chunks.rigid(R, c, P, scale=s)
-        diff = X.index_select(1, ia_t) - X.index_select(1, ib_t)
-        dist = torch.sqrt((diff * diff).sum(0) + 1e-20)  # written out: norm(dim=0) is slow on CPU
-        loss = (w_t * robust_kernel(dist, config.robust_g)).sum()
+        loss = eq1_terms(X.index_select(1, ia_t), X.index_select(1, ib_t), w_t, config.robust_g).sum()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError
-from .scene import Scene
+from .scene import Scene, sum_per_pair
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ class Correspondences:
 
     def pair_weights(self, n_pairs: int) -> np.ndarray:
         """(P,) summed confidence per scene pair (0 for pairs without matches here)."""
-        return np.bincount(self.pair, weights=self.conf, minlength=n_pairs)
+        return sum_per_pair(self.pair, self.conf, n_pairs)
 
     def views(self) -> np.ndarray:
         """Sorted views that appear in at least one match."""

@@ -65,7 +65,7 @@ from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
 from .parallel import map_in_threads
 from .pointmaps import intrinsics_from_scene
-from .scene import Scene
+from .scene import Scene, sum_per_pair
 
 SCORE_SCALES = ("edge", "diagonal")
 
@@ -218,17 +218,58 @@ def _check_pose(E, ransac, idx, geometry, config) -> PairCheck | None:
         return PairCheck(ransac, cheirality, nothing, nothing.copy(), T)
     s_i, s_j = np.median(ratio_i), np.median(ratio_j)
 
-    # Move each view's scaled pointmap into the other camera and reproject it there.
-    uv_j, ok_j = _project(Kj, (s_i * pa) @ R.T + t.ravel(), size_j)
-    uv_i, ok_i = _project(Ki, (s_j * pb - t.ravel()) @ R, size_i)
-    in_image = cheirality & ok_i & ok_j
-    inlier = in_image.copy()
-    if config.transfer_threshold is not None:
-        tol_j = config.transfer_threshold * float(np.hypot(*size_j))
-        tol_i = config.transfer_threshold * float(np.hypot(*size_i))
+    transfer = pointmap_transfer(pa, pb, xa, xb, T, s_i, s_j, Ki, Kj, size_i, size_j, config.transfer_threshold)
+    in_image = cheirality & transfer.in_image
+    return PairCheck(ransac, cheirality, in_image, in_image & transfer.near, T)
+
+
+@dataclass
+class Transfer:
+    """The pointmap transfer check of one pair's matches (:func:`pointmap_transfer`).
+
+    Attributes:
+        uv_i, uv_j: (M, 2) view j's pointmap projected into camera i, and view i's into camera j.
+        in_image: (M,) both transferred points in front of their camera and inside its image.
+        near: (M,) both within the threshold of their match's pixel.
+    """
+
+    uv_i: np.ndarray
+    uv_j: np.ndarray
+    in_image: np.ndarray
+    near: np.ndarray
+
+
+def pointmap_transfer(points_i: np.ndarray, points_j: np.ndarray, x_i: np.ndarray, x_j: np.ndarray,
+                      cam_j_from_cam_i: np.ndarray, s_i: float, s_j: float, K_i: np.ndarray, K_j: np.ndarray,
+                      size_i, size_j, threshold: float | None = 0.05) -> Transfer:
+    """GVP's last check: does each view's pointmap, moved into the other camera, land on its match?
+
+    With ``cam_j_from_cam_i = [R | t]``, view i's pointmap scaled by ``s_i`` goes to camera j as
+    ``s_i R P_i + t`` and view j's to camera i as ``R^T (s_j P_j − t)``; each is projected there.
+
+    Args:
+        points_i, points_j: (M, 3) the two pointmaps at the matched keypoints (each in its camera).
+        x_i, x_j: (M, 2) the matched pixels.
+        cam_j_from_cam_i: (4, 4) relative pose (unit translation).
+        s_i, s_j: each pointmap's scale for that pose.
+        K_i, K_j: (3, 3) intrinsics; size_i, size_j: (W, H).
+        threshold: the largest transfer distance, as a fraction of the image diagonal (None: no limit).
+
+    Returns:
+        the transferred pixels and the two masks (:class:`Transfer`); a match passes when both hold.
+    """
+    R, t = cam_j_from_cam_i[:3, :3], cam_j_from_cam_i[:3, 3]
+    Y_j, Y_i = (s_i * points_i) @ R.T + t, (s_j * points_j - t) @ R
+    uv_j, ok_j = _project(K_j, Y_j, size_j)
+    uv_i, ok_i = _project(K_i, Y_i, size_i)
+    uv_j[~(Y_j[:, 2] > 0)] = np.nan  # behind the camera: no pixel (such a match fails in_image anyway)
+    uv_i[~(Y_i[:, 2] > 0)] = np.nan
+    near = np.ones(len(x_i), bool)
+    if threshold is not None:
+        tol_j, tol_i = threshold * float(np.hypot(*size_j)), threshold * float(np.hypot(*size_i))
         with np.errstate(invalid="ignore"):
-            inlier &= (np.linalg.norm(uv_j - xb, axis=1) < tol_j) & (np.linalg.norm(uv_i - xa, axis=1) < tol_i)
-    return PairCheck(ransac, cheirality, in_image, inlier, T)
+            near = (np.linalg.norm(uv_j - x_j, axis=1) < tol_j) & (np.linalg.norm(uv_i - x_i, axis=1) < tol_i)
+    return Transfer(uv_i, uv_j, ok_i & ok_j, near)
 
 
 @dataclass
@@ -288,7 +329,7 @@ def verify_pairs(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool =
         counts["n_inliers"][p] = check.inlier.sum()
         poses[p] = check.cam_j_from_cam_i
     pair_of = scene.match_pair()
-    inlier_conf = np.bincount(pair_of, weights=scene.match_conf * inlier, minlength=p_count)
+    inlier_conf = sum_per_pair(pair_of, scene.match_conf * inlier, p_count)  # the weight GVP thresholds
     return Verification(focals=intrinsics[:, 0, 0], intrinsics=intrinsics, inlier=inlier, raw_conf=scene.confidence_per_pair(), inlier_conf=inlier_conf,
                         n_matches=scene.matches_per_pair(), cam_j_from_cam_i=poses,
                         seconds=time.perf_counter() - t0, **counts)

@@ -48,6 +48,16 @@ OPTIONAL_KEYS = ("gt_K", "gt_cam_from_world", "gt_points3d", "gt_outlier", "imag
                  "intrinsics_K", "intrinsics_source")
 
 
+
+def sum_per_pair(match_pair: np.ndarray, values: np.ndarray, n_pairs: int) -> np.ndarray:
+    """Sum of a per-match value over each pair's matches. (M,), (M,) -> (P,); 0 for a pair with no match.
+
+    With the match confidences this is MASt3R's raw pair score; with the confidences of the verified
+    inliers only, the weight GVP compares with its threshold of 1,000 (``gvp.py``).
+    """
+    return np.bincount(np.asarray(match_pair, dtype=np.int64), weights=np.asarray(values, dtype=np.float64),
+                       minlength=int(n_pairs)).astype(np.float64)
+
 @dataclass(frozen=True, eq=False)
 class Scene:
     """MASt3R-like front-end output for one scene (validated on construction).
@@ -143,9 +153,7 @@ class Scene:
 
     def confidence_per_pair(self) -> np.ndarray:
         """(P,) float64 sum of match confidences of each pair (MASt3R's raw pair score)."""
-        sums = np.zeros(self.n_pairs)
-        np.add.at(sums, self.match_pair(), self.match_conf)
-        return sums
+        return sum_per_pair(self.match_pair(), self.match_conf, self.n_pairs)
 
     def pair_lookup(self) -> dict[tuple[int, int], int]:
         """``{(i, j): p}`` for every pair, with ``i < j``."""
