@@ -143,13 +143,7 @@ def runs06(seed: int):
     def compute():
         s = scene("orbit-small-outliers", seed)[0]
         runs = {m: gm.run(s, m, CONFIG06) for m in ("mast3r-sfm", "g-mast3r-sfm")}
-        errors = {"paper": {}, "scene views": {}}
-        for m, r in runs.items():
-            rec = r.reconstruction
-            errors["paper"][m] = gm.pair_errors(rec.cam_from_world, s.gt_cam_from_world, rec.registered).max_error
-            errors["scene views"][m] = gm.pair_errors(rec.cam_from_world, s.gt_cam_from_world, rec.registered,
-                                                      np.flatnonzero(~s.gt_outlier)).max_error
-        return runs, errors
+        return runs, gm.metrics.protocol_errors({m: r.reconstruction for m, r in runs.items()}, s)
 
     return memo(("06", seed), compute)
 

@@ -270,6 +270,15 @@ class BundleAdjuster:
         return pose, focal_rows, pp_rows, free[self._kv] & kp_used
 
     # -- public -----------------------------------------------------------------------
+    @torch.no_grad()
+    def cameras_float64(self) -> ReprojectionCameras:
+        """The current cameras, depths and keypoints as float64 :class:`ReprojectionCameras` (what LM steps)."""
+        f64 = torch.float64  # _rotvec is zero between calls (``_bake``), so the rotations are _R_base
+        return ReprojectionCameras(
+            R=self._R_base.to(f64), t=self._t.detach().to(f64), logf=self._logf.detach().to(f64),
+            pp=(self._pp * self._pp_unit).T.detach().to(f64), logd=self._logd.detach().to(f64),
+            xy=torch.tensor(self.scene.kp_xy[self.used_kp].T, dtype=f64, device=self.dev), kv=self._kv)
+
     def rows_within(self, views) -> np.ndarray:
         """Indices of this adjuster's matches whose two views are both in ``views``."""
         return np.flatnonzero(self.corr.within(views))
@@ -361,12 +370,7 @@ class BundleAdjuster:
         """:meth:`optimize` with Levenberg–Marquardt: float64 copies of the parameters are
         stepped and written back after every step (so ``on_step`` sees the new state)."""
         lm_rows, structure = self._lm_plan(rows)
-        f64 = torch.float64
-        with torch.no_grad():  # _rotvec is zero between calls (``_bake``), so the rotations are _R_base
-            cams = ReprojectionCameras(
-                R=self._R_base.to(f64), t=self._t.detach().to(f64), logf=self._logf.detach().to(f64),
-                pp=(self._pp * self._pp_unit).T.detach().to(f64), logd=self._logd.detach().to(f64),
-                xy=torch.tensor(self.scene.kp_xy[self.used_kp].T, dtype=f64, device=self.dev), kv=self._kv)
+        cams = self.cameras_float64()
         camera_free = torch.stack([pose] * 6 + [focal_rows], 1)  # (N, 7): rotation, translation, log focal
         problem = ReprojectionProblem(cams, lm_rows, camera_free, depth_rows, self.config.robust_g, structure,
                                       self._logd_start, JACOBIAN_PRECISIONS[self.config.lm.jacobian_precision])

@@ -95,6 +95,27 @@ def pair_errors(est_cam_from_world: np.ndarray, gt_cam_from_world: np.ndarray, r
     return PairErrors(pairs=pairs, rre=rre, rte=rte, registered=both)
 
 
+def protocol_errors(reconstructions: dict, scene) -> dict:
+    """``max(RRE, RTE)`` per pair under both protocols, for each method's reconstruction.
+
+    Args:
+        reconstructions: ``{method: Reconstruction}`` (``RunResult.reconstruction`` of each run).
+        scene: the scene, with ground-truth poses and (if any) planted outliers.
+
+    Returns:
+        ``{"paper": {method: (P,)}, "scene views": {method: (P',)}}`` degrees, ``inf`` where a view is
+        unregistered: "paper" over every pair of views with a true pose (pruned views count as
+        unregistered), "scene views" with the planted outliers left out (``widgets.auc_panel``'s input).
+    """
+    gt = scene.gt_cam_from_world
+    scene_views = np.flatnonzero(~np.asarray(scene.gt_outlier, dtype=bool))
+    out: dict = {"paper": {}, "scene views": {}}
+    for method, rec in reconstructions.items():
+        out["paper"][method] = pair_errors(rec.cam_from_world, gt, rec.registered).max_error
+        out["scene views"][method] = pair_errors(rec.cam_from_world, gt, rec.registered, scene_views).max_error
+    return out
+
+
 def auc(max_errors: np.ndarray, max_threshold: int = 5) -> float:
     """AUC@δ in percent: mean over k = 1..δ of the fraction of pairs with error < k degrees.
 

@@ -424,13 +424,7 @@ def runs06():
     scene = gm.load_saved_scene("orbit-small-outliers")
     config = gm.PipelineConfig(mso=MSOConfig(record_global_error=False))
     runs = {m: gm.run(scene, m, config) for m in ("mast3r-sfm", "g-mast3r-sfm")}
-    errors = {"paper": {}, "scene views": {}}
-    for m, r in runs.items():
-        rec = r.reconstruction
-        errors["paper"][m] = gm.pair_errors(rec.cam_from_world, scene.gt_cam_from_world, rec.registered).max_error
-        errors["scene views"][m] = gm.pair_errors(rec.cam_from_world, scene.gt_cam_from_world, rec.registered,
-                                                  np.flatnonzero(~scene.gt_outlier)).max_error
-    return scene, config, runs, errors
+    return scene, config, runs, gm.metrics.protocol_errors({m: r.reconstruction for m, r in runs.items()}, scene)
 
 
 def test_06_1_a_loose_threshold_rewards_roughly_right_poses(runs06):

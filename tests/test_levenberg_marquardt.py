@@ -38,14 +38,6 @@ def _tiny_problem(seed=0):
     return cams, rows
 
 
-def _cameras_float64(ba, scene):
-    """The adjuster's current cameras, depths and keypoints as float64 :class:`ReprojectionCameras`."""
-    with torch.no_grad():
-        return ReprojectionCameras(R=ba._R_base.double(), t=ba._t.double(), logf=ba._logf.double(),
-                                   pp=(ba._pp * ba._pp_unit).T.double(), logd=ba._logd.double(),
-                                   xy=torch.tensor(scene.kp_xy[ba.used_kp].T), kv=ba._kv)
-
-
 def test_analytic_jacobian_matches_autograd():
     cams, rows = _tiny_problem()
     n, ku = cams.R.shape[0], cams.logd.shape[0]
@@ -92,7 +84,7 @@ def schur_problem():
     ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver="lm"))
     rows, _ = ba._lm_plan(np.arange(len(ba.corr)))
     n, ku = scene.n_views, len(ba.used_kp)
-    cams = _cameras_float64(ba, scene)
+    cams = ba.cameras_float64()
     camera_free = torch.zeros(n, 7, dtype=torch.bool)
     camera_free[views] = True
     camera_free[ga.anchor, :6] = False  # the gauge view's pose is held, its focal is not
@@ -183,7 +175,7 @@ def test_float32_jacobian_rows_reach_the_float64_optimum(orbit_small):
     views = np.flatnonzero(ga.aligned)
     n = scene.n_views
     rows, structure = full_ba._lm_plan(np.arange(len(full_ba.corr)))
-    at = _cameras_float64(full_ba, scene)
+    at = full_ba.cameras_float64()
     camera_free = torch.zeros(n, 7, dtype=torch.bool)
     camera_free[views] = True
     camera_free[ga.anchor, :6] = False
@@ -258,7 +250,7 @@ def test_same_optimum_as_scipy_least_squares():
     views = np.flatnonzero(ga.aligned)
     ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver="lm", lm=LMConfig(ftol=1e-12, xtol=1e-12)))
     rows, _ = ba._lm_plan(np.arange(len(ba.corr)))
-    start = _cameras_float64(ba, scene)
+    start = ba.cameras_float64()
     iterations = len(ba.optimize(300, fixed_views=[ga.anchor]))
 
     n, ku = scene.n_views, len(ba.used_kp)

@@ -115,3 +115,22 @@ def test_true_poses_score_perfectly_in_any_frame(sim, seed):
 def test_auc_lies_in_0_100(errors, delta):
     value = auc(np.array(errors), delta)
     assert 0.0 <= value <= 100.0
+
+
+def test_protocol_errors_are_pair_errors_with_and_without_the_planted_views():
+    from types import SimpleNamespace
+
+    from gmsfm_lite.metrics import pair_errors, protocol_errors
+
+    rng = np.random.default_rng(3)
+    gt = np.stack([np.eye(4)] * 5)
+    gt[:, :3, 3] = rng.normal(size=(5, 3))
+    est = gt.copy()
+    est[:, :3, 3] += rng.normal(scale=0.1, size=(5, 3))
+    registered = np.array([True, True, True, False, True])
+    scene = SimpleNamespace(gt_cam_from_world=gt, gt_outlier=np.array([False, False, False, False, True]))
+    out = protocol_errors({"a": SimpleNamespace(cam_from_world=est, registered=registered)}, scene)
+    np.testing.assert_array_equal(out["paper"]["a"], pair_errors(est, gt, registered).max_error)
+    assert len(out["paper"]["a"]) == 10 and len(out["scene views"]["a"]) == 6  # 5 views, then 4 without the planted one
+    np.testing.assert_array_equal(out["scene views"]["a"], pair_errors(est, gt, registered, [0, 1, 2, 3]).max_error)
+    assert np.isinf(out["scene views"]["a"]).sum() == 3  # the pairs of unregistered view 3
