@@ -222,6 +222,7 @@ def _nbgrader_env(jupyter_home: Path) -> dict[str, str]:
     PATH), Jupyter's data path led by ``jupyter_home`` (the grader kernel), and an empty Jupyter config folder,
     so no ``jupyter_*_config``/``nbgrader_config`` of the user's home changes what is built or graded."""
     env = dict(os.environ)
+    env.pop("GMSFM_STRICT_CHECKS", None)  # a student's wrong answer prints its hint, as in the student's own run
     env["PATH"] = os.pathsep.join([os.path.dirname(sys.executable), env.get("PATH", "")])
     env["JUPYTER_PATH"] = os.pathsep.join(p for p in [str(jupyter_home / "data"), env.get("JUPYTER_PATH", "")] if p)
     env["JUPYTER_CONFIG_DIR"] = str(jupyter_home / "config")

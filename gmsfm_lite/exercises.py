@@ -20,6 +20,7 @@ call it. ``EXERCISES`` lists every exercise with its reference and mistakes.
 
 from __future__ import annotations
 
+import os
 import sys
 import warnings
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ import numpy as np
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat_np, camera_centers, invert_rigid, project_points, transform_points, umeyama
 
-__all__ = ["EXERCISES", "Exercise", "Mistake", "CheckResult", "check", "evaluate"]
+__all__ = ["EXERCISES", "Exercise", "Mistake", "CheckResult", "CheckFailed", "check", "evaluate"]
 
 NOT_IMPLEMENTED = "not implemented yet"
 RANDOM_CASES = 6
@@ -237,13 +238,22 @@ def _makes(ex: Exercise, mistake: Mistake, answers) -> bool:
         return False
 
 
+class CheckFailed(AssertionError):
+    """A wrong answer under ``GMSFM_STRICT_CHECKS=1`` (the test suite's runs of the complete notebooks)."""
+
+
 def check(key: str, student: Callable, seed: int | None = None, **context) -> None:
     """Check the student's function for exercise ``key`` and print the verdict.
 
     A pass prints to stdout; a failure, its hints, or "not implemented yet" print to stderr and
     nothing is raised, so the notebook runs on (nbgrader scores a check with stderr output 0).
+    With ``GMSFM_STRICT_CHECKS=1`` in the environment a wrong answer raises :class:`CheckFailed`
+    instead (a stub still only prints): the test suite sets it, so that nbval, which passes any cell
+    that does not raise, fails a complete notebook whose solution no longer passes its check.
     """
     result = evaluate(key, student, seed=seed, **context)
+    if result.status == "fail" and os.environ.get("GMSFM_STRICT_CHECKS") == "1":
+        raise CheckFailed(result.message)
     print(result.message, file=sys.stdout if result.passed else sys.stderr, flush=True)
 
 

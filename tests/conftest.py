@@ -10,6 +10,10 @@ from gmsfm_lite.parallel import ensure_thread_policy
 # test, as the package's first computing import applies it for every other caller (gmsfm_lite/__init__.py).
 ensure_thread_policy()
 
+# The complete notebooks' exercise checks raise on a wrong answer here (gmsfm_lite.exercises.check): nbval passes any
+# cell that does not raise, and a solution that no longer passes its check must fail the suite. Kernels inherit it.
+os.environ["GMSFM_STRICT_CHECKS"] = "1"
+
 REPO = Path(__file__).resolve().parent.parent
 
 

@@ -2,11 +2,13 @@
 
 nbval executes the notebooks without a front end, so it cannot see whether a panel
 shows anything at all. This test does what a student does: it starts JupyterLab on
-127.0.0.1 (a free port, a token) over a temporary copy of ``notebooks/``, opens each
+127.0.0.1 (a free port, a token) over the student edition of ``notebooks/`` (``gmsfm_lite.classroom``:
+every exercise's solution a stub, every other cell as it is), opens each
 notebook in Debian's Chromium (driven by selenium through the system chromedriver;
 nothing is downloaded), runs all cells, and then, for every panel:
 
-* no error output anywhere in the notebook, and every code cell ran;
+* no error output anywhere in the notebook, every code cell ran, and every exercise's check says
+  "not implemented yet" (the student edition runs to the end with its stubs);
 * the panel's output area holds an image and the line "called with: ..." naming the
   values the callback received (``gmsfm_lite.widgets.panel``);
 * every knob's readout equals that value, and the paper's defaults are what both show;
@@ -14,6 +16,10 @@ nothing is downloaded), runs all cells, and then, for every panel:
   the readouts still equal what the callback received;
 * every 3D viewer (``gmsfm_lite.scene3d.show_scene``: an iframe holding trimesh's
   three.js page) draws into a canvas, and the browser's console shows no error.
+
+It also does with the student edition of notebook 01 (``gmsfm_lite.classroom``) what a student does with
+an exercise: run the cells up to the first check ("not implemented yet"), type an answer in place of the
+stub ("✓"), then a classic mistake (its hint), and save.
 
 It times each redraw (key press to new image) and saves a screenshot of each panel
 before and after and of each 3D viewer, plus ``report.md`` with the latencies, to ``out/browser/`` (or
@@ -130,11 +136,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _api(base: str, token: str, path: str, method: str = "GET"):
-    request = urllib.request.Request(f"{base}{path}", method=method, headers={"Authorization": f"token {token}"})
+def _api(base: str, token: str, path: str, method: str = "GET", body=None):
+    headers = {"Authorization": f"token {token}"}
+    data = None
+    if body is not None:
+        data, headers["Content-Type"] = json.dumps(body).encode(), "application/json"
+    request = urllib.request.Request(f"{base}{path}", data=data, method=method, headers=headers)
     with urllib.request.urlopen(request, timeout=10) as reply:
-        body = reply.read()
-    return json.loads(body) if body else None
+        answer = reply.read()
+    return json.loads(answer) if answer else None
 
 
 @pytest.fixture(scope="module")
@@ -142,9 +152,18 @@ def lab(tmp_path_factory):
     """A JupyterLab server over a copy of notebooks/: (base URL, token)."""
     from jupyterlab.commands import get_app_dir
 
+    from gmsfm_lite.classroom import build_editions
+
     root = tmp_path_factory.mktemp("lab")
     work = root / "notebooks"
-    shutil.copytree(REPO / "notebooks", work)
+    # The student edition (gmsfm_lite.classroom): the teaching notebooks with every solution a stub. It holds every
+    # other cell of the teaching notebooks unchanged (tests/test_student_edition.py), so the panels below are the
+    # teaching notebooks' panels, and Run All shows the student edition running to the end with its stubs.
+    build_editions(REPO / "notebooks", root / "class")
+    shutil.copytree(root / "class" / "student", work)
+    for extra in (REPO / "notebooks").iterdir():  # README and anything else the folder holds
+        if not (work / extra.name).exists():
+            (shutil.copytree if extra.is_dir() else shutil.copyfile)(extra, work / extra.name)
     # Every cell in the DOM (the default windowing attaches only visible ones), the notebook's kernel started
     # without asking, and no news, update check or toast pop-up (JupyterLab 4 asks about news in a toast that
     # covers the page's corner). Set twice: as user settings, and as the defaults of an application settings
@@ -168,6 +187,7 @@ def lab(tmp_path_factory):
     port, token = _free_port(), os.urandom(12).hex()
     env = dict(os.environ, JUPYTERLAB_SETTINGS_DIR=str(root / "settings"),
                JUPYTERLAB_WORKSPACES_DIR=str(root / "workspaces"), JUPYTER_RUNTIME_DIR=str(root / "runtime"))
+    env.pop("GMSFM_STRICT_CHECKS", None)  # as a student's JupyterLab: a wrong answer prints its hint, raises nothing
     log = open(root / "server.log", "w")
     server = subprocess.Popen(
         [sys.executable, "-m", "jupyterlab", "--no-browser", "--allow-root", f"--port={port}",
@@ -247,19 +267,23 @@ def _kernel_state(base: str, token: str, notebook: str) -> str | None:
     return None
 
 
-def _run_all(driver, base: str, token: str, notebook: str) -> None:
-    """Run → Run All Cells, once the kernel is idle; again if no cell has started (a click can land too early)."""
+def _run_menu(driver, command: str, what: str) -> None:
+    """Click JupyterLab's Run menu, then its item for ``command`` (e.g. ``runmenu:run-all``)."""
     from selenium.webdriver.common.by import By
 
+    menu = _wait(lambda: [m for m in driver.find_elements(By.CSS_SELECTOR, ".lm-MenuBar-itemLabel")
+                          if m.text == "Run"], 60, "JupyterLab's menu bar")
+    menu[0].click()
+    item = _wait(lambda: driver.find_elements(By.CSS_SELECTOR, f'.lm-Menu-item[data-command="{command}"]'), 10, what)
+    item[0].click()
+
+
+def _run_all(driver, base: str, token: str, notebook: str) -> None:
+    """Run → Run All Cells, once the kernel is idle; again if no cell has started (a click can land too early)."""
     _wait(lambda: _kernel_state(base, token, notebook) == "idle", 90,
           f"the kernel of {notebook} to start and be idle (/api/sessions)", 0.25)
     for _ in range(3):
-        menu = _wait(lambda: [m for m in driver.find_elements(By.CSS_SELECTOR, ".lm-MenuBar-itemLabel")
-                              if m.text == "Run"], 60, "JupyterLab's menu bar")
-        menu[0].click()
-        item = _wait(lambda: driver.find_elements(By.CSS_SELECTOR, '.lm-Menu-item[data-command="runmenu:run-all"]'),
-                     10, "Run → Run All Cells")
-        item[0].click()
+        _run_menu(driver, "runmenu:run-all", "Run → Run All Cells")
         try:
             _wait(lambda: any(re.search(r"[*\d]", p) for p in driver.execute_script(PROMPTS_JS)), 15,
                   "the first cell to start", 0.25)
@@ -388,6 +412,13 @@ def test_every_panel_shows_and_redraws_in_jupyterlab(path, lab, browser):
         prompts = browser.execute_script(PROMPTS_JS)
         not_run = [i for i, p in enumerate(prompts) if not re.search(r"\d", p)]
         assert not not_run, f"{path.name}: Run All stopped; code cells {not_run} (0-based) never ran"
+        checks = sum('ex.check("' in "".join(c["source"]) for c in json.loads(path.read_text())["cells"])
+        stubs = browser.execute_script(
+            "return Array.from(document.querySelectorAll('.jp-OutputArea-output'))"
+            ".filter(e => e.getAttribute('data-mime-type') === 'application/vnd.jupyter.stderr'"
+            " && e.textContent.includes('not implemented yet')).length")
+        assert checks >= 1 and stubs == checks, (
+            f"{path.name}: {stubs} check outputs say 'not implemented yet', expected one per exercise ({checks})")
 
         _check_3d_viewers(browser, path)
 
@@ -453,3 +484,189 @@ def _write_report(request):
     (OUT / "report.md").write_text("\n".join(lines) + "\n")
     with request.config.pluginmanager.get_plugin("capturemanager").global_and_fixture_disabled():
         print(f"\nbrowser panels ({OUT}):\n" + "\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- the student edition, as students use it
+#: The student notebook opened: the one whose first exercise is cheapest to reach. Notebook 01's first
+#: check (01.2, camera centres) follows only cheap cells (a saved scene, its synthesis again, one figure);
+#: 02 and 03 run global alignment before their first check, 04 GVP, 06 two whole pipelines.
+STUDENT_NOTEBOOK = "01_mast3r_outputs"
+#: What the student types in place of the stub (one line, at the stub's indentation): a right answer
+#: written differently from the teaching notebook's, then the classic mistake and the hint it must show.
+STUDENT_RIGHT = "return np.stack([-T[:3, :3].T @ T[:3, 3] for T in cam_from_world])"
+STUDENT_WRONG = "return cam_from_world[:, :3, 3]"
+STUDENT_HINT = "the translation of cam_from_world is where the world origin lands in the camera"
+
+#: One cell of the notebook (by index among all cells): its prompt, its editor's lines, its outputs (mime, text).
+CELL_JS = r"""
+const cell = document.querySelectorAll('.jp-Notebook .jp-Cell')[arguments[0]];
+const prompt = cell.querySelector('.jp-InputPrompt');
+return {prompt: prompt ? prompt.textContent : '',
+        lines: Array.from(cell.querySelectorAll('.cm-content .cm-line')).map(e => e.textContent),
+        outputs: Array.from(cell.querySelectorAll('.jp-OutputArea-output'))
+                      .map(e => [e.getAttribute('data-mime-type') || '', e.textContent])};
+"""
+
+#: Whether each main-area tab of the document named arguments[0] shows unsaved changes.
+TAB_DIRTY_JS = r"""
+return Array.from(document.querySelectorAll('.lm-DockPanel-tabBar .lm-TabBar-tab'))
+  .filter(t => t.textContent.includes(arguments[0])).map(t => t.classList.contains('jp-mod-dirty'));
+"""
+
+
+@pytest.fixture(scope="module")
+def student_edition(tmp_path_factory) -> Path:
+    """The student edition of STUDENT_NOTEBOOK, built by gmsfm_lite.classroom from a copy of the real notebook."""
+    pytest.importorskip("nbgrader")
+    from gmsfm_lite.classroom import build_editions
+
+    source = tmp_path_factory.mktemp("student-source")
+    shutil.copyfile(REPO / "notebooks" / f"{STUDENT_NOTEBOOK}.ipynb", source / f"{STUDENT_NOTEBOOK}.ipynb")
+    built = build_editions(source, tmp_path_factory.mktemp("student-build") / "class")
+    return built.student_dir / f"{STUDENT_NOTEBOOK}.ipynb"
+
+
+def _cell(driver, index: int) -> dict:
+    return driver.execute_script(CELL_JS, index)
+
+
+def _ran_again(driver, base: str, token: str, notebook: str, index: int, before: str):
+    """The cell's state once it ran after ``before`` (its prompt then): a new number, the kernel idle."""
+    now = _cell(driver, index)
+    return now if (re.search(r"\d", now["prompt"]) and now["prompt"] != before and now["outputs"]
+                   and _kernel_state(base, token, notebook) == "idle") else None
+
+
+def _type_in_place_of_last_line(driver, cell_element, text: str) -> None:
+    """Click into the cell's editor, select its last line (after the indentation) and type ``text`` over it.
+
+    Typed key by key into CodeMirror, as a student types: Ctrl+End goes to the end of the cell, Shift+Home
+    selects back to the end of the line's indentation; what is typed replaces the selection.
+    """
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    editor = cell_element.find_element(By.CSS_SELECTOR, ".cm-content")
+    driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", editor)
+    editor.click()
+    _wait(lambda: driver.execute_script("return document.activeElement === arguments[0]", editor), 10,
+          "the cell's editor to take the focus")
+    (ActionChains(driver).key_down(Keys.CONTROL).send_keys(Keys.END).key_up(Keys.CONTROL)
+     .key_down(Keys.SHIFT).send_keys(Keys.HOME).key_up(Keys.SHIFT).perform())
+    ActionChains(driver).send_keys(text).perform()
+
+
+def _shift_enter(driver) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.keys import Keys
+
+    ActionChains(driver).key_down(Keys.SHIFT).send_keys(Keys.ENTER).key_up(Keys.SHIFT).perform()
+
+
+def _streams(cell: dict, kind: str) -> str:
+    return "".join(text for mime, text in cell["outputs"] if mime == f"application/vnd.jupyter.{kind}")
+
+
+def test_student_edition_stub_answer_and_hint_in_jupyterlab(lab, browser, student_edition):
+    """A student opens the student edition, runs up to the first check ("not implemented yet"), types the
+    answer in place of the stub ("✓"), then a classic mistake (its hint)."""
+    from selenium.webdriver.common.by import By
+
+    base, token = lab
+    OUT.mkdir(parents=True, exist_ok=True)
+    name = f"student/{student_edition.name}"
+    _api(base, token, "/api/contents/student", "PUT", {"type": "directory"})
+    _api(base, token, f"/api/contents/{name}", "PUT",
+         {"type": "notebook", "format": "json", "content": json.loads(student_edition.read_text())})
+    cells = json.loads(student_edition.read_text())["cells"]
+    solution = next(i for i, c in enumerate(cells) if c["metadata"].get("nbgrader", {}).get("solution"))
+    check = solution + 1
+    assert cells[check]["metadata"]["nbgrader"].get("grade"), "the first solution cell is not followed by its check"
+    stub_line = "".join(cells[solution]["source"]).split("\n")[-1]
+    assert stub_line.strip() == 'raise NotImplementedError("not implemented yet")', stub_line
+    indent = stub_line[:len(stub_line) - len(stub_line.lstrip())]
+    start = time.monotonic()
+    browser.get(f"{base}/lab/tree/{name}?token={token}&reset")
+    try:
+        shown = _wait(lambda: browser.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-Cell"), 90, "the notebook")
+        _wait(lambda: len(browser.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-Cell")) == len(cells), 30,
+              f"all {len(cells)} cells in the page")
+        shown = browser.find_elements(By.CSS_SELECTOR, ".jp-Notebook .jp-Cell")
+        _wait(lambda: _kernel_state(base, token, name) == "idle", 90,
+              f"the kernel of {name} to start and be idle (/api/sessions)", 0.25)
+
+        # 1. select the check cell, Run → Run All Above Selected Cell, then Run → Run Selected Cell
+        prompt = shown[check].find_element(By.CSS_SELECTOR, ".jp-InputPrompt")
+        browser.execute_script("arguments[0].scrollIntoView({block: 'center'})", prompt)
+        prompt.click()
+        _wait(lambda: "jp-mod-active" in shown[check].get_attribute("class"), 10, "the check cell to be selected")
+        _run_menu(browser, "notebook:run-all-above", "Run → Run All Above Selected Cell")
+
+        def above_ran():
+            prompts = [_cell(browser, i)["prompt"] for i, c in enumerate(cells[:check]) if c["cell_type"] == "code"]
+            return (all(re.search(r"\d", p) for p in prompts) and not any("*" in p for p in prompts)
+                    and _kernel_state(base, token, name) == "idle")
+
+        _wait(above_ran, 300, f"the {check} cells above the first check to run", 0.5)
+        errors = _errors(browser)
+        assert not errors, f"{name}: error output above the first check:\n" + "\n---\n".join(errors)
+        assert "jp-mod-active" in shown[check].get_attribute("class"), "the check cell is no longer selected"
+        _run_menu(browser, "notebook:run-cell", "Run → Run Selected Cell and Do not Advance")
+        stub = _wait(lambda: _ran_again(browser, base, token, name, check, ""), 120, "the check cell's verdict")
+        assert "not implemented yet" in _streams(stub, "stderr") and _streams(stub, "stdout") == "", stub["outputs"]
+        reached = time.monotonic() - start
+        shown[check].screenshot(str(OUT / "student_check_stub.png"))
+
+        # 2. the right answer, typed over the stub: the check passes
+        for text, verdict in ((STUDENT_RIGHT, "pass"), (STUDENT_WRONG, "hint")):
+            _type_in_place_of_last_line(browser, shown[solution], text)
+            lines = _wait(lambda: (lambda got: got if got and got[-1] == indent + text else None)(
+                _cell(browser, solution)["lines"]), 10, f"the editor to show the typed line {text!r}")
+            assert lines[:-1] == "".join(cells[solution]["source"]).split("\n")[:-1], (
+                f"typing changed more than the stub's line: {lines}")
+            before = _cell(browser, check)["prompt"]
+            _shift_enter(browser)  # runs the solution cell, moves to the check cell
+            _wait(lambda: "jp-mod-active" in shown[check].get_attribute("class"), 30,
+                  "Shift+Enter to move on to the check cell")
+            _shift_enter(browser)  # runs the check
+            after = _wait(lambda: _ran_again(browser, base, token, name, check, before), 120,
+                          f"the check cell's verdict on {text!r}")
+            out, err = _streams(after, "stdout"), _streams(after, "stderr")
+            shown[check].screenshot(str(OUT / f"student_check_{verdict}.png"))
+            if verdict == "pass":
+                assert out.startswith("✓ Exercise 01.2") and err == "", after["outputs"]
+            else:
+                assert out == "" and err.startswith("✗ Exercise 01.2") and f"hint: {STUDENT_HINT}" in err, \
+                    after["outputs"]
+        assert not _errors(browser)
+
+        # 3. save (Ctrl+S, as a student hands in): the file holds the typed line and the check cell as it was
+        from selenium.webdriver.common.action_chains import ActionChains
+        from selenium.webdriver.common.keys import Keys
+
+        def dirty() -> list[bool]:
+            return browser.execute_script(TAB_DIRTY_JS, student_edition.name)
+
+        assert dirty() == [True], f"the notebook's tab should show unsaved changes: {dirty()}"
+        ActionChains(browser).key_down(Keys.CONTROL).send_keys("s").key_up(Keys.CONTROL).perform()
+        _wait(lambda: dirty() == [False], 30, "Ctrl+S to save the notebook (its tab no longer marked dirty)")
+        saved = _api(base, token, f"/api/contents/{name}")["content"]["cells"]
+        assert saved[solution]["source"].split("\n")[-1] == indent + STUDENT_WRONG
+        assert saved[check]["source"] == "".join(cells[check]["source"])
+        _REPORT_STUDENT.append(f"{name}: first check reached and run in {reached:.1f} s, whole test "
+                               f"{time.monotonic() - start:.1f} s ({_load()})")
+    finally:
+        browser.save_screenshot(str(OUT / "student_page.png"))
+        _shut_down_kernels(base, token)
+
+
+_REPORT_STUDENT: list[str] = []
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _write_student_report(request):
+    yield
+    if _REPORT_STUDENT:
+        with request.config.pluginmanager.get_plugin("capturemanager").global_and_fixture_disabled():
+            print("\nstudent edition in JupyterLab:\n" + "\n".join(_REPORT_STUDENT))

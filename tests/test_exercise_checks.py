@@ -169,7 +169,8 @@ def test_the_random_inputs_change_from_call_to_call_unless_seeded(scene):
     assert np.array_equal(again[0], again[1])
 
 
-def test_check_prints_a_pass_on_stdout_and_a_failure_on_stderr_without_raising(capsys):
+def test_check_prints_a_pass_on_stdout_and_a_failure_on_stderr_without_raising(capsys, monkeypatch):
+    monkeypatch.delenv("GMSFM_STRICT_CHECKS", raising=False)  # as in a student's notebook (conftest sets it)
     ex.check("06.1", auc_right)
     out, err = capsys.readouterr()
     assert out.startswith("✓ Exercise 06.1") and err == ""
@@ -473,3 +474,13 @@ def test_a_planted_mistake_gets_its_hint(key, text, wrong, scene):
         result = ex.evaluate(key, wrong, seed=seed, **_context(key, scene))
         assert result.status == "fail", (seed, result.message)
         assert any(text in h for h in result.hints), (seed, result.message)
+
+
+def test_under_strict_checks_a_wrong_answer_raises_and_a_stub_does_not(monkeypatch, capsys):
+    monkeypatch.setenv("GMSFM_STRICT_CHECKS", "1")  # as the suite's nbval runs of the complete notebooks
+    with pytest.raises(ex.CheckFailed, match="hint: percent against fraction"):
+        ex.check("06.1", lambda e, t: auc_right(e, t) / 100)
+    ex.check("06.1", lambda e, t: (_ for _ in ()).throw(NotImplementedError()))
+    assert "not implemented yet" in capsys.readouterr().err
+    ex.check("06.1", auc_right)
+    assert capsys.readouterr().out.startswith("✓")
