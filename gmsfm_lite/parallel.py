@@ -26,8 +26,9 @@ A worker is a fresh Python (``spawn``: a forked torch with live threads can dead
 that imports torch and gmsfm-lite, about 3 s on a laptop CPU. A notebook that runs the
 methods of section 1 and then an ablation pays that once, not once per cell: the pool
 for a given number of workers lives until the interpreter exits. Every worker runs torch
-on one thread — the processes are the parallelism — and every run is deterministic, so
-a result does not depend on which worker made it.
+on the policy's threads, as its parent does (one by default: the processes are the parallelism),
+and every run is deterministic, so a result does not depend on which process made it (with
+``GMSFM_TORCH_THREADS=2`` a worker on one thread ended a run 1e-7 px away from its parent).
 """
 
 from __future__ import annotations
@@ -133,15 +134,17 @@ def map_in_threads(fn, items, threads: int | None = None):
         yield from pool.map(fn, items)
 
 
-def _one_thread() -> None:
-    """Worker start-up: one torch thread and one loop thread per process; Ctrl-C is the parent's to handle."""
+def _worker_start() -> None:
+    """Worker start-up: the policy's torch threads and one loop thread per process; Ctrl-C is the parent's."""
     import signal
     import threading
 
     from tqdm import tqdm
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # else every idle worker prints a traceback
-    apply_thread_policy(torch_threads=1, loop_threads=1)
+    # torch as the parent runs it ($GMSFM_TORCH_THREADS, 1 by default): a float32 sum over two threads rounds
+    # otherwise than over one, and a run must give the same numbers in a worker as in the caller's process
+    apply_thread_policy(loop_threads=1)
     # tqdm's default lock holds a named semaphore: a worker terminated on Ctrl-C would leak it, and the
     # resource tracker would warn about it at exit. A worker's bars need no lock shared between processes.
     tqdm.set_lock(threading.RLock())
@@ -153,7 +156,7 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
         raise ConfigError(f"a worker pool needs at least 2 workers, got {workers!r}")
     pool = _pools.get(workers)
     if pool is None or getattr(pool, "_broken", False):
-        pool = ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=_one_thread)
+        pool = ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=_worker_start)
         _pools[workers] = pool
     return pool
 

@@ -134,8 +134,9 @@ def test_apply_thread_policy_sets_what_it_returns_and_checks_its_counts():
         parallel.apply_thread_policy(torch_threads=before["torch"], loop_threads=before["loop"])
 
 
-def test_workers_run_one_torch_thread_and_one_loop_thread(monkeypatch):
-    # a fresh pool started where the policy would give 2 torch threads: its workers still run on 1
+def test_workers_run_the_policys_torch_threads_and_one_loop_thread(monkeypatch):
+    # a fresh pool started where the policy gives 2 torch threads: its workers run torch on 2, as the caller does
+    # (a run must give the same numbers in a worker as in the caller: tests/test_ablation.py), loops on 1
     monkeypatch.setenv(parallel.TORCH_THREADS_ENV, "2")
     old = parallel._pools.pop(2, None)
     if old is not None:
@@ -143,5 +144,5 @@ def test_workers_run_one_torch_thread_and_one_loop_thread(monkeypatch):
     # each call first imports a module that computes (which applies the policy where none was set)
     asked = "__import__('gmsfm_lite.pipeline') and __import__('gmsfm_lite.parallel').parallel.thread_policy()"
     policies = parallel.map_in_workers(eval, [(asked,), (asked,)], 2)
-    assert policies == [{"torch": 1, "loop": 1, "opencv": 1}] * 2
+    assert policies == [{"torch": 2, "loop": 1, "opencv": 1}] * 2
     assert parallel.map_in_workers(parallel.torch_threads_from_env, [()], 2) == [2]   # the variable did reach them
