@@ -581,8 +581,12 @@ def _focal_lstsq(xy, pts3d, image_size, centre):
 
 
 def _rho(r, g):
-    o = (1.0 / g) ** (1.0 / (g - 1.0))
-    return (r + o) ** g - o**g
+    """The library's robust kernel (``optim.robust_kernel``) on a numpy array."""
+    import torch
+
+    from .optim import robust_kernel
+
+    return robust_kernel(torch.as_tensor(r, dtype=torch.float64), g).numpy()
 
 
 def _eq1_with(distance=lambda d: d, weight=True, kernel=True, world=True):
