@@ -26,9 +26,11 @@ A worker is a fresh Python (``spawn``: a forked torch with live threads can dead
 that imports torch and gmsfm-lite, about 3 s on a laptop CPU. A notebook that runs the
 methods of section 1 and then an ablation pays that once, not once per cell: the pool
 for a given number of workers lives until the interpreter exits. Every worker runs torch
-on the policy's threads, as its parent does (one by default: the processes are the parallelism),
-and every run is deterministic, so a result does not depend on which process made it (with
-``GMSFM_TORCH_THREADS=2`` a worker on one thread ended a run 1e-7 px away from its parent).
+on as many threads as its caller does when the pool starts (one by default: the processes are
+the parallelism), and a caller that has changed its count since gets a pool of its own. Every
+run is deterministic, so a result does not depend on which process made it: a float32 sum
+over two threads rounds otherwise than over one (a worker on one thread ended a run 1e-7 px
+away from its caller on two).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from .errors import ConfigError, GmsfmError
 #: The environment variable that sets torch's intra-op threads (unset or empty: 1).
 TORCH_THREADS_ENV = "GMSFM_TORCH_THREADS"
 
-_pools: dict[int, ProcessPoolExecutor] = {}
+_pools: dict[tuple[int, int], ProcessPoolExecutor] = {}  # by (workers, torch threads)
 _loop_threads = 1  # map_in_threads' default; set by apply_thread_policy
 _applied = False   # whether apply_thread_policy has run in this process
 
@@ -103,7 +105,8 @@ def apply_thread_policy(torch_threads: int | None = None, loop_threads: int | No
 def ensure_thread_policy() -> None:
     """:func:`apply_thread_policy` with its defaults, unless it has run in this process already.
 
-    A worker process sets its own counts first (one of each), and a later import must keep them.
+    A worker process sets its own counts first (its caller's torch threads, one loop thread), and a later
+    import must keep them.
     """
     if not _applied:
         apply_thread_policy()
@@ -134,30 +137,41 @@ def map_in_threads(fn, items, threads: int | None = None):
         yield from pool.map(fn, items)
 
 
-def _worker_start() -> None:
-    """Worker start-up: the policy's torch threads and one loop thread per process; Ctrl-C is the parent's."""
+def _worker_start(torch_threads: int) -> None:
+    """Worker start-up: the caller's torch threads and one loop thread per process; Ctrl-C is the parent's."""
     import signal
     import threading
 
     from tqdm import tqdm
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # else every idle worker prints a traceback
-    # torch as the parent runs it ($GMSFM_TORCH_THREADS, 1 by default): a float32 sum over two threads rounds
-    # otherwise than over one, and a run must give the same numbers in a worker as in the caller's process
-    apply_thread_policy(loop_threads=1)
+    # torch as the caller runs it: a run must give the same numbers in a worker as in the caller's process
+    apply_thread_policy(torch_threads=torch_threads, loop_threads=1)
     # tqdm's default lock holds a named semaphore: a worker terminated on Ctrl-C would leak it, and the
     # resource tracker would warn about it at exit. A worker's bars need no lock shared between processes.
     tqdm.set_lock(threading.RLock())
 
 
+def _pool_key(workers: int) -> tuple[int, int]:
+    import torch
+
+    return workers, torch.get_num_threads()
+
+
 def worker_pool(workers: int) -> ProcessPoolExecutor:
-    """The session's pool of ``workers`` processes (made on first use; a broken one is replaced)."""
+    """The session's pool of ``workers`` processes running torch on this process's threads now.
+
+    Made on first use; a broken one is replaced. A caller that changes its torch threads
+    (:func:`apply_thread_policy`) gets another pool, whose workers run that many.
+    """
     if not (isinstance(workers, int) and workers >= 2):
         raise ConfigError(f"a worker pool needs at least 2 workers, got {workers!r}")
-    pool = _pools.get(workers)
+    key = _pool_key(workers)
+    pool = _pools.get(key)
     if pool is None or getattr(pool, "_broken", False):
-        pool = ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=_worker_start)
-        _pools[workers] = pool
+        pool = ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=_worker_start,
+                                   initargs=(key[1],))
+        _pools[key] = pool
     return pool
 
 
@@ -170,6 +184,7 @@ def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
     """
     import signal
 
+    key = _pool_key(workers)
     pool, futures = worker_pool(workers), []
     try:
         # Workers start during submit; with Ctrl-C blocked then, they inherit the block and a terminal's Ctrl-C
@@ -182,7 +197,7 @@ def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
                 signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         return [f.result() for f in futures]
     except BrokenProcessPool:
-        _pools.pop(workers, None)
+        _pools.pop(key, None)
         raise GmsfmError(
             "a worker process died before it finished: killed for memory, or started by a script whose "
             "top level does the work (spawned workers import the script again: put its work under "
@@ -191,7 +206,7 @@ def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
         for f in futures:
             f.cancel()
         if isinstance(exc, KeyboardInterrupt):  # Ctrl-C or SIGTERM: stop the running calls too, not in minutes
-            _pools.pop(workers, None)
+            _pools.pop(key, None)
             for process in list((getattr(pool, "_processes", None) or {}).values()):
                 process.terminate()
             pool.shutdown(wait=True, cancel_futures=True)  # quick now; frees the queues (no "leaked semaphore")

@@ -21,7 +21,8 @@ It also does with the student edition of notebook 01 (``gmsfm_lite.classroom``) 
 an exercise: run the cells up to the first check ("not implemented yet"), type an answer in place of the
 stub ("✓"), then a classic mistake (its hint), and save.
 
-It times each redraw (key press to new image) and saves a screenshot of each panel
+It times each redraw (key press to new image; reported, not asserted: that the panels of 01, 04, 06 and 07
+only redraw is counted in ``tests/test_widgets.py``) and saves a screenshot of each panel
 before and after and of each 3D viewer, plus ``report.md`` with the latencies, to ``out/browser/`` (or
 ``$GMSFM_BROWSER_OUT``). Run it alone with ``.venv/bin/python -m pytest tests/test_browser.py -s -n 0``; in the whole
 suite it runs with no other test beside it.
@@ -62,10 +63,6 @@ PAPER_DEFAULTS = {"conf_threshold": 1000.0, "louvain_resolution": 1.0, "spring_k
                   "separation_threshold": 1.5, "k": 5.0, "l": 10.0, "delta": 0.01, "threshold": 5.0}
 #: The knob each panel moves (by notebook stem and panel index); otherwise its first slider.
 MOVED_KNOB = {("07_real_images", 0): "view_j"}  # moving view_i onto view_j would pick one view twice
-#: Panels that only recompute and redraw (no optimiser runs): their redraw must take at most this.
-REDRAW_ONLY = {"01", "04", "06", "07"}
-#: ... on an idle machine; on a loaded one the limit grows with the contention for the CPU (:func:`_redraw_limit`).
-REDRAW_LIMIT_S = 2.0
 RUN_ALL_TIMEOUT_S = 420
 REDRAW_TIMEOUT_S = 180
 #: Every wait below is its base time times this factor (a loaded machine needs more; a hang still ends).
@@ -97,15 +94,6 @@ def _contention() -> float:
     return max(1.0, os.getloadavg()[0] / _cores())
 
 
-def _redraw_limit() -> float:
-    """The redraw limit for a panel that only redraws: REDRAW_LIMIT_S on an idle machine, times the contention.
-
-    A redraw is CPU work in three processes (kernel, JupyterLab, Chromium); with k runnable tasks per core each
-    gets about 1/k of one, so an unchanged redraw takes about k times as long. What the limit is there to
-    catch, a panel that runs an optimiser or GVP's verification again on every move, costs seconds more on an
-    idle machine and grows by the same factor, so the scaled limit still separates the two.
-    """
-    return REDRAW_LIMIT_S * _contention()
 
 #: An IPython traceback as JupyterLab renders it (errors and stderr share one mime type there).
 TRACEBACK = re.compile(r"^-{20,}\s*\n\s*\w+(Error|Exception|Interrupt|Exit)\b|Traceback \(most recent call last\)",
@@ -451,20 +439,17 @@ def test_every_panel_shows_and_redraws_in_jupyterlab(path, lab, browser):
 
             after = _wait(redrawn, REDRAW_TIMEOUT_S, f"{where} to redraw after moving {moved}")
             latency = time.monotonic() - t0
-            contention, limit = _contention(), _redraw_limit()
+            contention = _contention()
             time.sleep(0.3)  # the readouts settle with the same message; read them once more
             after = browser.execute_script(PANELS_JS)[index]
             used_after = _check_readouts(after, f"{where} after moving {moved}")
             assert not _same(used_after[moved], used[moved]), f"{where}: {moved} did not change"
             box.screenshot(str(OUT / f"{path.stem}_panel{index}_after.png"))
-            only_redraws = path.stem[:2] in REDRAW_ONLY
+            # measured, never asserted: a slow machine is not a broken panel. That the panels of 01, 04, 06 and 07
+            # only redraw (no optimiser, no verification of every pair) is counted, not timed: tests/test_widgets.py
             _REPORT.append({"panel": where, "moved": f"{moved} {used[moved]} -> {used_after[moved]}",
                             "redraw_s": round(latency, 2), "run_all_s": round(run_seconds, 1),
-                            "contention": contention, "limit_s": limit if only_redraws else None})
-            if only_redraws:
-                assert latency <= limit, (
-                    f"{where}: redraw took {latency:.2f} s (> {limit:.2f} s = {REDRAW_LIMIT_S} s x contention "
-                    f"{contention:.2f}, {_load()}) for a panel that only redraws")
+                            "contention": contention})
     finally:
         browser.save_screenshot(str(OUT / f"{path.stem}_page.png"))
         _shut_down_kernels(base, token)
@@ -475,10 +460,9 @@ def _write_report(request):
     yield
     if not _REPORT:
         return
-    lines = ["| panel | knob moved | redraw s | limit s | contention (load per core, >= 1) | Run All s |",
-             "|---|---|---|---|---|---|"]
-    lines += [f"| {r['panel']} | {r['moved']} | {r['redraw_s']:.2f} | "
-              f"{'–' if r['limit_s'] is None else format(r['limit_s'], '.2f')} | {r['contention']:.2f} | "
+    lines = ["| panel | knob moved | redraw s | contention (load per core, >= 1) | Run All s |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {r['panel']} | {r['moved']} | {r['redraw_s']:.2f} | {r['contention']:.2f} | "
               f"{r['run_all_s']:.1f} |" for r in _REPORT]
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "report.md").write_text("\n".join(lines) + "\n")

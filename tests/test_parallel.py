@@ -134,15 +134,26 @@ def test_apply_thread_policy_sets_what_it_returns_and_checks_its_counts():
         parallel.apply_thread_policy(torch_threads=before["torch"], loop_threads=before["loop"])
 
 
-def test_workers_run_the_policys_torch_threads_and_one_loop_thread(monkeypatch):
-    # a fresh pool started where the policy gives 2 torch threads: its workers run torch on 2, as the caller does
-    # (a run must give the same numbers in a worker as in the caller: tests/test_ablation.py), loops on 1
+def test_workers_run_their_callers_torch_threads_and_one_loop_thread(monkeypatch):
+    # a run must give the same numbers in a worker as in its caller (tests/test_ablation.py), so a worker runs torch
+    # on the caller's threads, loops on 1; a caller that changes its count gets a pool of its own
     monkeypatch.setenv(parallel.TORCH_THREADS_ENV, "2")
-    old = parallel._pools.pop(2, None)
-    if old is not None:
-        old.shutdown(wait=True)
+    before = parallel.thread_policy()
     # each call first imports a module that computes (which applies the policy where none was set)
     asked = "__import__('gmsfm_lite.pipeline') and __import__('gmsfm_lite.parallel').parallel.thread_policy()"
-    policies = parallel.map_in_workers(eval, [(asked,), (asked,)], 2)
-    assert policies == [{"torch": 2, "loop": 1, "opencv": 1}] * 2
-    assert parallel.map_in_workers(parallel.torch_threads_from_env, [()], 2) == [2]   # the variable did reach them
+    for key in [(2, 2), (2, 1)]:   # fresh pools, started where the variable is set
+        if key in parallel._pools:
+            parallel._pools.pop(key).shutdown(wait=True)
+    made = []
+    try:
+        for threads in (2, 1):
+            parallel.apply_thread_policy(torch_threads=threads)
+            made.append(parallel.worker_pool(2))
+            policies = parallel.map_in_workers(eval, [(asked,), (asked,)], 2)
+            assert policies == [{"torch": threads, "loop": 1, "opencv": 1}] * 2
+        assert made[0] is not made[1]
+        assert parallel.map_in_workers(parallel.torch_threads_from_env, [()], 2) == [2]   # the variable reached them
+    finally:
+        parallel.apply_thread_policy(torch_threads=before["torch"], loop_threads=before["loop"])
+        for key in [k for k, pool in parallel._pools.items() if any(pool is m for m in made)]:
+            parallel._pools.pop(key).shutdown(wait=True)   # no pool of this test's outlives it

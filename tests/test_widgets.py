@@ -376,3 +376,45 @@ def test_real_pair_panel_draws_on_images_and_headless(small_outliers):
     direct = gw.real_pair_panel(scene, result.verification, None, first["view_i"], 5)
     assert panel.result["view_j"] == 5
     np.testing.assert_equal(panel.result.numbers, direct.numbers)  # the slider reran the callback with view_j = 5
+
+
+# ----------------------------------------------------------------------------- panels that only redraw
+
+
+def test_panels_that_only_redraw_run_no_optimiser_and_verify_at_most_one_pair(small_outliers, monkeypatch):
+    # what tests/test_browser.py's REDRAW_ONLY panels (01, 04, 06, 07) promise, checked by counting, not by a clock:
+    # a move recomputes and redraws, it never runs Adam, LM or bundle adjustment, nor GVP's verification of all pairs
+    import torch
+
+    from gmsfm_lite import alignment, bundle_adjustment, gvp, optim
+
+    scene, result, *_ = small_outliers
+    v = result.verification
+
+    def forbidden(name):
+        def call(*args, **kwargs):
+            raise AssertionError(f"a panel that only redraws called {name}")
+        return call
+
+    monkeypatch.setattr(torch.optim.Adam, "step", forbidden("Adam.step"))        # Eq. 1's optimiser
+    monkeypatch.setattr(optim.LazyAdam, "step", forbidden("LazyAdam.step"))     # Eq. 2's
+    monkeypatch.setattr(alignment, "levenberg_marquardt", forbidden("levenberg_marquardt (alignment)"))
+    monkeypatch.setattr(bundle_adjustment, "levenberg_marquardt", forbidden("levenberg_marquardt (BA)"))
+    monkeypatch.setattr(bundle_adjustment.BundleAdjuster, "__init__", forbidden("BundleAdjuster"))
+    verified = []
+    real_verify_pair = gvp.verify_pair
+    monkeypatch.setattr(gvp, "verify_pair", lambda *a, **k: verified.append(a[1]) or real_verify_pair(*a, **k))
+    monkeypatch.setattr(gvp, "verify_pairs", forbidden("verify_pairs"))
+
+    moves = [(gw.failure_modes_panel, {"pixel_noise": 0.8, **SMALL}),                          # 01
+             (gw.gvp_panel, {"scene": scene, "verification": v, "conf_threshold": 1500.0}),    # 04 and 07
+             (gw.auc_panel, {"errors": {"paper": {"a": np.array([0.5, 3.0])}}, "threshold": 6}),   # 06
+             (gw.real_pair_panel, {"scene": scene, "verification": v, "view_i": 0, "view_j": 2})]  # 07
+    for callback, knobs in moves:
+        verified.clear()
+        check_result(callback(**knobs))
+        assert len(verified) <= (callback is gw.real_pair_panel), (callback.__name__, verified)
+        plt.close("all")
+    assert len(verified) == 1   # the pair panel does re-verify its pair: the counting sees a call
+    with pytest.raises(AssertionError, match="only redraws called Adam.step"):
+        gw.global_alignment_panel(scene, iterations=2)   # notebook 02's panel optimises, and the guard sees it
