@@ -21,7 +21,7 @@ import numpy as np
 from .datasets import ImageSet, list_eth3d_scenes, load_dataset, load_eth3d_scene
 from .errors import ConfigError
 from .frontends.classical import ClassicalConfig, run_classical
-from .metrics import pose_metrics, pruning_precision_recall
+from .metrics import protocol_pose_metrics, pruning_precision_recall
 from .parallel import check_count
 from .pipeline import PipelineConfig, run
 
@@ -40,13 +40,9 @@ def _focal_row(K: np.ndarray, images: ImageSet, source: str) -> dict:
 
 
 def _metrics(cam_from_world, registered, images: ImageSet) -> dict:
-    gt = images.gt_cam_from_world
-    known = np.isfinite(gt).reshape(len(gt), -1).all(1)
-    out = {"paper": pose_metrics(cam_from_world, gt, registered, np.flatnonzero(known)).as_dict()}
-    if images.gt_outlier is not None and images.gt_outlier.any():
-        views = np.flatnonzero(known & ~images.gt_outlier)
-        out["scene_views"] = pose_metrics(cam_from_world, gt, registered, views).as_dict()
-    return out
+    # scene views only where some view is foreign (mixed-in views have no true pose here)
+    outlier = images.gt_outlier if images.gt_outlier is not None and images.gt_outlier.any() else None
+    return protocol_pose_metrics(cam_from_world, registered, images.gt_cam_from_world, outlier)
 
 
 def compare_imageset(images: ImageSet, *, methods=("mast3r-sfm", "g-mast3r-sfm"), colmap: bool = True,

@@ -219,12 +219,6 @@ def umeyama(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None,
     return s, R, t
 
 
-def similarity_matrix(s: float, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """4x4 matrix of ``x -> s R x + t``."""
-    T = rigid_matrix(s * np.asarray(R), t)
-    return T
-
-
 # ----------------------------------------------------------------------------- torch
 
 

@@ -467,15 +467,6 @@ class GVPResult:
                         "best_sum_to_kept": float(self.verification.inlier_conf[between].max(initial=0.0))})
         return out
 
-    def adjacent_communities(self) -> dict[int, set[int]]:
-        """``Adj(C_i)``: for each community, the other communities joined to it by an edge."""
-        adj: dict[int, set[int]] = {c: set() for c in range(len(self.communities))}
-        for u, v in self.graph.edges:
-            a, b = int(self.community_of[u]), int(self.community_of[v])
-            if a != b:
-                adj[a].add(b)
-                adj[b].add(a)
-        return adj
 
 
 def prune(graph: nx.Graph, communities: list[list[int]], scores: np.ndarray, threshold: float) -> list[int]:

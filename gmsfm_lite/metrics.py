@@ -281,6 +281,22 @@ def warn_unusable_ground_truth(scene) -> bool:
     return problem is not None
 
 
+def protocol_pose_metrics(cam_from_world: np.ndarray, registered: np.ndarray, gt_cam_from_world: np.ndarray,
+                          gt_outlier: np.ndarray | None = None) -> dict:
+    """The pose metrics under both protocols, as JSON-ready dicts (one code path for every caller).
+
+    ``paper``: all views with a finite true pose (an unregistered or pruned one counts as
+    failed); ``scene_views``, when ``gt_outlier`` is given: the same without the planted views.
+    """
+    gt = gt_cam_from_world
+    known = np.isfinite(gt).reshape(len(gt), -1).all(1)
+    out = {"paper": pose_metrics(cam_from_world, gt, registered, np.flatnonzero(known)).as_dict()}
+    if gt_outlier is not None:
+        views = np.flatnonzero(known & ~np.asarray(gt_outlier, bool))
+        out["scene_views"] = pose_metrics(cam_from_world, gt, registered, views).as_dict()
+    return out
+
+
 def evaluate(recon, scene, tau: float | None = None) -> dict:
     """Every metric a scene's ground truth allows, as a JSON-ready dict.
 
@@ -296,13 +312,8 @@ def evaluate(recon, scene, tau: float | None = None) -> dict:
     gt = scene.gt_cam_from_world
     poses = ground_truth_problem(scene) is None
     known = np.isfinite(gt).reshape(len(gt), -1).all(1)
-    out = {}
-    if poses:
-        out["paper"] = pose_metrics(recon.cam_from_world, gt, recon.registered, np.flatnonzero(known)).as_dict()
+    out = protocol_pose_metrics(recon.cam_from_world, recon.registered, gt, scene.gt_outlier) if poses else {}
     if scene.gt_outlier is not None:
-        if poses:
-            views = np.flatnonzero(known & ~scene.gt_outlier)
-            out["scene_views"] = pose_metrics(recon.cam_from_world, gt, recon.registered, views).as_dict()
         p, r = pruning_precision_recall(recon.pruned, scene.gt_outlier)
         out["pruning"] = {"precision": p, "recall": r, "n_pruned": int(recon.pruned.sum()),
                           "n_planted": int(scene.gt_outlier.sum())}

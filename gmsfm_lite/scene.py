@@ -126,10 +126,6 @@ class Scene:
     def n_matches(self) -> int:
         return len(self.match_kp)
 
-    @property
-    def has_gt_poses(self) -> bool:
-        return self.gt_cam_from_world is not None
-
     # -- access -----------------------------------------------------------------
     def keypoint_rows(self, view: int) -> slice:
         """Rows of ``kp_*`` that belong to ``view``."""

@@ -25,7 +25,7 @@ It times each redraw (key press to new image; reported, not asserted: that the p
 only redraw is counted in ``tests/test_widgets.py``) and saves a screenshot of each panel
 before and after and of each 3D viewer, plus ``report.md`` with the latencies, to ``out/browser/`` (or
 ``$GMSFM_BROWSER_OUT``). Run it alone with ``.venv/bin/python -m pytest tests/test_browser.py -s -n 0``; in the whole
-suite it runs with no other test beside it.
+suite it runs beside the other tests, on one xdist worker.
 
 A slow machine is not a broken notebook: the kernel's state is read from JupyterLab's own REST API
 (``/api/sessions``), never from status-bar text that differs between JupyterLab versions; every wait is
@@ -114,8 +114,7 @@ def _missing() -> str | None:
     return None
 
 
-pytestmark = [pytest.mark.skipif(_missing() is not None, reason=f"browser test skipped: {_missing()}"),
-              pytest.mark.exclusive]  # its redraw times need the machine to itself (tests/conftest.py)
+pytestmark = pytest.mark.skipif(_missing() is not None, reason=f"browser test skipped: {_missing()}")
 
 
 def _free_port() -> int:

@@ -3,7 +3,9 @@
 Fixture notebooks in ``tmp_path`` follow the exercise conventions of ``docs/classroom.md``:
 two graded notebooks of two exercises each, and one without exercises. Their check
 function is defined in the notebook itself: a pass on stdout, anything else on stderr,
-never raising; it also checks that the kernel is this test's Python (the grading kernel).
+never raising; it also checks that the kernel is this test's Python (the grading kernel; that the
+package imports there is ``tests/test_student_edition.py``'s grading of notebook 01). They import
+nothing heavy, so that grading seven of them stays quick.
 The tests marked ``slow`` run notebooks through nbgrader (several seconds each).
 """
 
@@ -23,8 +25,6 @@ from gmsfm_lite.cli import main  # noqa: E402
 
 CHECK_HELPER = f'''\
 import sys
-
-import gmsfm_lite  # the notebooks import the public API; the grading kernel must have it
 
 
 def check(label, got_fn, want_fn, *args):
