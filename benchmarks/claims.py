@@ -11,7 +11,7 @@ the same library calls. A claim's *margin* is how far it holds, in its own unit:
 that are counts or sets (``n_pruned_views == 3``) are *exact*: they hold or they do not.
 
 The notebook's seed is seed 0 (every notebook's scene is its preset at seed 0; notebook 06's suite is
-seeds 0, 1, and its item 3 adds 2): seed ``s`` replaces it by ``s`` (06's suite by ``s, s + 1``).
+seed 0, and its item 3 adds 1 and 2): seed ``s`` replaces it by ``s`` (06's item 3 by ``s, s + 1, s + 2``).
 Notebook 01's panel has its own seed knob; item 5, a sweep of five such seeds, starts at ``s``.
 Notebook 07's items are not seeded (real images, RANSAC seeded per pair): they are not here.
 
@@ -328,6 +328,8 @@ CLAIMS = [
     Claim("06_1", "G-MASt3R-SfM: AUC@1 < AUC@30 <= the ceiling", "exact", lambda s: auc06(s)[1]),
     Claim("06_2", "the staircase overstates: gap(1) > 3 x gap(5) > 0", "ratio",
           lambda s: ratio(staircase_gap06(s, 1), staircase_gap06(s, 5), 3)),
+    Claim("06_3", "seed s: Ours lower RRE than Random (with GVP)", "°", lambda s: orders06(s, 1)[0]),
+    Claim("06_3", "seed s: RTE level, |Ours - Random| < TIE_06_3", "°", lambda s: TIE_06_3 - abs(orders06(s, 1)[1])),
     Claim("06_3", "seeds s, s+1: Ours lower RRE than Random (with GVP)", "°", lambda s: orders06(s, 2)[0]),
     Claim("06_3", "seeds s, s+1: RTE level, |Ours - Random| < TIE_06_3", "°", lambda s: TIE_06_3 - abs(orders06(s, 2)[1])),
     Claim("06_3", "seeds s..s+2: Ours lower RRE than Random (with GVP)", "°", lambda s: orders06(s, 3)[0]),

@@ -463,14 +463,15 @@ def test_06_3_a_third_seed_keeps_the_rre_order_and_leaves_the_rte_level_within_n
     suite = [("orbit-small-outliers", s) for s in (0, 1, 2)]
     scene_runs = ablation.run_ablation(suite, config, progress=False, methods=methods,
                                        done={suite[0]: {"g-mast3r-sfm": runs["g-mast3r-sfm"]}})
-    for n in (2, 3):   # the notebook's suite, and with seed 2
+    for n in (1, 2, 3):   # the notebook's suite (seed 0), with seed 1, and with seed 2
         t = ablation.summarise(scene_runs[:n])["paper_protocol"]
         ours, rand = t["g-mast3r-sfm"], t["g-mast3r-sfm-random"]
         # seeds 0-4 (claims.py): RRE margin min/median/max -0.017 / 0.049 / 0.077 (two seeds),
-        # -0.0025 / 0.039 / 0.070 (three): a tie; tested: the notebook's suite (seed 0), margins 0.049 / 0.039
+        # -0.0025 / 0.039 / 0.070 (three): a tie; tested: seeds 0, 0-1, 0-2, margins (two seeds) 0.049 / (three) 0.039; seed 0 alone (the
+        # notebook's suite since 2026-12-23): claims.py --only 06_3 gives its spread
         assert ours["rre_mean"] < rand["rre_mean"], n                 # Ours keeps the lower RRE
         # seeds 0-4 (claims.py): RTE margin min/median/max -0.010 / 0.052 / 0.099 (two seeds),
-        # -0.0015 / 0.027 / 0.071 (three): a tie; tested: the notebook's suite (seed 0), margins 0.052 / 0.069
+        # -0.0015 / 0.027 / 0.071 (three): a tie; tested: seeds 0, 0-1, 0-2, margins (two seeds) 0.052 / (three) 0.069
         assert abs(ours["rte_mean"] - rand["rte_mean"]) < TIE_06_3, n  # the RTE: level within noise
 
 
