@@ -40,7 +40,7 @@ from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation,
 from .levenberg_marquardt import (JACOBIAN_PRECISIONS, LMConfig, ReprojectionCameras, ReprojectionProblem,
                                   ReprojectionRows, SchurStructure, check_solver, jacobian_pattern,
                                   levenberg_marquardt, reduced_camera_pattern)
-from .optim import LazyAdam, ViewChunks, check_robust_exponent, cosine_lr, resolve_device
+from .optim import LazyAdam, ViewChunks, check_robust_exponent, cosine_lr, resolve_device, robust_kernel, robust_offset
 from .pointmaps import intrinsics_from_scene, principal_point_centre
 from .scene import Scene
 
@@ -462,8 +462,8 @@ class ReprojectionLoss(torch.autograd.Function):
         ex = observed[0] - (fr * px + ppr[0])
         ey = observed[1] - (fr * py + ppr[1])
         r = torch.sqrt(ex * ex + ey * ey)
-        o = (1.0 / g) ** (1.0 / (g - 1.0))
-        loss = (weight * ((r + o) ** g - o**g)).sum()
+        o = robust_offset(g)   # kept for the backward pass
+        loss = (weight * robust_kernel(r, g)).sum()
         ctx.save_for_backward(ex, ey, r, z, fr, px, py, weight)
         ctx.g, ctx.o, ctx.n_views, ctx.chunks = g, o, f.shape[0], chunks
         ctx.mark_non_differentiable(r)
@@ -522,8 +522,8 @@ def bundle_adjust(scene: Scene, corr: Correspondences, alignment: AlignmentResul
     """
     t0 = time.perf_counter()
     views = np.flatnonzero(alignment.aligned)
-    cam_from_world, focal, depth = start_from_alignment(scene, alignment, intrinsics)
-    ba = BundleAdjuster(scene, corr, cam_from_world, focal, depth, views, config, device)
+    cam_from_world, K, depth = start_from_alignment(scene, alignment, intrinsics)
+    ba = BundleAdjuster(scene, corr, cam_from_world, K, depth, views, config, device)
     step_seconds: list[float] = []
     history = ba.optimize(config.iterations, fixed_views=[alignment.anchor], progress=progress,
                           on_step=lambda _e: step_seconds.append(time.perf_counter() - t0))

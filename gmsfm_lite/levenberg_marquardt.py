@@ -54,6 +54,7 @@ from tqdm.auto import tqdm
 
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat
+from .optim import robust_kernel, robust_offset
 
 SOLVERS = ("adam", "lm")
 SCALE_GAUGES = ("anchor", "smallest")  # Eq. 1: which pointmap scale is held (alignment.AlignmentConfig)
@@ -186,15 +187,14 @@ def levenberg_marquardt(problem: LeastSquaresProblem, iterations: int, config: L
 
 def irls_weight(r: torch.Tensor, weight: torch.Tensor, g: float, r_min: float) -> torch.Tensor:
     """``weight ρ_g'(r) / r`` (R,) for the kernel of :func:`~gmsfm_lite.optim.robust_kernel`, r floored at r_min."""
-    o = (1.0 / g) ** (1.0 / (g - 1.0))
+    o = robust_offset(g)
     r = r.clamp(min=r_min)
     return weight * g * (r + o) ** (g - 1.0) / r
 
 
 def robust_cost(r: torch.Tensor, weight: torch.Tensor, g: float) -> float:
     """``Σ weight ρ_g(r)``, the objective of Eq. 1 / Eq. 2 (float)."""
-    o = (1.0 / g) ** (1.0 / (g - 1.0))
-    return float((weight * ((r + o) ** g - o**g)).sum())
+    return float((weight * robust_kernel(r, g)).sum())
 
 
 def cholesky_solve_damped(H: torch.Tensor, rhs: torch.Tensor, D: torch.Tensor, mu: float) -> torch.Tensor | None:
@@ -270,8 +270,8 @@ def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch
     H.index_add_(0, a * n + b, blocks[:, :k, k:2 * k])
     H.index_add_(0, b * n + a, blocks[:, k:2 * k, :k])
     H.index_add_(0, b * n + b, blocks[:, k:2 * k, k:2 * k])
-    g = A.new_zeros((n, k)).index_add_(0, a, blocks[:, 2 * k, :k]).index_add_(0, b, blocks[:, 2 * k, k:])
-    return H, g.reshape(-1)
+    grad = A.new_zeros((n, k)).index_add_(0, a, blocks[:, 2 * k, :k]).index_add_(0, b, blocks[:, 2 * k, k:])
+    return H, grad.reshape(-1)
 
 
 def block_diagonal(H: torch.Tensor, n: int) -> torch.Tensor:
@@ -409,16 +409,16 @@ class _AlignmentSystem:
                 A[i, c0 + 3 + i] = sign * w  # ∂X/∂c = I
                 A[i, c0 + 6] = sU[i]  # ∂X/∂log s = U
         A[:, 2 * CAMERA_DOF] = w * e
-        H, self.g = camera_normal_equations(A, p.rows.view_a, p.rows.view_b, p.pair_segments, p.n)
+        H, self.grad = camera_normal_equations(A, p.rows.view_a, p.rows.view_b, p.pair_segments, p.n)
         self.H = dense_camera_system(H, p.n)
         self.D = marquardt_diagonal(block_diagonal(H, p.n))
-        self.free_index = p.free_index(self.g)
+        self.free_index = p.free_index(self.grad)
 
     def solve(self, mu: float):
-        step = _solve_free(self.H, -self.g, self.D, mu, self.free_index)
+        step = _solve_free(self.H, -self.grad, self.D, mu, self.free_index)
         if step is None:
             return None
-        return step, 0.5 * float((step * (mu * self.D * step - self.g)).sum())
+        return step, 0.5 * float((step * (mu * self.D * step - self.grad)).sum())
 
 
 # ----------------------------------------------------------------------------- Eq. 2
@@ -739,9 +739,9 @@ class _ReprojectionSystem:
         dd = -inv_dd * (self.g_d + S.new_zeros(self.ku).index_add_(0, st.ent_kp, coupled))
         step = torch.cat([dc, dd])
         # the model's decrease, −g^T δ − ½ δ^T H δ = ½ δ^T (μ D δ − g) at the damped solution
-        g = torch.cat([self.g_cam, self.g_d])
+        grad = torch.cat([self.g_cam, self.g_d])
         D = torch.cat([self.D_cam * p.camera_free, self.D_d * p.depth_free])
-        return step, 0.5 * float((step * (mu * D * step - g)).sum())
+        return step, 0.5 * float((step * (mu * D * step - grad)).sum())
 
 
 def jacobian_pattern(rows: ReprojectionRows, n_views: int) -> np.ndarray:

@@ -53,10 +53,15 @@ def robust_kernel(r: torch.Tensor, g: float) -> torch.Tensor:
     (1.5 for 3D distances); beyond 2 it grows faster than least squares. The optimisers'
     configs accept 0 < g <= 2 (:func:`check_robust_exponent`). ``r``: (...) non-negative residual norms.
     """
+    o = robust_offset(g)
+    return (r + o) ** g - o**g
+
+
+def robust_offset(g: float) -> float:
+    """The offset ``o = (1/g)^(1/(g-1))`` of :func:`robust_kernel`: where ``rho'`` equals 1 at ``r = 0``."""
     if not g > 0 or g == 1:
         raise ConfigError(f"robust kernel exponent g must be > 0 and != 1, got {g}")
-    o = (1.0 / g) ** (1.0 / (g - 1.0))
-    return (r + o) ** g - o**g
+    return (1.0 / g) ** (1.0 / (g - 1.0))
 
 
 def cosine_lr(base: float, i: int, total: int, warmup: int = 0) -> float:

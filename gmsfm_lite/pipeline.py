@@ -159,8 +159,8 @@ def refine(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, c
     else:
         groups, graph = _view_groups(scene, spec, config, gvp_result, corr, alignment)
         plan = plan_stages(groups, graph, alignment.anchor, len(np.flatnonzero(alignment.aligned)), config.mso)
-        cam_from_world, focal, depth = start_from_alignment(scene, alignment, known)
-        adjuster = BundleAdjuster(scene, corr, cam_from_world, focal, depth, np.flatnonzero(alignment.aligned),
+        cam_from_world, K, depth = start_from_alignment(scene, alignment, known)
+        adjuster = BundleAdjuster(scene, corr, cam_from_world, K, depth, np.flatnonzero(alignment.aligned),
                                   config.ba, device)
         trace = multi_stage_optimize(adjuster, plan, config.mso, progress=progress)
         history["ba_error"] = trace.global_error

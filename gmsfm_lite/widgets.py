@@ -538,8 +538,8 @@ def mso_panel(scene, corr: Correspondences, alignment: AlignmentResult, groups, 
     config = MSOConfig(k=int(k), l=int(l), delta=float(delta), i_max=int(i_max))
     views = np.flatnonzero(alignment.aligned)
     plan = plan_stages([list(g) for g in groups], graph, alignment.anchor, len(views), config)
-    cam, focal, depth = start_from_alignment(scene, alignment)
-    adjuster = BundleAdjuster(scene, corr, cam, focal, depth, views)
+    cam_from_world, K, depth = start_from_alignment(scene, alignment)
+    adjuster = BundleAdjuster(scene, corr, cam_from_world, K, depth, views)
     trace = multi_stage_optimize(adjuster, plan, config)
     single = _single_stage(scene, corr, alignment, int(i_max)) if compare else None
     seconds = time.perf_counter() - t0

@@ -113,7 +113,7 @@ def test_eq1_normal_equations_match_autograd(scale_gauge):
         return (p.rows.weight * ((r + o) ** 1.5 - o ** 1.5)).sum()
 
     zero = torch.zeros(7 * p.n, dtype=torch.float64)
-    torch.testing.assert_close(system.g, torch.autograd.functional.jacobian(cost, zero), rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(system.grad, torch.autograd.functional.jacobian(cost, zero), rtol=1e-9, atol=1e-12)
     assert system.cost == pytest.approx(robust_cost(p.residuals(moved(zero))[1], p.rows.weight, 1.5))
     J = torch.autograd.functional.jacobian(lambda s: p.residuals(moved(s))[0], zero)  # (3, M, 7N)
     w = irls_weight(p.residuals(moved(zero))[1], p.rows.weight, 1.5, MIN_RESIDUAL_GA)
