@@ -29,7 +29,7 @@ from tqdm.auto import tqdm
 from .alignment import global_alignment
 from .errors import ConfigError
 from .metrics import evaluate
-from .parallel import check_count, map_in_workers
+from .parallel import map_in_workers, worker_processes
 from .pipeline import METHODS, PipelineConfig, RunResult, finish, optimiser_inputs, prepare, refine
 from .synthetic import preset, synthesize
 
@@ -136,7 +136,7 @@ def run_ablation(suite=SUITE_FULL, config: PipelineConfig = PipelineConfig(), de
             to run first (a half's ``done`` runs travel with it). Every run is deterministic,
             so the numbers are the same as with ``workers=1``.
     """
-    check_count(workers)
+    workers = worker_processes(workers)   # never more processes than the cores can run on torch's threads
     done = done or {}
     suite = [tuple(s) for s in suite]
     results: dict[tuple, SceneRuns] = {}

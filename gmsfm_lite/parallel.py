@@ -27,7 +27,8 @@ that imports torch and gmsfm-lite, about 3 s on a laptop CPU. A notebook that ru
 methods of section 1 and then an ablation pays that once, not once per cell: the pool
 for a given number of workers lives until the interpreter exits. Every worker runs torch
 on as many threads as its caller does when the pool starts (one by default: the processes are
-the parallelism), and a caller that has changed its count since gets a pool of its own. Every
+the parallelism), and a caller that has changed its count since gets a pool of its own; the
+callers start no more workers than the cores can run on that many threads (:func:`worker_processes`). Every
 run is deterministic, so a result does not depend on which process made it: a float32 sum
 over two threads rounds otherwise than over one (a worker on one thread ended a run 1e-7 px
 away from its caller on two).
@@ -135,6 +136,21 @@ def map_in_threads(fn, items, threads: int | None = None):
         return
     with ThreadPoolExecutor(min(threads, len(items))) as pool:
         yield from pool.map(fn, items)
+
+
+def worker_processes(workers: int) -> int:
+    """The worker processes to start when ``workers`` are asked: at most the usable cores over torch's threads.
+
+    A worker runs torch on its caller's threads (:func:`worker_pool`), so two workers of two
+    threads each on two cores would run four: torch's threads then wait on each other and a run
+    takes many times as long (notebook 06's ablation, ``GMSFM_TORCH_THREADS=2``, 2 cores: over
+    20 minutes against about one). 1 means: run in this process, one call after another, which
+    gives the same numbers.
+    """
+    import torch
+
+    check_count(workers)
+    return max(1, min(workers, usable_cores() // torch.get_num_threads()))
 
 
 def _worker_start(torch_threads: int) -> None:

@@ -213,15 +213,15 @@ def run_methods(scene: Scene, methods, config: PipelineConfig = PipelineConfig()
     """:func:`run` for each of ``methods`` on ``scene``: ``{method: RunResult}``, in the order given.
 
     ``workers`` >= 2 runs the methods at once in the session's worker processes
-    (:mod:`~gmsfm_lite.parallel`, one torch thread each); the results are the same as one
-    after another, and each run's ``timings`` are its own wall time.
+    (:mod:`~gmsfm_lite.parallel`: as many as the cores can run on this process's torch threads,
+    :func:`~gmsfm_lite.parallel.worker_processes`); the results are the same as one after another, and each run's ``timings`` are its own wall time.
     """
-    from .parallel import check_count, map_in_workers
+    from .parallel import map_in_workers, worker_processes
 
     methods = list(methods)
     for method in methods:  # before any worker starts
         check_method(method)
-    check_count(workers)
+    workers = worker_processes(workers)   # never more processes than the cores can run on torch's threads
     if workers == 1 or len(methods) == 1:
         return {m: run(scene, m, config, device) for m in methods}
 

@@ -157,3 +157,21 @@ def test_workers_run_their_callers_torch_threads_and_one_loop_thread(monkeypatch
         parallel.apply_thread_policy(torch_threads=before["torch"], loop_threads=before["loop"])
         for key in [k for k, pool in parallel._pools.items() if any(pool is m for m in made)]:
             parallel._pools.pop(key).shutdown(wait=True)   # no pool of this test's outlives it
+
+
+def test_worker_processes_never_ask_for_more_threads_than_cores(monkeypatch):
+    # two workers of two torch threads on two cores would run four threads: torch's threads wait on each other
+    # and notebook 06's ablation took over 20 minutes instead of about one; such a call runs in this process
+    before = parallel.thread_policy()
+    monkeypatch.setattr(parallel, "usable_cores", lambda: 2)
+    try:
+        parallel.apply_thread_policy(torch_threads=1)
+        assert [parallel.worker_processes(w) for w in (1, 2, 3)] == [1, 2, 2]
+        parallel.apply_thread_policy(torch_threads=2)
+        assert [parallel.worker_processes(w) for w in (1, 2, 3)] == [1, 1, 1]
+        monkeypatch.setattr(parallel, "usable_cores", lambda: 8)
+        assert parallel.worker_processes(3) == 3 and parallel.worker_processes(6) == 4
+        with pytest.raises(ConfigError, match="workers must be at least 1"):
+            parallel.worker_processes(0)
+    finally:
+        parallel.apply_thread_policy(torch_threads=before["torch"], loop_threads=before["loop"])
