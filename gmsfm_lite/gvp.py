@@ -468,7 +468,6 @@ class GVPResult:
         return out
 
 
-
 def prune(graph: nx.Graph, communities: list[list[int]], scores: np.ndarray, threshold: float) -> list[int]:
     """Indices of the communities with score > threshold — never all of them.
 

@@ -29,9 +29,8 @@ for a given number of workers lives until the interpreter exits. Every worker ru
 on as many threads as its caller does when the pool starts (one by default: the processes are
 the parallelism), and a caller that has changed its count since gets a pool of its own; the
 callers start no more workers than the cores can run on that many threads (:func:`worker_processes`). Every
-run is deterministic, so a result does not depend on which process made it: a float32 sum
-over two threads rounds otherwise than over one (a worker on one thread ended a run 1e-7 px
-away from its caller on two).
+run is deterministic, so a result does not depend on which process made it (a float32 sum
+over two threads rounds otherwise than over one, hence the caller's count).
 """
 
 from __future__ import annotations
@@ -143,9 +142,8 @@ def worker_processes(workers: int) -> int:
 
     A worker runs torch on its caller's threads (:func:`worker_pool`), so two workers of two
     threads each on two cores would run four: torch's threads then wait on each other and a run
-    takes many times as long (notebook 06's ablation, ``GMSFM_TORCH_THREADS=2``, 2 cores: over
-    20 minutes against about one). 1 means: run in this process, one call after another, which
-    gives the same numbers.
+    takes many times as long (``docs/testing.md``). 1 means: run in this process, one call after
+    another, which gives the same numbers.
     """
     import torch
 

@@ -214,7 +214,8 @@ def run_methods(scene: Scene, methods, config: PipelineConfig = PipelineConfig()
 
     ``workers`` >= 2 runs the methods at once in the session's worker processes
     (:mod:`~gmsfm_lite.parallel`: as many as the cores can run on this process's torch threads,
-    :func:`~gmsfm_lite.parallel.worker_processes`); the results are the same as one after another, and each run's ``timings`` are its own wall time.
+    :func:`~gmsfm_lite.parallel.worker_processes`); the results are the same as one after another,
+    and each run's ``timings`` are its own wall time.
     """
     from .parallel import map_in_workers, worker_processes
 

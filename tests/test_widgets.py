@@ -382,7 +382,7 @@ def test_real_pair_panel_draws_on_images_and_headless(small_outliers):
 
 
 def test_panels_that_only_redraw_run_no_optimiser_and_verify_at_most_one_pair(small_outliers, monkeypatch):
-    # what tests/test_browser.py's REDRAW_ONLY panels (01, 04, 06, 07) promise, checked by counting, not by a clock:
+    # what the panels of notebooks 01, 04, 06 and 07 promise, checked by counting (the browser test only times them):
     # a move recomputes and redraws, it never runs Adam, LM or bundle adjustment, nor GVP's verification of all pairs
     import torch
 
