@@ -61,6 +61,7 @@ import networkx as nx
 import numpy as np
 from tqdm.auto import tqdm
 
+from . import two_view
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
 from .parallel import map_in_threads
@@ -123,15 +124,6 @@ def _failed(n: int) -> PairCheck:
     return PairCheck(z, z.copy(), z.copy(), z.copy(), np.full((4, 4), np.nan))
 
 
-def _project(K: np.ndarray, Y: np.ndarray, size) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels (M, 2) of camera-frame points Y (M, 3) and whether each is in front and inside."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (Y @ K.T)[:, :2] / Y[:, 2:3]
-    w, h = size
-    ok = (Y[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
-    return uv, ok
-
-
 def verify_pair(scene: Scene, pair: int, intrinsics: np.ndarray, config: GVPConfig = GVPConfig()) -> PairCheck:
     """Geometric verification of pair ``pair`` (see the module docstring for the steps).
 
@@ -155,21 +147,17 @@ def verify_pair(scene: Scene, pair: int, intrinsics: np.ndarray, config: GVPConf
     if n < config.min_matches or not np.isfinite(intrinsics[[i, j]]).all():
         return _failed(n)
     xa, xb = scene.kp_xy[ka], scene.kp_xy[kb]
-    cv2.setRNGSeed(config.seed)
-    try:
-        F, mask = cv2.findFundamentalMat(xa, xb, cv2.USAC_MAGSAC, config.ransac_threshold,
-                                         config.ransac_confidence, config.ransac_max_iters)
-    except cv2.error:  # USAC asserts on some degenerate inputs; such a pair verifies nothing
+    fit = two_view.fundamental_ransac(xa, xb, config.ransac_threshold, config.ransac_confidence,
+                                      config.ransac_max_iters, config.seed)
+    if fit is None:
         return _failed(n)
-    if F is None or F.shape[0] < 3 or mask is None:
-        return _failed(n)
-    ransac = mask.ravel().astype(bool)
+    F, ransac = fit
     if ransac.sum() < 8:
         return _failed(n)
     Ki, Kj = intrinsics[i], intrinsics[j]
-    na, nb = (xa - Ki[:2, 2]) / Ki[0, 0], (xb - Kj[:2, 2]) / Kj[0, 0]
+    na, nb = two_view.normalised_coordinates(xa, Ki), two_view.normalised_coordinates(xb, Kj)
     idx = np.flatnonzero(ransac)
-    hypotheses = [Kj.T @ F[:3] @ Ki]
+    hypotheses = [Kj.T @ F @ Ki]
     sub = idx[:: max(1, len(idx) // 200)]  # a few hundred F-inliers pin E down
     tol = 4.0 * config.ransac_threshold / float(np.sqrt(Ki[0, 0] * Kj[0, 0]))  # focals are a few % off
     try:
@@ -192,24 +180,21 @@ def _check_pose(E, ransac, idx, geometry, config) -> PairCheck | None:
     """Cheirality and the pointmap transfer check under the pose decomposed from ``E``."""
     xa, xb, na, nb, pa, pb, Ki, Kj, size_i, size_j = geometry
     n = len(xa)
-    try:
-        _, R, t, front = cv2.recoverPose(E, na[idx], nb[idx], np.eye(3))
-    except cv2.error:
+    pose = two_view.pose_from_essential(E, na[idx], nb[idx])
+    if pose is None:
         return None
+    R, t, front = pose
     cheirality = np.zeros(n, bool)
-    cheirality[idx] = front.ravel() > 0
+    cheirality[idx] = front
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t.ravel()
+    T[:3, :3], T[:3, 3] = R, t
     nothing = np.zeros(n, bool)
     if cheirality.sum() < 5:
         return PairCheck(ransac, cheirality, nothing, nothing.copy(), T)
 
     # Triangulate the surviving inliers to learn each pointmap's scale for this pose.
-    P_i = np.hstack([np.eye(3), np.zeros((3, 1))])
-    P_j = np.hstack([R, t])
-    Xh = cv2.triangulatePoints(P_i, P_j, na[cheirality].T, nb[cheirality].T)
-    X_i = (Xh[:3] / Xh[3]).T
-    z_i, z_j = X_i[:, 2], (X_i @ R.T + t.ravel())[:, 2]
+    X_i = two_view.triangulate(R, t, na[cheirality], nb[cheirality])
+    z_i, z_j = X_i[:, 2], (X_i @ R.T + t)[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio_i = z_i / pa[cheirality, 2]
         ratio_j = z_j / pb[cheirality, 2]
@@ -260,10 +245,8 @@ def pointmap_transfer(points_i: np.ndarray, points_j: np.ndarray, x_i: np.ndarra
     """
     R, t = cam_j_from_cam_i[:3, :3], cam_j_from_cam_i[:3, 3]
     Y_j, Y_i = (s_i * points_i) @ R.T + t, (s_j * points_j - t) @ R
-    uv_j, ok_j = _project(K_j, Y_j, size_j)
-    uv_i, ok_i = _project(K_i, Y_i, size_i)
-    uv_j[~(Y_j[:, 2] > 0)] = np.nan  # behind the camera: no pixel (such a match fails in_image anyway)
-    uv_i[~(Y_i[:, 2] > 0)] = np.nan
+    uv_j, ok_j = two_view.project(K_j, Y_j, size_j)  # behind the camera: NaN, and not in the image
+    uv_i, ok_i = two_view.project(K_i, Y_i, size_i)
     near = np.ones(len(x_i), bool)
     if threshold is not None:
         tol_j, tol_i = threshold * float(np.hypot(*size_j)), threshold * float(np.hypot(*size_i))

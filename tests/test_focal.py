@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from gmsfm_lite.errors import ConfigError
-from gmsfm_lite.frontends.focal import (FocalSearchConfig, build_tracks, bundle_adjust, estimate_focal,
-                                        select_views)
+from gmsfm_lite.frontends import focal as focal_module
+from gmsfm_lite.frontends.focal import (FocalSearchConfig, PointBundleProblem, bundle_adjust, build_tracks,
+                                        estimate_focal, select_views)
 from gmsfm_lite.geometry import look_at_cam_from_world
 
 W, H = 640, 480
@@ -85,8 +86,9 @@ def test_tracks_join_views_and_drop_a_track_through_one_view_twice():
     assert len(pairs) == len(track)  # no view twice in one track
 
 
-def test_fixed_focal_bundle_adjustment_lowers_the_error():
-    rng = np.random.default_rng(0)
+def _three_view_problem(seed: int = 0):
+    """Three cameras on an arc around 200 points, exact pixels; a start with the points and two poses perturbed."""
+    rng = np.random.default_rng(seed)
     X = rng.uniform(-1, 1, (200, 3))
     Ts = [look_at_cam_from_world(np.array([np.sin(a), 0.2, np.cos(a)]) * 6, np.zeros(3), up=(0.0, -1.0, 0.0))
           for a in np.radians([-20, 0, 20])]
@@ -98,6 +100,11 @@ def test_fixed_focal_bundle_adjustment_lowers_the_error():
     R0, t0 = np.stack(Ts)[:, :3, :3], np.stack(Ts)[:, :3, 3].copy()
     t0[1:] += rng.normal(0, 0.05, (2, 3))
     X0 = X + rng.normal(0, 0.02, X.shape)
+    return R0, t0, X0, cam, pt, xy, f, c
+
+
+def test_fixed_focal_bundle_adjustment_lowers_the_error():
+    R0, t0, X0, cam, pt, xy, f, c = _three_view_problem()
     R, t, Xb, _, _ = bundle_adjust(R0, t0, X0, cam, pt, xy, f, np.tile(c, (len(cam), 1)), 2.0, 20)
 
     def error(R, t, X):
@@ -105,6 +112,27 @@ def test_fixed_focal_bundle_adjustment_lowers_the_error():
         return np.median(np.linalg.norm(f * Y[:, :2] / Y[:, 2:3] + c - xy, axis=1))
 
     assert error(R0, t0, X0) > 2.0 and error(R, t, Xb) < 0.05
+
+
+def test_focal_fits_run_the_one_lm_loop_and_its_model_predicts_the_decrease(monkeypatch):
+    """The focal search has no damping of its own: its fits go through levenberg_marquardt.levenberg_marquardt,
+    and the Schur-complement step it hands that loop is the damped Gauss-Newton step of the Huber-IRLS model."""
+    R0, t0, X0, cam, pt, xy, f, c = _three_view_problem()
+    calls = []
+    loop = focal_module.levenberg_marquardt
+    monkeypatch.setattr(focal_module, "levenberg_marquardt", lambda *a, **k: calls.append(a[2]) or loop(*a, **k))
+    bundle_adjust(R0, t0, X0, cam, pt, xy, f, np.tile(c, (len(cam), 1)), 2.0, 3)
+    assert calls == [focal_module.FOCAL_LM]
+    # near the optimum every residual is inside Huber's threshold, the cost is a plain quadratic
+    # to second order, and a lightly damped step lowers it by what the model predicts
+    R, t, X, _, _ = bundle_adjust(R0, t0, X0, cam, pt, xy, f, np.tile(c, (len(cam), 1)), 2.0, 2)
+    problem = PointBundleProblem(R, t, X + 1e-3, cam, pt, xy, f, np.tile(c, (len(cam), 1)), 50.0)
+    system = problem.linearise()
+    step, predicted = system.solve(1e-8)
+    assert step.shape == (6 * 3 + 3 * len(X),) and (step[:6] == 0).all()        # camera 0 holds the gauge
+    actual = system.cost - problem.cost_at(step)
+    assert predicted > 0 and abs(actual - predicted) < 0.01 * predicted
+    assert problem.cost_at(step) < 1e-3 * system.cost
 
 
 def test_focal_search_config_refuses_nonsense():

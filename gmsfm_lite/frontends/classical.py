@@ -47,6 +47,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import two_view
 from ..datasets import ImageSet, exif_camera, exif_focal_px, scale_intrinsics
 from ..errors import ConfigError, DatasetError, GmsfmWarning
 from ..geometry import intrinsics_matrix
@@ -453,11 +454,7 @@ def two_view_depths(xy_a: np.ndarray, xy_b: np.ndarray, K_a: np.ndarray, K_b: np
     if m < max(min_inliers, 8):
         return None
 
-    def normalise(xy, K):
-        h = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(K).T
-        return np.ascontiguousarray(h[:, :2] / h[:, 2:3])
-
-    pa, pb = normalise(xy_a, K_a), normalise(xy_b, K_b)
+    pa, pb = two_view.normalised_coordinates(xy_a, K_a), two_view.normalised_coordinates(xy_b, K_b)
     fa, fb = 0.5 * (K_a[0, 0] + K_a[1, 1]), 0.5 * (K_b[0, 0] + K_b[1, 1])
     thr = ransac_px / math.sqrt(fa * fb)
     best = None
@@ -467,12 +464,15 @@ def two_view_depths(xy_a: np.ndarray, xy_b: np.ndarray, K_a: np.ndarray, K_b: np
         cv2.setRNGSeed(int(seed))  # reproducible whichever random generator a method draws from
         try:
             E, mask = cv2.findEssentialMat(pa, pb, np.eye(3), method=method, prob=0.9999, threshold=thr)
-            if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < min_inliers:
-                continue
-            _, R, t, mask = cv2.recoverPose(E[:3], pa, pb, np.eye(3), mask=mask)
         except cv2.error:  # OpenCV asserts on degenerate input (no parallax: the same image twice)
             continue
-        rows = np.flatnonzero(mask.reshape(-1) > 0)
+        if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < min_inliers:
+            continue
+        pose = two_view.pose_from_essential(E[:3], pa, pb, mask.reshape(-1) > 0)
+        if pose is None:
+            continue
+        R, t, front = pose
+        rows = np.flatnonzero(front)
         if best is None or len(rows) > len(best[0]):
             best = (rows, R, t)
         if len(rows) >= min_inliers:
@@ -480,11 +480,8 @@ def two_view_depths(xy_a: np.ndarray, xy_b: np.ndarray, K_a: np.ndarray, K_b: np
     if best is None or len(best[0]) < min_inliers:
         return None
     rows, R, t = best
-    P_a = np.hstack([np.eye(3), np.zeros((3, 1))])
-    P_b = np.hstack([R, t.reshape(3, 1)])
-    Xh = cv2.triangulatePoints(P_a, P_b, pa[rows].T, pb[rows].T)
+    X = two_view.triangulate(R, t, pa[rows], pb[rows])  # (n, 3) in camera a
     with np.errstate(divide="ignore", invalid="ignore"):
-        X = (Xh[:3] / Xh[3]).T  # (n, 3) in camera a
         Xb = X @ R.T + t.reshape(1, 3)
         err_a = np.linalg.norm(X[:, :2] / X[:, 2:3] - pa[rows], axis=1) * fa
         err_b = np.linalg.norm(Xb[:, :2] / Xb[:, 2:3] - pb[rows], axis=1) * fb
@@ -671,11 +668,7 @@ def view_overlap(pts_a: np.ndarray, pts_b: np.ndarray, xy_b: np.ndarray, b_from_
         return 0.0
     scale, R, t = b_from_a
     X = scale * pts_a @ np.asarray(R).T + np.asarray(t).reshape(1, 3)
-    front = X[:, 2] > 0
-    uv = np.full((len(X), 2), -np.inf)
-    uv[front] = (X[front] @ np.asarray(K_b).T)[:, :2] / X[front, 2:3]
-    w, h = (float(v) for v in size_b)
-    inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+    uv, inside = two_view.project(np.asarray(K_b), X, size_b)
     if not inside.any():
         return 0.0
     z_b = np.append(pts_b[:, 2], np.nan)  # index n_b: no keypoint near

@@ -14,8 +14,9 @@ features and matches the front end has already computed:
 3. **Sweep.** For each starting focal ``f0 = prior x factor`` (9 log-spaced over 0.4x
    to 4x of the prior): an incremental reconstruction under ``f0`` held fixed
    (five-point essential matrix of a seed pair, PnP of the others, triangulation,
-   Levenberg–Marquardt bundle adjustments of poses and points, Huber loss), the
-   outliers removed, a last adjustment.
+   bundle adjustments of poses and points, Huber loss, by the package's one
+   Levenberg–Marquardt loop — ``levenberg_marquardt.py``, the loop of Eq. 1 and Eq. 2 —
+   on :class:`PointBundleProblem`), the outliers removed, a last adjustment.
 4. **Score.** A truncated reprojection cost over *every* track observation (one not
    reconstructed counts as the cap), comparable across focals. A golden-section
    search on log f between the best start's neighbours refines it, each fit warm-
@@ -44,9 +45,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
+from .. import two_view
 from ..errors import ConfigError
-from ..geometry import intrinsics_matrix
+from ..geometry import axis_angle_to_rotmat_np, intrinsics_matrix
+from ..levenberg_marquardt import LMConfig, levenberg_marquardt
 from ..parallel import map_in_threads
 from ..pointmaps import principal_point_centre
 
@@ -163,8 +167,6 @@ def build_tracks(views: list[int], kp_xy: list[np.ndarray], matches: dict, confi
     Returns ``(obs_track (O,), obs_view (O,), obs_xy (O, 2))``: one row per observation,
     with track ids 0..T-1 and view positions 0..V-1 in ``views``; tracks of at least 2 views.
     """
-    import cv2
-
     pos = {v: k for k, v in enumerate(views)}
     base = np.concatenate([[0], np.cumsum([len(kp_xy[v]) for v in views])])
     parent = np.arange(base[-1])
@@ -180,14 +182,10 @@ def build_tracks(views: list[int], kp_xy: list[np.ndarray], matches: dict, confi
     for (i, j), (a, b, _) in sorted(matches.items()):
         if i not in pos or j not in pos or len(a) < config.min_matches:
             continue
-        cv2.setRNGSeed(config.seed)
-        try:
-            F, mask = cv2.findFundamentalMat(kp_xy[i][a], kp_xy[j][b], cv2.USAC_MAGSAC, config.ransac_px, 0.999, 10000)
-        except cv2.error:
+        fit = two_view.fundamental_ransac(kp_xy[i][a], kp_xy[j][b], config.ransac_px, 0.999, 10000, config.seed)
+        if fit is None:
             continue
-        if F is None or mask is None:
-            continue
-        for ka, kb in zip(a[mask.ravel() > 0], b[mask.ravel() > 0]):
+        for ka, kb in zip(a[fit[1]], b[fit[1]]):
             ra, rb = find(base[pos[i]] + ka), find(base[pos[j]] + kb)
             if ra != rb:
                 parent[max(ra, rb)] = min(ra, rb)
@@ -236,144 +234,193 @@ def _triangulate(P: list[np.ndarray], xy: list[np.ndarray]) -> np.ndarray:
     return vt[-1, :3] / vt[-1, 3] if abs(vt[-1, 3]) > 1e-12 else np.full(3, np.nan)
 
 
-def _huber_weights(err: np.ndarray, k: float) -> np.ndarray:
-    """IRLS weights of Huber's loss on residual norms ``err`` (n,): 1 inside ``k``, ``k / err`` outside."""
-    return np.where(err <= k, 1.0, k / np.maximum(err, 1e-12))
+#: the one LM loop's settings for these small fits: the start damping and the 1e-6 relative stop the
+#: focal search has always used, and few retries (a fit that cannot descend is not worth pressing)
+FOCAL_LM = LMConfig(damping=1e-3, ftol=1e-6, max_retries=8)
 
 
-def _huber_cost(err: np.ndarray, k: float) -> float:
-    return float(np.where(err <= k, 0.5 * err ** 2, k * err - 0.5 * k * k).sum())
+class PointBundleProblem:
+    """The focal search's bundle adjustment as a :class:`~gmsfm_lite.levenberg_marquardt.LeastSquaresProblem`.
 
-
-def bundle_adjust(R: np.ndarray, t: np.ndarray, X: np.ndarray, obs_cam: np.ndarray, obs_pt: np.ndarray,
-                  obs_xy: np.ndarray, f: float, obs_c: np.ndarray, huber_px: float, iterations: int,
-                  principal_sigma: float | None = None):
-    """Levenberg–Marquardt bundle adjustment (Huber IRLS, Schur complement).
+    The damping, the gain ratio and the stops are the one Levenberg–Marquardt loop of
+    Eq. 1 and Eq. 2 (:func:`~gmsfm_lite.levenberg_marquardt.levenberg_marquardt`); this class
+    holds only what differs here: the unknowns are poses and 3D points (tracks, not depths
+    along rays), the loss is Huber's (IRLS), and with ``principal_sigma`` a focal and a
+    principal point shared by every view join them.
 
     Unknowns per camera: a rotation increment (left-multiplied) and the translation;
     per point its 3 coordinates; with ``principal_sigma`` also the shared focal and
-    principal point (one camera: ``obs_c`` must then be the same for every
-    observation), the principal point held near its start by a Gaussian prior of that
-    width (px) — it is weakly constrained, and the prior keeps it from wandering
-    where the views cannot tell. Every residual touches one point, so the 3 x 3
-    point blocks are eliminated and the reduced camera system is solved densely.
-    Camera 0 is held fixed (the gauge's pose); the damping takes up the scale gauge.
+    principal point (one camera: ``obs_c`` must then be the same for every observation),
+    the principal point held near its start by a Gaussian prior of that width (px) — it is
+    weakly constrained, and the prior keeps it from wandering where the views cannot tell.
+    Every residual touches one point, so the 3 x 3 point blocks are eliminated and the
+    reduced camera system is solved densely. Camera 0 is held fixed (the gauge's pose);
+    the damping takes up the scale gauge. Steps are float64 torch vectors, the loop's
+    currency: ``6 C`` camera entries, then 3 intrinsics (only with ``principal_sigma``), then ``3 T`` point entries.
 
     Args:
         R: (C, 3, 3), t: (C, 3) cam_from_world; X: (T, 3) world points.
         obs_cam, obs_pt: (O,) camera and point of each observation; obs_xy: (O, 2) its pixel.
         f: focal (px); obs_c: (O, 2) principal point of each observation's camera.
         huber_px: Huber threshold (px).
-        iterations: LM iterations.
         principal_sigma: None (intrinsics fixed) or the prior's width on the principal point (px).
-
-    Returns:
-        ``(R, t, X, f, c (2,) or None)`` refined.
     """
-    free = principal_sigma is not None
-    if free and not np.allclose(obs_c, obs_c[0]):
-        raise ConfigError("refining the intrinsics needs one camera (one principal point) for every observation")
-    c0 = obs_c[0].copy()
-    c = c0.copy()
-    from ..geometry import axis_angle_to_rotmat_np as axis_angle_to_rotmat
 
-    from scipy.sparse import csr_matrix
+    def __init__(self, R, t, X, obs_cam, obs_pt, obs_xy, f: float, obs_c, huber_px: float,
+                 principal_sigma: float | None = None):
+        self.free = principal_sigma is not None
+        if self.free and not np.allclose(obs_c, obs_c[0]):
+            raise ConfigError("refining the intrinsics needs one camera (one principal point) for every observation")
+        self.obs_cam, self.obs_pt, self.obs_xy, self.obs_c = obs_cam, obs_pt, obs_xy, obs_c
+        self.huber_px, self.principal_sigma = huber_px, principal_sigma
+        self.c0 = obs_c[0].copy()
+        self.n_cam, self.n_pt = len(R), len(X)
+        self.n_c = 6 * self.n_cam + (3 if self.free else 0)  # focal, cx, cy after the cameras' unknowns
+        self.state = (R, t, X, float(f), self.c0.copy())
+        self.fit = self._residuals(self.state)
+        self._trial = None
 
-    n_cam, n_pt = len(R), len(X)
-    n_k = 3 if free else 0  # focal, cx, cy after the cameras' unknowns
-    n_c = 6 * n_cam + n_k
-    # the (camera, point) block of each observation in the n_c x 3T coupling matrix
-    rows6 = (6 * obs_cam[:, None, None] + np.arange(6)[None, :, None]).repeat(3, 2)
-    cols3 = (3 * obs_pt[:, None, None] + np.arange(3)[None, None, :]).repeat(6, 1)
-    rows_k = np.broadcast_to(6 * n_cam + np.arange(3)[None, :, None], (len(obs_pt), 3, 3))
-    cols_k = (3 * obs_pt[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1)
-    prow = (3 * np.arange(n_pt)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)  # 3 x 3 point blocks
-    pcol = prow.transpose(0, 2, 1)
-
-    def residuals(R, t, X, f, c):
-        Y = np.einsum("oij,oj->oi", R[obs_cam], X[obs_pt]) + t[obs_cam]
+    def _residuals(self, state):
+        """``(r (O, 2) pixel residuals, Y (O, 3) camera-frame points, z (O,) their safe depths)``."""
+        R, t, X, f, c = state
+        Y = np.einsum("oij,oj->oi", R[self.obs_cam], X[self.obs_pt]) + t[self.obs_cam]
         z = np.where(np.abs(Y[:, 2]) < 1e-9, 1e-9, Y[:, 2])
-        r = f * Y[:, :2] / z[:, None] + (c if free else obs_c) - obs_xy
+        r = f * Y[:, :2] / z[:, None] + (c if self.free else self.obs_c) - self.obs_xy
         return r, Y, z
 
-    def total(r, c):
-        prior = 0.5 * float(((c - c0) ** 2).sum()) / principal_sigma ** 2 if free else 0.0
-        return _huber_cost(np.linalg.norm(r, axis=1), huber_px) + prior
+    def _cost(self, r, c) -> float:
+        err, k = np.linalg.norm(r, axis=1), self.huber_px
+        prior = 0.5 * float(((c - self.c0) ** 2).sum()) / self.principal_sigma ** 2 if self.free else 0.0
+        return float(np.where(err <= k, 0.5 * err ** 2, k * err - 0.5 * k * k).sum()) + prior
 
-    r, Y, z = residuals(R, t, X, f, c)
-    cost = total(r, c)
-    mu = 1e-3
-    for _ in range(iterations):
-        w = _huber_weights(np.linalg.norm(r, axis=1), huber_px)
-        A = np.zeros((len(r), 2, 3))
+    def _moved(self, step: torch.Tensor):
+        s = step.numpy()
+        R, t, X, f, c = self.state
+        dc = s[:6 * self.n_cam].reshape(self.n_cam, 6)
+        dk = s[6 * self.n_cam:self.n_c]
+        moved = (axis_angle_to_rotmat_np(dc[:, :3]) @ R, t + dc[:, 3:], X + s[self.n_c:].reshape(self.n_pt, 3),
+                 (f + dk[0], c + dk[1:]) if self.free else (f, c))
+        return moved[:3] + moved[3]
+
+    def cost_at(self, step: torch.Tensor) -> float:
+        moved = self._moved(step)
+        fit = self._residuals(moved)
+        self._trial = (step, moved, fit)
+        return self._cost(fit[0], moved[4]) if moved[3] > 0 else float("inf")  # a focal must stay positive
+
+    def accept(self, step: torch.Tensor) -> None:
+        if self._trial is not None and self._trial[0] is step:
+            _, self.state, self.fit = self._trial
+        else:
+            self.state = self._moved(step)
+            self.fit = self._residuals(self.state)
+        self._trial = None
+
+    def linearise(self) -> "_PointBundleSystem":
+        return _PointBundleSystem(self)
+
+
+class _PointBundleSystem:
+    """The Huber-IRLS normal equations of a :class:`PointBundleProblem`, solved by the Schur complement."""
+
+    def __init__(self, p: PointBundleProblem):
+        from scipy.sparse import csr_matrix
+
+        R, t, X, f, c = p.state
+        r, Y, z = p.fit
+        cam, pt, n_cam, n_pt, n_c = p.obs_cam, p.obs_pt, p.n_cam, p.n_pt, p.n_c
+        self.cost, self.error = p._cost(r, c), float(np.linalg.norm(r, axis=1).mean())
+        err = np.linalg.norm(r, axis=1)
+        w = np.where(err <= p.huber_px, 1.0, p.huber_px / np.maximum(err, 1e-12))  # Huber's IRLS weights
+        A = np.zeros((len(r), 2, 3))  # d pixel / d camera-frame point
         A[:, 0, 0] = A[:, 1, 1] = f / z
         A[:, 0, 2] = -f * Y[:, 0] / z ** 2
         A[:, 1, 2] = -f * Y[:, 1] / z ** 2
-        RX = Y - t[obs_cam]
+        RX = Y - t[cam]
         skew = np.zeros((len(r), 3, 3))
         skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -RX[:, 2], RX[:, 1], -RX[:, 0]
         skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = RX[:, 2], -RX[:, 1], RX[:, 0]
         Jc = np.concatenate([-A @ skew, A], axis=2)  # (O, 2, 6): d r / d (rotation increment, t)
-        Jp = A @ R[obs_cam]  # (O, 2, 3)
-        Hcc_o = np.einsum("oki,o,okj->oij", Jc, w, Jc)
-        Hcp_o = np.einsum("oki,o,okj->oij", Jc, w, Jp)
-        Hpp = np.zeros((n_pt, 3, 3))
-        np.add.at(Hpp, obs_pt, np.einsum("oki,o,okj->oij", Jp, w, Jp))
+        Jp = A @ R[cam]  # (O, 2, 3)
+        self.Hpp = np.zeros((n_pt, 3, 3))
+        np.add.at(self.Hpp, pt, np.einsum("oki,o,okj->oij", Jp, w, Jp))
         Hcc = np.zeros((n_cam, 6, 6))
-        np.add.at(Hcc, obs_cam, Hcc_o)
+        np.add.at(Hcc, cam, np.einsum("oki,o,okj->oij", Jc, w, Jc))
         gc = np.zeros((n_cam, 6))
-        np.add.at(gc, obs_cam, np.einsum("oki,o,ok->oi", Jc, w, r))
-        gp = np.zeros((n_pt, 3))
-        np.add.at(gp, obs_pt, np.einsum("oki,o,ok->oi", Jp, w, r))
-        H_cam = np.zeros((n_c, n_c))
+        np.add.at(gc, cam, np.einsum("oki,o,ok->oi", Jc, w, r))
+        self.gp = np.zeros((n_pt, 3))
+        np.add.at(self.gp, pt, np.einsum("oki,o,ok->oi", Jp, w, r))
+        self.H_cam = np.zeros((n_c, n_c))
         for k in range(n_cam):
-            H_cam[6 * k:6 * k + 6, 6 * k:6 * k + 6] = Hcc[k]
-        g_cam = np.concatenate([gc.ravel(), np.zeros(n_k)])
-        coupling = [(Hcp_o.ravel(), rows6.ravel(), cols3.ravel())]
-        if free:
-            Jk = np.zeros((len(r), 2, 3))  # d r / d (f, cx, cy)
-            Jk[:, :, 0] = Y[:, :2] / z[:, None]
-            Jk[:, 0, 1] = Jk[:, 1, 2] = 1.0
-            kk = slice(6 * n_cam, n_c)
-            H_cam[kk, kk] = np.einsum("oki,o,okj->ij", Jk, w, Jk) + np.diag([0.0, 1.0, 1.0]) / principal_sigma ** 2
-            cross = np.zeros((n_cam, 6, 3))
-            np.add.at(cross, obs_cam, np.einsum("oki,o,okj->oij", Jc, w, Jk))
-            H_cam[:6 * n_cam, kk] = cross.reshape(6 * n_cam, 3)
-            H_cam[kk, :6 * n_cam] = H_cam[:6 * n_cam, kk].T
-            g_cam[kk] = np.einsum("oki,o,ok->i", Jk, w, r) + np.concatenate([[0.0], (c - c0) / principal_sigma ** 2])
-            coupling.append((np.einsum("oki,o,okj->oij", Jk, w, Jp).ravel(), rows_k.ravel(), cols_k.ravel()))
+            self.H_cam[6 * k:6 * k + 6, 6 * k:6 * k + 6] = Hcc[k]
+        self.g_cam = np.concatenate([gc.ravel(), np.zeros(n_c - 6 * n_cam)])
+        # the (camera, point) block of each observation in the n_c x 3T coupling matrix
+        rows6 = (6 * cam[:, None, None] + np.arange(6)[None, :, None]).repeat(3, 2)
+        cols3 = (3 * pt[:, None, None] + np.arange(3)[None, None, :]).repeat(6, 1)
+        coupling = [(np.einsum("oki,o,okj->oij", Jc, w, Jp).ravel(), rows6.ravel(), cols3.ravel())]
+        if p.free:
+            coupling.append(self._intrinsics_rows(p, Y, z, w, r, c, Jc, Jp))
         data, rows_, cols_ = (np.concatenate(x) for x in zip(*coupling))
-        Hcp = csr_matrix((data, (rows_, cols_)), shape=(n_c, 3 * n_pt))
-        for _retry in range(8):
-            Hpp_d = Hpp + mu * (np.einsum("pii->pi", Hpp)[:, :, None] * np.eye(3) + 1e-9 * np.eye(3))
-            Hpp_inv = csr_matrix((np.linalg.inv(Hpp_d).ravel(), (prow.ravel(), pcol.ravel())), shape=(3 * n_pt, 3 * n_pt))
-            HcpHi = Hcp @ Hpp_inv
-            S = H_cam + mu * np.diag(np.diag(H_cam)) - (HcpHi @ Hcp.T).toarray()
-            rhs = -g_cam + HcpHi @ gp.ravel()
-            try:  # camera 0 fixed: the gauge's pose
-                dc = np.concatenate([np.zeros(6), np.linalg.solve(S[6:, 6:] + 1e-12 * np.eye(n_c - 6), rhs[6:])])
-            except np.linalg.LinAlgError:
-                mu *= 10
-                continue
-            dp = (Hpp_inv @ (-gp.ravel() - Hcp.T @ dc)).reshape(n_pt, 3)
-            dk = dc[6 * n_cam:]
-            dc = dc[:6 * n_cam].reshape(n_cam, 6)
-            R_new = axis_angle_to_rotmat(dc[:, :3]) @ R
-            t_new, X_new = t + dc[:, 3:], X + dp
-            f_new, c_new = (f + dk[0], c + dk[1:]) if free else (f, c)
-            r_new, Y_new, z_new = residuals(R_new, t_new, X_new, f_new, c_new)
-            cost_new = total(r_new, c_new)
-            if np.isfinite(cost_new) and cost_new < cost and f_new > 0:
-                R, t, X, r, Y, z, f, c = R_new, t_new, X_new, r_new, Y_new, z_new, f_new, c_new
-                done = cost - cost_new < 1e-6 * cost
-                cost, mu = cost_new, max(mu / 3, 1e-9)
-                break
-            mu *= 10
-        else:
-            break
-        if done:
-            break
-    return R, t, X, f, (c if free else None)
+        self.Hcp = csr_matrix((data, (rows_, cols_)), shape=(n_c, 3 * n_pt))
+        self.D_cam = np.diag(self.H_cam).copy()
+        self.D_pt = np.einsum("pii->pi", self.Hpp) + 1e-9
+        self.problem = p
+
+    def _intrinsics_rows(self, p, Y, z, w, r, c, Jc, Jp):
+        """Fill the (f, cx, cy) rows and columns of the camera system (the prior included); return their coupling."""
+        n_cam, n_c, cam, pt = p.n_cam, p.n_c, p.obs_cam, p.obs_pt
+        Jk = np.zeros((len(r), 2, 3))  # d r / d (f, cx, cy)
+        Jk[:, :, 0] = Y[:, :2] / z[:, None]
+        Jk[:, 0, 1] = Jk[:, 1, 2] = 1.0
+        kk = slice(6 * n_cam, n_c)
+        self.H_cam[kk, kk] = np.einsum("oki,o,okj->ij", Jk, w, Jk) + np.diag([0.0, 1.0, 1.0]) / p.principal_sigma ** 2
+        cross = np.zeros((n_cam, 6, 3))
+        np.add.at(cross, cam, np.einsum("oki,o,okj->oij", Jc, w, Jk))
+        self.H_cam[:6 * n_cam, kk] = cross.reshape(6 * n_cam, 3)
+        self.H_cam[kk, :6 * n_cam] = self.H_cam[:6 * n_cam, kk].T
+        self.g_cam[kk] = np.einsum("oki,o,ok->i", Jk, w, r) + np.concatenate([[0.0], (c - p.c0) / p.principal_sigma ** 2])
+        rows_k = np.broadcast_to(6 * n_cam + np.arange(3)[None, :, None], (len(pt), 3, 3))
+        cols_k = (3 * pt[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1)
+        return np.einsum("oki,o,okj->oij", Jk, w, Jp).ravel(), rows_k.ravel(), cols_k.ravel()
+
+    def solve(self, mu: float):
+        """The step of ``(H + μ D) δ = −g`` with camera 0 held, and the model's decrease; None if singular."""
+        from scipy.sparse import csr_matrix
+
+        p, n_c, n_pt = self.problem, self.problem.n_c, self.problem.n_pt
+        Hpp_d = self.Hpp + mu * self.D_pt[:, :, None] * np.eye(3)
+        prow = (3 * np.arange(n_pt)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)  # 3 x 3 point blocks
+        Hpp_inv = csr_matrix((np.linalg.inv(Hpp_d).ravel(), (prow.ravel(), prow.transpose(0, 2, 1).ravel())),
+                             shape=(3 * n_pt, 3 * n_pt))
+        HcpHi = self.Hcp @ Hpp_inv
+        S = self.H_cam + mu * np.diag(self.D_cam) - (HcpHi @ self.Hcp.T).toarray()
+        rhs = -self.g_cam + HcpHi @ self.gp.ravel()
+        try:  # camera 0 fixed: the gauge's pose
+            dc = np.concatenate([np.zeros(6), np.linalg.solve(S[6:, 6:] + 1e-12 * np.eye(n_c - 6), rhs[6:])])
+        except np.linalg.LinAlgError:
+            return None
+        dp = Hpp_inv @ (-self.gp.ravel() - self.Hcp.T @ dc)
+        step = np.concatenate([dc, dp])
+        if not np.isfinite(step).all():
+            return None
+        # the model's decrease, −g^T δ − ½ δ^T H δ = ½ δ^T (μ D δ − g) at the damped solution
+        D = np.concatenate([np.r_[np.zeros(6), self.D_cam[6:]], self.D_pt.ravel()])
+        g = np.concatenate([self.g_cam, self.gp.ravel()])
+        return torch.from_numpy(step), 0.5 * float((step * (mu * D * step - g)).sum())
+
+
+def bundle_adjust(R: np.ndarray, t: np.ndarray, X: np.ndarray, obs_cam: np.ndarray, obs_pt: np.ndarray,
+                  obs_xy: np.ndarray, f: float, obs_c: np.ndarray, huber_px: float, iterations: int,
+                  principal_sigma: float | None = None):
+    """At most ``iterations`` Levenberg–Marquardt iterations of a :class:`PointBundleProblem` (its Args).
+
+    Returns:
+        ``(R, t, X, f, c (2,) or None)`` refined.
+    """
+    problem = PointBundleProblem(R, t, X, obs_cam, obs_pt, obs_xy, f, obs_c, huber_px, principal_sigma)
+    levenberg_marquardt(problem, iterations, FOCAL_LM)
+    R, t, X, f, c = problem.state
+    return R, t, X, f, (c if problem.free else None)
 
 
 class _Reconstruction:
@@ -421,19 +468,20 @@ class _Reconstruction:
             if len(rows) < 30:
                 continue
             Ki, Kj = self._K(i), self._K(j)
-            na = cv2.undistortPoints(self.xy[rows[:, 0]].reshape(-1, 1, 2), Ki, None).reshape(-1, 2)
-            nb = cv2.undistortPoints(self.xy[rows[:, 1]].reshape(-1, 1, 2), Kj, None).reshape(-1, 2)
+            na = two_view.normalised_coordinates(self.xy[rows[:, 0]], Ki)
+            nb = two_view.normalised_coordinates(self.xy[rows[:, 1]], Kj)
             cv2.setRNGSeed(self.config.seed)
             try:
                 E, mask = cv2.findEssentialMat(na, nb, np.eye(3), cv2.RANSAC, 0.999, self.config.ransac_px / self.f)
-                if E is None or E.shape != (3, 3):
-                    continue
-                n_in, R, t, mask = cv2.recoverPose(E, na, nb, np.eye(3), mask=mask)
             except cv2.error:  # OpenCV asserts on degenerate pairs (the same picture twice: no parallax)
                 continue
+            pose = None if E is None or E.shape != (3, 3) else two_view.pose_from_essential(E, na, nb, mask.ravel() > 0)
+            if pose is None:
+                continue
+            R, t, inl = pose
+            n_in = int(inl.sum())
             # median parallax angle of the inlier rays: a pair without parallax cannot seed
-            inl = mask.ravel() > 0
-            if inl.sum() < 5:
+            if n_in < 5:
                 continue
             ra = np.column_stack([na[inl], np.ones(inl.sum())])
             rb = np.column_stack([nb[inl], np.ones(inl.sum())]) @ R  # rays of j in i's frame
