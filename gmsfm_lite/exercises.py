@@ -738,6 +738,8 @@ def _focal_mistake(centre="exact", divide=True, axes=2):
 
 
 def _build() -> dict[str, Exercise]:
+    """Every exercise: a table, one :class:`Exercise` entry (reference, inputs, hints) after another, in
+    notebook order; long because there are many rows, not because there is logic to split."""
     from .scene import sum_per_pair
 
     from .mso import converged

@@ -551,6 +551,11 @@ def validate_scene_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray | N
     """Check every rule of the scene format; return the arrays in canonical dtypes.
 
     Raises SceneFormatError for the first broken rule (naming the key).
+
+    One function of about 120 lines on purpose: it is the format's checklist, in the order of
+    ``scene-format.md``, each rule a few lines that use the counts the rules above it have
+    validated (N from ``view_names``, K from ``kp_offsets``, P from ``pair_index``). Split into
+    helpers, a reader would have to chase that order through them.
     """
     out: dict[str, np.ndarray | None] = {}
     names = _as_str("view_names", arrays["view_names"])

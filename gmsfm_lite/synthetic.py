@@ -316,31 +316,23 @@ def _visibility(world: _World, pts, normals, rid, K, cam_from_world, image_size,
     return vis
 
 
-def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
-    """Generate a scene and the emulator's own truth. Deterministic in ``(cfg, seed)``."""
-    rng = np.random.default_rng(seed)
-    world, poses, focals = _make_world(cfg, rng)
-    n_scene = cfg.n_views
-    n_all = len(poses)
-    w, h = cfg.image_size
-    K = intrinsics_matrix(focals, focals, (w - 1) / 2, (h - 1) / 2)
+def _visible_features(world, poses: np.ndarray, K: np.ndarray, is_outlier: np.ndarray, cfg: SynthConfig, rng):
+    """Surface features and which views see them, ``(pts, normals, region ids, vis (N, F) bool)``.
 
-    # Views in a shuffled order so that outliers are not simply the last ones.
-    order = rng.permutation(n_all)
-    poses, K = poses[order], K[order]
-    is_outlier = order >= n_scene
+    A sparse first pass measures how much surface the cameras see; the second samples
+    densely enough that thinning can hit the target count exactly: the median scene view
+    sees ``keypoints_per_view``, and the sky gets its own rate.
+    """
+    n_all = len(poses)
 
     def sample(density):
         p, nrm, r = _sample_features(world, density, rng)
         return p, nrm, r, np.stack([_visibility(world, p, nrm, r, K[v], poses[v], cfg.image_size) for v in range(n_all)])
 
-    # A sparse first pass measures how much surface the cameras see; the second samples
-    # densely enough that thinning (below) can hit the target count exactly.
     base = 20.0
     *_, vis = sample(base)
     median = max(np.median(vis[~is_outlier].sum(1)), 1.0)
     pts, normals, rid, vis = sample(base * 1.5 * cfg.keypoints_per_view / median)
-    # thin features so the median scene view sees `keypoints_per_view`; the sky gets its own rate
     for sky in (False, True):
         cols = world.sky[rid] == sky
         rows = is_outlier if sky else ~is_outlier
@@ -351,17 +343,19 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
         drop = cols & (rng.uniform(size=len(rid)) > keep_p)
         vis[:, drop] = False
     used = vis.any(0)
-    pts, normals, rid, vis = pts[used], normals[used], rid[used], vis[:, used]
-    n_feat = len(pts)
+    return pts[used], normals[used], rid[used], vis[:, used]
 
-    noisy = np.zeros(n_all, bool)
-    if cfg.n_noisy_views:
-        noisy[rng.choice(np.flatnonzero(~is_outlier), cfg.n_noisy_views, replace=False)] = True
-    scale = np.exp(rng.uniform(np.log(0.5), np.log(2.0), n_all))
 
-    # ---- per-view keypoints, pointmaps, confidences
-    kp_of = np.full((n_all, n_feat), -1, dtype=np.int64)
-    kp_xy, kp_pts, kp_conf, kp_q, kp_z, offsets = [], [], [], [], [], [0]
+def _observe_views(cfg: SynthConfig, pts, normals, vis, poses, K, noisy, is_outlier, scale, rng) -> dict:
+    """Per view: keypoints (noisy pixels), pointmaps (warped, noisy depths, a focal a little off), confidences.
+
+    Returns lists per view (``xy``, ``pts``, ``conf``, ``z`` true depths, ``q`` descriptor confidences),
+    ``offsets`` (N+1,) and ``kp_of`` (N, F): each view's keypoint row of each feature, -1 where unseen.
+    """
+    w, h = cfg.image_size
+    n_all, n_feat = vis.shape
+    out = {"kp_of": np.full((n_all, n_feat), -1, dtype=np.int64), "xy": [], "pts": [], "conf": [], "q": [], "z": [],
+           "offsets": [0]}
     for v in range(n_all):
         f_ids = np.flatnonzero(vis[v])
         R, t = poses[v][:3, :3], poses[v][:3, 3]
@@ -379,68 +373,111 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
         cosang = np.einsum("ij,ij->i", normals[f_ids], (-(R.T @ t) - pts[f_ids]))
         cosang /= np.linalg.norm(-(R.T @ t) - pts[f_ids], axis=1)
         conf = 1 + np.exp(rng.normal(1.2, 0.4, len(f_ids))) * cosang
-        kp_of[v, f_ids] = offsets[-1] + np.arange(len(f_ids))
-        kp_xy.append(obs)
-        kp_pts.append(P * scale[v])
-        kp_conf.append(conf)
-        kp_z.append(X[:, 2])
-        kp_q.append(1 + np.exp(rng.normal(np.log(1.5), 0.4, len(f_ids))))  # descriptor confidence Q
-        offsets.append(offsets[-1] + len(f_ids))
-    kp_xy_all, kp_q_all = np.concatenate(kp_xy), np.concatenate(kp_q)
+        out["kp_of"][v, f_ids] = out["offsets"][-1] + np.arange(len(f_ids))
+        out["xy"].append(obs)
+        out["pts"].append(P * scale[v])
+        out["conf"].append(conf)
+        out["z"].append(X[:, 2])
+        out["q"].append(1 + np.exp(rng.normal(np.log(1.5), 0.4, len(f_ids))))  # descriptor confidence Q
+        out["offsets"].append(out["offsets"][-1] + len(f_ids))
+    return out
+
+
+def _match_pair(i: int, j: int, cfg: SynthConfig, pts, vis, views: dict, trees, centres, is_outlier, rng):
+    """One pair's matches ``(a, b, conf, is_true, is_hallucinated, n_covisible)``, shuffled, one per keypoint pair.
+
+    True matches survive with a probability that falls with the viewing angle; a few
+    become wrong (half a local confusion, half anywhere in view j); with
+    ``nonoverlap_matches`` hallucinated matches join them (:func:`_hallucinate`).
+    """
+    kp_of, offsets, kp_xy = views["kp_of"], views["offsets"], views["xy"]
+    kp_xy_all, kp_q_all = views["xy_all"], views["q_all"]
+    shared = np.flatnonzero(vis[i] & vis[j])
+    ra, rb = centres[i] - pts[shared], centres[j] - pts[shared]
+    cosa = np.einsum("ij,ij->i", ra, rb) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+    angle = np.degrees(np.arccos(np.clip(cosa, -1, 1)))
+    survive = np.exp(-((angle / cfg.match_angle_deg) ** 4))
+    keep = rng.uniform(size=len(shared)) < survive
+    a, b = kp_of[i, shared[keep]], kp_of[j, shared[keep]]
+    conf = np.sqrt(kp_q_all[a] * kp_q_all[b]) * np.sqrt(survive[keep])
+    is_true = np.ones(len(a), bool)
+    n_wrong = rng.binomial(len(a), cfg.wrong_match_fraction) if len(a) else 0
+    if n_wrong:
+        sel = rng.choice(len(a), n_wrong, replace=False)
+        nj = offsets[j + 1] - offsets[j]
+        local = rng.uniform(size=n_wrong) < 0.5
+        _, near = trees[j].query(kp_xy_all[b[sel]] + rng.normal(0, 25, (n_wrong, 2)), k=1)
+        b = b.copy()
+        b[sel] = np.where(local, offsets[j] + near, offsets[j] + rng.integers(0, nj, n_wrong))
+        conf[sel] *= rng.uniform(0.5, 1.0, n_wrong)
+        is_true[sel] = b[sel] == kp_of[j, shared[keep]][sel]
+    hall_a = hall_b = np.zeros(0, np.int64)
+    confusing = False
+    if cfg.nonoverlap_matches:
+        weak = is_outlier[i] != is_outlier[j]
+        hall_a, hall_b, confusing = _hallucinate(i, j, vis, kp_of, kp_xy, offsets, trees, weak, cfg, rng)
+    lo, hi = (0.8, 1.0) if confusing else cfg.hallucination_confidence
+    conf_h = np.sqrt(kp_q_all[hall_a] * kp_q_all[hall_b]) * rng.uniform(lo, hi) * (
+        0.5 if is_outlier[i] != is_outlier[j] else 1.0)
+    a = np.concatenate([a, hall_a])
+    b = np.concatenate([b, hall_b])
+    conf = np.concatenate([conf, conf_h])
+    is_true = np.concatenate([is_true, np.zeros(len(hall_a), bool)])
+    is_hall = np.concatenate([np.zeros(len(a) - len(hall_a), bool), np.ones(len(hall_a), bool)])
+    # one match per keypoint pair, shuffled so that match order carries no information
+    _, first = np.unique(a * (offsets[-1] + 1) + b, return_index=True)
+    perm = rng.permutation(first)
+    return a[perm], b[perm], conf[perm], is_true[perm], is_hall[perm], len(shared)
+
+
+def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
+    """Generate a scene and the emulator's own truth. Deterministic in ``(cfg, seed)``.
+
+    The steps draw from one generator in a fixed order: the world and cameras, the view
+    order, the features (:func:`_visible_features`), the noisy views and pointmap scales,
+    each view's observations (:func:`_observe_views`), then each pair's matches
+    (:func:`_match_pair`, pairs in order).
+    """
+    rng = np.random.default_rng(seed)
+    world, poses, focals = _make_world(cfg, rng)
+    n_scene = cfg.n_views
+    n_all = len(poses)
+    w, h = cfg.image_size
+    K = intrinsics_matrix(focals, focals, (w - 1) / 2, (h - 1) / 2)
+
+    # Views in a shuffled order so that outliers are not simply the last ones.
+    order = rng.permutation(n_all)
+    poses, K = poses[order], K[order]
+    is_outlier = order >= n_scene
+    pts, normals, rid, vis = _visible_features(world, poses, K, is_outlier, cfg, rng)
+
+    noisy = np.zeros(n_all, bool)
+    if cfg.n_noisy_views:
+        noisy[rng.choice(np.flatnonzero(~is_outlier), cfg.n_noisy_views, replace=False)] = True
+    scale = np.exp(rng.uniform(np.log(0.5), np.log(2.0), n_all))
+
+    views = _observe_views(cfg, pts, normals, vis, poses, K, noisy, is_outlier, scale, rng)
+    offsets = views["offsets"]
+    views["xy_all"], views["q_all"] = np.concatenate(views["xy"]), np.concatenate(views["q"])
     kp_view = np.repeat(np.arange(n_all), np.diff(offsets))
-    trees = [cKDTree(kp_xy[v]) if len(kp_xy[v]) else None for v in range(n_all)]
+    trees = [cKDTree(xy) if len(xy) else None for xy in views["xy"]]
     centres = np.array([-(T[:3, :3].T @ T[:3, 3]) for T in poses])
 
-    # ---- matches for every pair
     pair_index, match_kp, match_conf, m_true, m_hall = [], [], [], [], []
     true_per_pair, covis_per_pair = [], []
     for i in range(n_all):
         for j in range(i + 1, n_all):
-            shared = np.flatnonzero(vis[i] & vis[j])
-            ra, rb = centres[i] - pts[shared], centres[j] - pts[shared]
-            cosa = np.einsum("ij,ij->i", ra, rb) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
-            angle = np.degrees(np.arccos(np.clip(cosa, -1, 1)))
-            survive = np.exp(-((angle / cfg.match_angle_deg) ** 4))
-            keep = rng.uniform(size=len(shared)) < survive
-            a, b = kp_of[i, shared[keep]], kp_of[j, shared[keep]]
-            conf = np.sqrt(kp_q_all[a] * kp_q_all[b]) * np.sqrt(survive[keep])
-            is_true = np.ones(len(a), bool)
-            # a few wrong matches: half a local confusion, half anywhere in view j
-            n_wrong = rng.binomial(len(a), cfg.wrong_match_fraction) if len(a) else 0
-            if n_wrong:
-                sel = rng.choice(len(a), n_wrong, replace=False)
-                nj = offsets[j + 1] - offsets[j]
-                local = rng.uniform(size=n_wrong) < 0.5
-                _, near = trees[j].query(kp_xy_all[b[sel]] + rng.normal(0, 25, (n_wrong, 2)), k=1)
-                b = b.copy()
-                b[sel] = np.where(local, offsets[j] + near, offsets[j] + rng.integers(0, nj, n_wrong))
-                conf[sel] *= rng.uniform(0.5, 1.0, n_wrong)
-                is_true[sel] = b[sel] == kp_of[j, shared[keep]][sel]
-            hall_a = hall_b = np.zeros(0, np.int64)
-            confusing = False
-            if cfg.nonoverlap_matches:
-                weak = is_outlier[i] != is_outlier[j]
-                hall_a, hall_b, confusing = _hallucinate(i, j, vis, kp_of, kp_xy, offsets, trees, weak, cfg, rng)
-            lo, hi = (0.8, 1.0) if confusing else cfg.hallucination_confidence
-            conf_h = np.sqrt(kp_q_all[hall_a] * kp_q_all[hall_b]) * rng.uniform(lo, hi) * (
-                0.5 if is_outlier[i] != is_outlier[j] else 1.0)
-            a = np.concatenate([a, hall_a])
-            b = np.concatenate([b, hall_b])
-            conf = np.concatenate([conf, conf_h])
-            is_true = np.concatenate([is_true, np.zeros(len(hall_a), bool)])
-            is_hall = np.concatenate([np.zeros(len(a) - len(hall_a), bool), np.ones(len(hall_a), bool)])
-            # one match per keypoint pair, shuffled so that match order carries no information
-            _, first = np.unique(a * (offsets[-1] + 1) + b, return_index=True)
-            perm = rng.permutation(first)
-            if len(perm) == 0:
+            a, b, conf, is_true, is_hall, n_covisible = _match_pair(i, j, cfg, pts, vis, views, trees, centres,
+                                                                    is_outlier, rng)
+            if len(a) == 0:
                 continue
             pair_index.append((i, j))
-            match_kp.append(np.stack([a[perm], b[perm]], 1))
-            match_conf.append(conf[perm])
-            m_true.append(is_true[perm])
-            m_hall.append(is_hall[perm])
-            true_per_pair.append(int(is_true[perm].sum()))
-            covis_per_pair.append(len(shared))
+            match_kp.append(np.stack([a, b], 1))
+            match_conf.append(conf)
+            m_true.append(is_true)
+            m_hall.append(is_hall)
+            true_per_pair.append(int(is_true.sum()))
+            covis_per_pair.append(n_covisible)
 
     names = np.array([f"view_{v:03d}" for v in range(n_all)])
     scene_pts = vis[~is_outlier].sum(0) >= 2
@@ -448,9 +485,9 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
         view_names=names,
         image_sizes=np.tile(np.array([w, h], np.int64), (n_all, 1)),
         kp_offsets=np.array(offsets, np.int64),
-        kp_xy=kp_xy_all,
-        kp_pts3d=np.concatenate(kp_pts),
-        kp_conf=np.concatenate(kp_conf),
+        kp_xy=views["xy_all"],
+        kp_pts3d=np.concatenate(views["pts"]),
+        kp_conf=np.concatenate(views["conf"]),
         pair_index=np.array(pair_index, np.int64).reshape(-1, 2),
         match_offsets=np.concatenate([[0], np.cumsum([len(m) for m in match_kp])]).astype(np.int64),
         match_kp=np.concatenate(match_kp) if match_kp else np.zeros((0, 2), np.int64),
@@ -468,7 +505,7 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
         covisible_per_pair=np.array(covis_per_pair, np.int64),
         noisy_view=noisy,
         pointmap_scale=scale,
-        kp_true_depth=np.concatenate(kp_z),
+        kp_true_depth=np.concatenate(views["z"]),
     )
     return scene, truth
 

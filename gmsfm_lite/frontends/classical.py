@@ -722,6 +722,64 @@ def emulator_pair_sum(overlap: float, angle_deg: float, model: tuple[float, floa
     return float(scale * overlap * math.exp(-1.5 * (angle_deg / angle0) ** 4))
 
 
+def _emulator_scale_pair_sums(images, feats, matches, pairs, geometry_of, points, measured, K, angle, conf,
+                              inlier_conf, config: ClassicalConfig) -> np.ndarray:
+    """Put each pair with two-view geometry on the MASt3R emulator's confidence scale; returns its overlap (P,).
+
+    SIFT's matches thin out with the viewpoint change far faster than MASt3R's, so a pair
+    with two-view geometry gets the sum the MASt3R emulator's pairs of the same overlap and
+    triangulation angle have (docs/gvp.md has the measurement). The overlap is the views'
+    own points seen by the other view: it does not depend on how many SIFT matches survived.
+    Scales ``conf`` (per pair) and ``inlier_conf`` (P,) in place.
+    """
+    overlap = np.zeros(len(pairs))
+    seen_pts = [points[v][measured[v]] for v in range(images.n_views)]  # only triangulated points count
+    seen_xy = [feats[v][0][measured[v]] for v in range(images.n_views)]
+    for p, g in geometry_of.items():
+        i, j = pairs[p]
+        a, b, _ = matches[(i, j)]
+        j_from_i = _fused_j_from_i(points[i], points[j], a[g.rows], b[g.rows], g)
+        overlap[p] = pair_overlap(seen_pts[i], seen_pts[j], seen_xy[i], seen_xy[j], j_from_i, K[i], K[j],
+                                  images.image_sizes[[i, j]], config)
+        target = max(emulator_pair_sum(overlap[p], angle[p], config.pair_sum_model), MIN_PAIR_SUM)
+        factor = target / inlier_conf[p]
+        conf[(i, j)] = conf[(i, j)] * factor
+        inlier_conf[p] *= factor
+    return overlap
+
+
+def _matched_keypoints(feats, points, kp_conf, matches, pairs, conf) -> tuple[dict, dict]:
+    """The scene file's keypoint and match arrays, keeping only keypoints that take part in a match
+    (the others carry nothing for the pipeline): ``({kp_offsets, kp_xy, kp_pts3d, kp_conf},
+    {match_offsets, match_kp, match_conf})``."""
+    used = [np.zeros(len(f[0]), bool) for f in feats]
+    for (i, j) in pairs:
+        used[i][matches[(i, j)][0]] = True
+        used[j][matches[(i, j)][1]] = True
+    new_index, offsets, kp_xy, kp_pts, kp_c = [], [0], [], [], []
+    for v, (xy, _) in enumerate(feats):
+        sel = np.flatnonzero(used[v])
+        remap = np.full(len(xy), -1, np.int64)
+        remap[sel] = offsets[-1] + np.arange(len(sel))
+        new_index.append(remap)
+        offsets.append(offsets[-1] + len(sel))
+        kp_xy.append(xy[sel])
+        kp_pts.append(points[v][sel])
+        kp_c.append(kp_conf[v][sel])
+    match_kp, match_conf, match_offsets = [], [], [0]
+    for (i, j) in pairs:
+        a, b, _ = matches[(i, j)]
+        match_kp.append(np.column_stack([new_index[i][a], new_index[j][b]]))
+        match_conf.append(conf[(i, j)])
+        match_offsets.append(match_offsets[-1] + len(a))
+    kp_arrays = {"kp_offsets": np.array(offsets, np.int64), "kp_xy": np.concatenate(kp_xy).reshape(-1, 2),
+                 "kp_pts3d": np.concatenate(kp_pts).reshape(-1, 3), "kp_conf": np.concatenate(kp_c)}
+    match_arrays = {"match_offsets": np.array(match_offsets, np.int64),
+                    "match_kp": np.concatenate(match_kp).reshape(-1, 2) if match_kp else np.zeros((0, 2), np.int64),
+                    "match_conf": np.concatenate(match_conf) if match_conf else np.zeros(0)}
+    return kp_arrays, match_arrays
+
+
 def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
                   scene_path=None, progress: bool = True) -> ClassicalResult:
     """The classical front end on ``imageset``, with diagnostics (see :func:`predict_scene`)."""
@@ -807,53 +865,13 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
 
     overlap = np.zeros(len(pairs))
     if config.pair_sum_model is not None:
-        # SIFT's matches thin out with the viewpoint change far faster than MASt3R's, so a pair
-        # with two-view geometry gets the sum the MASt3R emulator's pairs of the same overlap and
-        # triangulation angle have (docs/gvp.md has the measurement). The overlap is the views'
-        # own points seen by the other view: it does not depend on how many SIFT matches survived
-        seen_pts = [points[v][measured[v]] for v in range(images.n_views)]  # only triangulated points count
-        seen_xy = [feats[v][0][measured[v]] for v in range(images.n_views)]
-        for p, g in geometry_of.items():
-            i, j = pairs[p]
-            a, b, _ = matches[(i, j)]
-            j_from_i = _fused_j_from_i(points[i], points[j], a[g.rows], b[g.rows], g)
-            overlap[p] = pair_overlap(seen_pts[i], seen_pts[j], seen_xy[i], seen_xy[j], j_from_i, K[i], K[j],
-                                      images.image_sizes[[i, j]], config)
-            target = max(emulator_pair_sum(overlap[p], angle[p], config.pair_sum_model), MIN_PAIR_SUM)
-            factor = target / inlier_conf[p]
-            conf[(i, j)] = conf[(i, j)] * factor
-            inlier_conf[p] *= factor
-
-    # keep the keypoints that take part in a match: the others carry nothing for the pipeline
-    used = [np.zeros(len(f[0]), bool) for f in feats]
-    for (i, j) in pairs:
-        used[i][matches[(i, j)][0]] = True
-        used[j][matches[(i, j)][1]] = True
-    new_index, offsets, kp_xy, kp_pts, kp_conf = [], [0], [], [], []
-    for v, (xy, _) in enumerate(feats):
-        sel = np.flatnonzero(used[v])
-        remap = np.full(len(xy), -1, np.int64)
-        remap[sel] = offsets[-1] + np.arange(len(sel))
-        new_index.append(remap)
-        offsets.append(offsets[-1] + len(sel))
-        kp_xy.append(xy[sel])
-        kp_pts.append(points[v][sel])
-        kp_conf.append(kp_conf_all[v][sel])
-    match_kp, match_conf, match_offsets = [], [], [0]
-    for (i, j) in pairs:
-        a, b, _ = matches[(i, j)]
-        match_kp.append(np.column_stack([new_index[i][a], new_index[j][b]]))
-        match_conf.append(conf[(i, j)])
-        match_offsets.append(match_offsets[-1] + len(a))
-
+        overlap = _emulator_scale_pair_sums(images, feats, matches, pairs, geometry_of, points, measured, K, angle,
+                                            conf, inlier_conf, config)
+    kp_arrays, match_arrays = _matched_keypoints(feats, points, kp_conf_all, matches, pairs, conf)
     image_paths = images.relative_paths(scene_path) if scene_path is not None else images.paths
     scene = Scene(
         view_names=images.names, image_sizes=images.image_sizes,
-        kp_offsets=np.array(offsets, np.int64), kp_xy=np.concatenate(kp_xy).reshape(-1, 2),
-        kp_pts3d=np.concatenate(kp_pts).reshape(-1, 3), kp_conf=np.concatenate(kp_conf),
-        pair_index=np.array(pairs, np.int64).reshape(-1, 2), match_offsets=np.array(match_offsets, np.int64),
-        match_kp=np.concatenate(match_kp).reshape(-1, 2) if match_kp else np.zeros((0, 2), np.int64),
-        match_conf=np.concatenate(match_conf) if match_conf else np.zeros(0),
+        **kp_arrays, pair_index=np.array(pairs, np.int64).reshape(-1, 2), **match_arrays,
         gt_K=images.gt_K, gt_cam_from_world=images.gt_cam_from_world, gt_points3d=images.gt_points3d,
         gt_outlier=images.gt_outlier, image_paths=image_paths, intrinsics_K=K,
         intrinsics_source=view_sources,

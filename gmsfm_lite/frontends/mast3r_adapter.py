@@ -47,6 +47,38 @@ VIEW_OPTIONAL = ("image_paths", "gt_K", "gt_cam_from_world", "gt_points3d", "gt_
 _MATCH_FILE = re.compile(r"matches_(\d+)_(\d+)\.npz")
 
 
+def _pair_pixel_indices(pair_matches: Mapping, names: list[str], sizes: np.ndarray) -> dict[tuple[int, int], list]:
+    """Every pair's matches as linear pixel indices, oriented ``i < j``: ``{(i, j): [(lin_i, lin_j, conf), ...]}``
+    (a pair given twice, once each way round, has two entries). Raises DatasetError naming the pair at fault."""
+    n = len(names)
+    merged: dict[tuple[int, int], list] = {}
+    for key, value in pair_matches.items():
+        try:
+            i, j = (int(x) for x in key)
+        except (TypeError, ValueError) as exc:
+            raise DatasetError(f"pair key {key!r} must be two view indices") from exc
+        if not (0 <= i < n and 0 <= j < n) or i == j:
+            raise DatasetError(f"pair ({i}, {j}): view indices must be distinct and lie in [0, {n})")
+        if len(value) != 3:
+            raise DatasetError(f"pair ({i}, {j}): expected (xy_i, xy_j, conf)")
+        xy_i, xy_j, c = (np.asarray(a, dtype=np.float64) for a in value)
+        m = len(c)
+        if xy_i.shape != (m, 2) or xy_j.shape != (m, 2) or c.shape != (m,):
+            raise DatasetError(f"pair ({i}, {j}): xy_i, xy_j must be (M, 2) and conf (M,) with one M, got "
+                               f"{xy_i.shape}, {xy_j.shape}, {c.shape}")
+        if not (np.isfinite(xy_i).all() and np.isfinite(xy_j).all() and np.isfinite(c).all()):
+            raise DatasetError(f"pair ({i}, {j}): matches must be finite")
+        if (c < 0).any():
+            raise DatasetError(f"pair ({i}, {j}): match confidences must be >= 0")
+        lin_i = _pixel_index(xy_i, sizes[i], f"pair ({i}, {j}) xy_i (view {names[i]})")
+        lin_j = _pixel_index(xy_j, sizes[j], f"pair ({i}, {j}) xy_j (view {names[j]})")
+        if i > j:
+            i, j, lin_i, lin_j = j, i, lin_j, lin_i
+        merged.setdefault((i, j), []).append((lin_i, lin_j, c))
+
+    return merged
+
+
 def scene_from_mast3r_arrays(
     view_names: Sequence[str],
     image_sizes: np.ndarray,
@@ -100,32 +132,7 @@ def scene_from_mast3r_arrays(
         pts.append(P)
         confs.append(C)
 
-    # gather every pair's matches as linear pixel indices, (i < j) oriented
-    merged: dict[tuple[int, int], list] = {}
-    for key, value in pair_matches.items():
-        try:
-            i, j = (int(x) for x in key)
-        except (TypeError, ValueError) as exc:
-            raise DatasetError(f"pair key {key!r} must be two view indices") from exc
-        if not (0 <= i < n and 0 <= j < n) or i == j:
-            raise DatasetError(f"pair ({i}, {j}): view indices must be distinct and lie in [0, {n})")
-        if len(value) != 3:
-            raise DatasetError(f"pair ({i}, {j}): expected (xy_i, xy_j, conf)")
-        xy_i, xy_j, c = (np.asarray(a, dtype=np.float64) for a in value)
-        m = len(c)
-        if xy_i.shape != (m, 2) or xy_j.shape != (m, 2) or c.shape != (m,):
-            raise DatasetError(f"pair ({i}, {j}): xy_i, xy_j must be (M, 2) and conf (M,) with one M, got "
-                               f"{xy_i.shape}, {xy_j.shape}, {c.shape}")
-        if not (np.isfinite(xy_i).all() and np.isfinite(xy_j).all() and np.isfinite(c).all()):
-            raise DatasetError(f"pair ({i}, {j}): matches must be finite")
-        if (c < 0).any():
-            raise DatasetError(f"pair ({i}, {j}): match confidences must be >= 0")
-        lin_i = _pixel_index(xy_i, sizes[i], f"pair ({i}, {j}) xy_i (view {names[i]})")
-        lin_j = _pixel_index(xy_j, sizes[j], f"pair ({i}, {j}) xy_j (view {names[j]})")
-        if i > j:
-            i, j, lin_i, lin_j = j, i, lin_j, lin_i
-        merged.setdefault((i, j), []).append((lin_i, lin_j, c))
-
+    merged = _pair_pixel_indices(pair_matches, names, sizes)
     pairs = sorted(merged)
     per_pair = {}
     for p in pairs:
