@@ -135,6 +135,28 @@ def test_focal_fits_run_the_one_lm_loop_and_its_model_predicts_the_decrease(monk
     assert problem.cost_at(step) < 1e-3 * system.cost
 
 
+def test_freed_intrinsics_come_back_and_the_model_still_predicts_the_decrease():
+    """principal_sigma frees the shared focal and principal point (a weak prior holds the latter): from a
+    focal 3 % off and a principal point 5 px off, exact pixels pull the focal back and the fit to the pixels'
+    noise floor. The principal point is weakly constrained (a small tilt of each camera mimics its shift,
+    the reason the search keeps it at the centre by default): it only has to come no further off. The
+    step's predicted decrease, prior included, is what the cost does near the optimum."""
+    R0, t0, X0, cam, pt, xy, f, c = _three_view_problem()
+    c_start = np.tile(c + [4.0, -3.0], (len(cam), 1))
+    R, t, X, f_est, c_est = bundle_adjust(R0, t0, X0, cam, pt, xy, 1.03 * f, c_start, 2.0, 60, principal_sigma=1e3)
+    Y = np.einsum("oij,oj->oi", R[cam], X[pt]) + t[cam]
+    assert np.median(np.linalg.norm(f_est * Y[:, :2] / Y[:, 2:3] + c_est - xy, axis=1)) < 0.05
+    assert abs(f_est / f - 1) < 0.003 and np.linalg.norm(c_est - c) <= 5.0
+    with pytest.raises(ConfigError, match="one principal point"):
+        bundle_adjust(R0, t0, X0, cam, pt, xy, f, np.tile(c, (len(cam), 1)) + np.arange(len(cam))[:, None], 2.0, 2,
+                      principal_sigma=10.0)
+    problem = PointBundleProblem(R, t, X + 1e-3, cam, pt, xy, f_est, np.tile(c_est, (len(cam), 1)), 50.0, 1e3)
+    system = problem.linearise()
+    step, predicted = system.solve(1e-8)
+    assert step.shape == (6 * 3 + 3 + 3 * len(X),)
+    assert predicted > 0 and abs(system.cost - problem.cost_at(step) - predicted) < 0.01 * predicted
+
+
 def test_focal_search_config_refuses_nonsense():
     with pytest.raises(ConfigError, match="max_views"):
         FocalSearchConfig(max_views=2)

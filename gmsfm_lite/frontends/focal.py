@@ -227,11 +227,17 @@ def _project(rvec: np.ndarray, t: np.ndarray, X: np.ndarray, f: float, c: np.nda
     return f * Y[:, :2] / z + c
 
 
-def _triangulate(P: list[np.ndarray], xy: list[np.ndarray]) -> np.ndarray:
-    """Linear (DLT) triangulation of one point from its pixels ``xy`` in cameras ``P`` (3, 4). (3,)"""
-    A = np.concatenate([np.stack([x[0] * p[2] - p[0], x[1] * p[2] - p[1]]) for p, x in zip(P, xy)])
+def _triangulate(P: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Linear (DLT) triangulation of T points, each from its pixels ``xy`` (T, n, 2) in cameras ``P`` (T, n, 3, 4).
+
+    Returns (T, 3); NaN for a point at infinity.
+    """
+    rows = np.stack([xy[..., 0:1] * P[..., 2, :] - P[..., 0, :], xy[..., 1:2] * P[..., 2, :] - P[..., 1, :]], axis=2)
+    A = rows.reshape(len(P), -1, 4)  # per point: x and y rows of each view in turn, (T, 2n, 4)
     _, _, vt = np.linalg.svd(A)
-    return vt[-1, :3] / vt[-1, 3] if abs(vt[-1, 3]) > 1e-12 else np.full(3, np.nan)
+    h = vt[:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.abs(h[:, 3:4]) > 1e-12, h[:, :3] / h[:, 3:4], np.nan)
 
 
 #: the one LM loop's settings for these small fits: the start damping and the 1e-6 relative stop the
@@ -279,6 +285,20 @@ class PointBundleProblem:
         self.state = (R, t, X, float(f), self.c0.copy())
         self.fit = self._residuals(self.state)
         self._trial = None
+        from scipy.sparse import csr_matrix
+
+        # sums over each point's / camera's observations as one sparse product (np.add.at is slow)
+        ones, o = np.ones(len(obs_pt)), np.arange(len(obs_pt))
+        self._per_point = csr_matrix((ones, (obs_pt, o)), shape=(self.n_pt, len(o)))
+        self._per_camera = csr_matrix((ones, (obs_cam, o)), shape=(self.n_cam, len(o)))
+
+    def sum_per_point(self, values: np.ndarray) -> np.ndarray:
+        """Sums of per-observation ``values`` (O, ...) over each point's observations: (T, ...)."""
+        return (self._per_point @ values.reshape(len(values), -1)).reshape((self.n_pt,) + values.shape[1:])
+
+    def sum_per_camera(self, values: np.ndarray) -> np.ndarray:
+        """Sums of per-observation ``values`` (O, ...) over each camera's observations: (C, ...)."""
+        return (self._per_camera @ values.reshape(len(values), -1)).reshape((self.n_cam,) + values.shape[1:])
 
     def _residuals(self, state):
         """``(r (O, 2) pixel residuals, Y (O, 3) camera-frame points, z (O,) their safe depths)``."""
@@ -320,6 +340,11 @@ class PointBundleProblem:
         return _PointBundleSystem(self)
 
 
+def _products(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A_o^T B_o`` for every observation o: (O, 2, p), (O, 2, q) -> (O, p, q)."""
+    return np.matmul(A.transpose(0, 2, 1), B)
+
+
 class _PointBundleSystem:
     """The Huber-IRLS normal equations of a :class:`PointBundleProblem`, solved by the Schur complement."""
 
@@ -342,14 +367,11 @@ class _PointBundleSystem:
         skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = RX[:, 2], -RX[:, 1], RX[:, 0]
         Jc = np.concatenate([-A @ skew, A], axis=2)  # (O, 2, 6): d r / d (rotation increment, t)
         Jp = A @ R[cam]  # (O, 2, 3)
-        self.Hpp = np.zeros((n_pt, 3, 3))
-        np.add.at(self.Hpp, pt, np.einsum("oki,o,okj->oij", Jp, w, Jp))
-        Hcc = np.zeros((n_cam, 6, 6))
-        np.add.at(Hcc, cam, np.einsum("oki,o,okj->oij", Jc, w, Jc))
-        gc = np.zeros((n_cam, 6))
-        np.add.at(gc, cam, np.einsum("oki,o,ok->oi", Jc, w, r))
-        self.gp = np.zeros((n_pt, 3))
-        np.add.at(self.gp, pt, np.einsum("oki,o,ok->oi", Jp, w, r))
+        wJc, wJp = Jc * w[:, None, None], Jp * w[:, None, None]
+        self.Hpp = p.sum_per_point(_products(Jp, wJp))
+        Hcc = p.sum_per_camera(_products(Jc, wJc))
+        gc = p.sum_per_camera(np.matmul(wJc.transpose(0, 2, 1), r[:, :, None])[:, :, 0])
+        self.gp = p.sum_per_point(np.matmul(wJp.transpose(0, 2, 1), r[:, :, None])[:, :, 0])
         self.H_cam = np.zeros((n_c, n_c))
         for k in range(n_cam):
             self.H_cam[6 * k:6 * k + 6, 6 * k:6 * k + 6] = Hcc[k]
@@ -357,7 +379,7 @@ class _PointBundleSystem:
         # the (camera, point) block of each observation in the n_c x 3T coupling matrix
         rows6 = (6 * cam[:, None, None] + np.arange(6)[None, :, None]).repeat(3, 2)
         cols3 = (3 * pt[:, None, None] + np.arange(3)[None, None, :]).repeat(6, 1)
-        coupling = [(np.einsum("oki,o,okj->oij", Jc, w, Jp).ravel(), rows6.ravel(), cols3.ravel())]
+        coupling = [(_products(wJc, Jp).ravel(), rows6.ravel(), cols3.ravel())]
         if p.free:
             coupling.append(self._intrinsics_rows(p, Y, z, w, r, c, Jc, Jp))
         data, rows_, cols_ = (np.concatenate(x) for x in zip(*coupling))
@@ -373,15 +395,15 @@ class _PointBundleSystem:
         Jk[:, :, 0] = Y[:, :2] / z[:, None]
         Jk[:, 0, 1] = Jk[:, 1, 2] = 1.0
         kk = slice(6 * n_cam, n_c)
-        self.H_cam[kk, kk] = np.einsum("oki,o,okj->ij", Jk, w, Jk) + np.diag([0.0, 1.0, 1.0]) / p.principal_sigma ** 2
-        cross = np.zeros((n_cam, 6, 3))
-        np.add.at(cross, cam, np.einsum("oki,o,okj->oij", Jc, w, Jk))
+        wJk = Jk * w[:, None, None]
+        self.H_cam[kk, kk] = _products(wJk, Jk).sum(0) + np.diag([0.0, 1.0, 1.0]) / p.principal_sigma ** 2
+        cross = p.sum_per_camera(_products(Jc, wJk))
         self.H_cam[:6 * n_cam, kk] = cross.reshape(6 * n_cam, 3)
         self.H_cam[kk, :6 * n_cam] = self.H_cam[:6 * n_cam, kk].T
-        self.g_cam[kk] = np.einsum("oki,o,ok->i", Jk, w, r) + np.concatenate([[0.0], (c - p.c0) / p.principal_sigma ** 2])
+        self.g_cam[kk] = (wJk * r[:, :, None]).sum((0, 1)) + np.concatenate([[0.0], (c - p.c0) / p.principal_sigma ** 2])
         rows_k = np.broadcast_to(6 * n_cam + np.arange(3)[None, :, None], (len(pt), 3, 3))
         cols_k = (3 * pt[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1)
-        return np.einsum("oki,o,okj->oij", Jk, w, Jp).ravel(), rows_k.ravel(), cols_k.ravel()
+        return _products(wJk, Jp).ravel(), rows_k.ravel(), cols_k.ravel()
 
     def solve(self, mu: float):
         """The step of ``(H + μ D) δ = −g`` with camera 0 held, and the model's decrease; None if singular."""
@@ -499,21 +521,29 @@ class _Reconstruction:
         return np.isfinite(self.X).all(1).sum() >= 20
 
     def triangulate(self) -> None:
-        """Points for tracks with at least 2 registered observations and none yet."""
+        """Points for tracks with at least 2 registered observations and none yet.
+
+        Linear (DLT) triangulation, kept where every observation reprojects within
+        ``4 inlier_px``. Tracks of one length are solved together (one batched SVD), which
+        gives each track the same point as solving it alone, in a fraction of the time.
+        """
         reg = self.registered()
-        P = {v: self._P(v) for v in np.flatnonzero(reg)}
+        P = np.full((self.n_views, 3, 4), np.nan)
+        for v in np.flatnonzero(reg):
+            P[v] = self._P(v)
         ok = self.use & reg[self.view]
         counts = np.bincount(self.track[ok], minlength=self.n_tracks)
-        todo = np.flatnonzero((counts >= 2) & ~np.isfinite(self.X).all(1))
-        rows_of = {t: [] for t in todo.tolist()}
-        for o in np.flatnonzero(ok & np.isin(self.track, todo)):
-            rows_of[int(self.track[o])].append(o)
-        for t, rows in rows_of.items():
-            X = _triangulate([P[int(self.view[o])] for o in rows], [self.xy[o] for o in rows])
-            if np.isfinite(X).all():
-                err = self.errors(np.array(rows), X[None].repeat(len(rows), 0))
-                if np.all(err < 4 * self.config.inlier_px):
-                    self.X[t] = X
+        todo = (counts >= 2) & ~np.isfinite(self.X).all(1)
+        rows = np.flatnonzero(ok & todo[self.track])
+        rows = rows[np.argsort(self.track[rows], kind="stable")]  # grouped by track, each in observation order
+        tracks, first, length = np.unique(self.track[rows], return_index=True, return_counts=True)
+        for n_obs in np.unique(length):
+            pick = length == n_obs
+            obs = rows[first[pick][:, None] + np.arange(n_obs)]  # (T_n, n_obs) observations of each track
+            X = _triangulate(P[self.view[obs]], self.xy[obs])
+            err = self.errors(obs.ravel(), np.repeat(X, n_obs, axis=0)).reshape(obs.shape)
+            good = np.isfinite(X).all(1) & (err < 4 * self.config.inlier_px).all(1)
+            self.X[tracks[pick][good]] = X[good]
 
     def errors(self, rows: np.ndarray, X: np.ndarray | None = None) -> np.ndarray:
         """Reprojection errors (px) of observations ``rows`` (inf where a view or point is missing)."""
