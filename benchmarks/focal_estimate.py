@@ -50,7 +50,8 @@ def report(name: str, kp_xy, matches, sizes, truth: float, config: FocalSearchCo
         est = estimate_focal(kp_xy, matches, sizes, prior, config)
         seconds = time.perf_counter() - t0
         sweep = ", ".join(f"{f:.0f}: {c:.3f}" for f, c in zip(est.starts, est.costs))
-        print(f"prior {prior:.0f} px ({label}): estimate {est.focal:.1f} px, error {100 * (est.focal / truth - 1):+.2f} %, "
+        error = 100 * (est.focal / truth - 1)
+        print(f"prior {prior:.0f} px ({label}): estimate {est.focal:.1f} px, error {error:+.2f} %, "
               f"{len(est.views)} views, {est.n_observations} observations, {seconds:.1f} s", flush=True)
         print(f"   sweep cost (px^2) by starting focal: {sweep}", flush=True)
 

@@ -400,7 +400,8 @@ class _PointBundleSystem:
         cross = p.sum_per_camera(_products(Jc, wJk))
         self.H_cam[:6 * n_cam, kk] = cross.reshape(6 * n_cam, 3)
         self.H_cam[kk, :6 * n_cam] = self.H_cam[:6 * n_cam, kk].T
-        self.g_cam[kk] = (wJk * r[:, :, None]).sum((0, 1)) + np.concatenate([[0.0], (c - p.c0) / p.principal_sigma ** 2])
+        prior = np.concatenate([[0.0], (c - p.c0) / p.principal_sigma ** 2])  # the focal has no prior
+        self.g_cam[kk] = (wJk * r[:, :, None]).sum((0, 1)) + prior
         rows_k = np.broadcast_to(6 * n_cam + np.arange(3)[None, :, None], (len(pt), 3, 3))
         cols_k = (3 * pt[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1)
         return _products(wJk, Jp).ravel(), rows_k.ravel(), cols_k.ravel()
