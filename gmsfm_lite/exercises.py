@@ -657,7 +657,7 @@ def _transfer_mistake(pixels=False, one_way=False, inside=True, inverse_pose=Fal
         uj, ui = (Yj @ K_j.T)[:, :2] / Yj[:, 2:], (Yi @ K_i.T)[:, :2] / Yi[:, 2:]
 
         def ok(u, Y, size):
-            return (Y[:, 2] > 0) & (u[:, 0] >= 0) & (u[:, 0] <= size[0] - 1) & (u[:, 1] >= 0) & (u[:, 1] <= size[1] - 1)
+            return (Y[:, 2] > 0) & (u >= -0.5).all(1) & (u[:, 0] <= size[0] - 0.5) & (u[:, 1] <= size[1] - 0.5)
 
         tol_j = threshold if pixels else threshold * np.hypot(*size_j)
         tol_i = threshold if pixels else threshold * np.hypot(*size_i)

@@ -514,9 +514,11 @@ def _cell(driver, index: int) -> dict:
 
 
 def _ran_again(driver, base: str, token: str, notebook: str, index: int, before: str):
-    """The cell's state once it ran after ``before`` (its prompt then): a new number, the kernel idle."""
+    """The cell's state once it ran after ``before`` (its prompt then): a new number, the kernel idle, and every
+    output's text drawn (on a loaded machine the output area can show up a moment before its text)."""
     now = _cell(driver, index)
     return now if (re.search(r"\d", now["prompt"]) and now["prompt"] != before and now["outputs"]
+                   and all(text for _, text in now["outputs"])
                    and _kernel_state(base, token, notebook) == "idle") else None
 
 

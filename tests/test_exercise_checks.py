@@ -82,7 +82,7 @@ def transfer_right(points_i, points_j, x_i, x_j, cam_j_from_cam_i, s_i, s_j, K_i
     u_j, u_i = (Y_j @ K_j.T)[:, :2] / Y_j[:, 2:], (Y_i @ K_i.T)[:, :2] / Y_i[:, 2:]
 
     def seen(u, Y, size):
-        return (Y[:, 2] > 0) & (u >= 0).all(1) & (u[:, 0] <= size[0] - 1) & (u[:, 1] <= size[1] - 1)
+        return (Y[:, 2] > 0) & (u >= -0.5).all(1) & (u[:, 0] <= size[0] - 0.5) & (u[:, 1] <= size[1] - 0.5)
 
     near = (np.linalg.norm(u_j - x_j, axis=1) < threshold * np.hypot(*size_j)) & \
         (np.linalg.norm(u_i - x_i, axis=1) < threshold * np.hypot(*size_i))
