@@ -291,6 +291,11 @@ class PointBundleProblem:
         ones, o = np.ones(len(obs_pt)), np.arange(len(obs_pt))
         self._per_point = csr_matrix((ones, (obs_pt, o)), shape=(self.n_pt, len(o)))
         self._per_camera = csr_matrix((ones, (obs_cam, o)), shape=(self.n_cam, len(o)))
+        # where each observation's (camera, point) block and each point's 3 x 3 block sit: fixed for the problem
+        self.coupling_rows = (6 * obs_cam[:, None, None] + np.arange(6)[None, :, None]).repeat(3, 2).ravel()
+        self.coupling_cols = (3 * obs_pt[:, None, None] + np.arange(3)[None, None, :]).repeat(6, 1).ravel()
+        prow = (3 * np.arange(self.n_pt)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)
+        self.point_block_rows, self.point_block_cols = prow.ravel(), prow.transpose(0, 2, 1).ravel()
 
     def sum_per_point(self, values: np.ndarray) -> np.ndarray:
         """Sums of per-observation ``values`` (O, ...) over each point's observations: (T, ...)."""
@@ -377,9 +382,7 @@ class _PointBundleSystem:
             self.H_cam[6 * k:6 * k + 6, 6 * k:6 * k + 6] = Hcc[k]
         self.g_cam = np.concatenate([gc.ravel(), np.zeros(n_c - 6 * n_cam)])
         # the (camera, point) block of each observation in the n_c x 3T coupling matrix
-        rows6 = (6 * cam[:, None, None] + np.arange(6)[None, :, None]).repeat(3, 2)
-        cols3 = (3 * pt[:, None, None] + np.arange(3)[None, None, :]).repeat(6, 1)
-        coupling = [(_products(wJc, Jp).ravel(), rows6.ravel(), cols3.ravel())]
+        coupling = [(_products(wJc, Jp).ravel(), p.coupling_rows, p.coupling_cols)]
         if p.free:
             coupling.append(self._intrinsics_rows(p, Y, z, w, r, c, Jc, Jp))
         data, rows_, cols_ = (np.concatenate(x) for x in zip(*coupling))
@@ -412,8 +415,7 @@ class _PointBundleSystem:
 
         p, n_c, n_pt = self.problem, self.problem.n_c, self.problem.n_pt
         Hpp_d = self.Hpp + mu * self.D_pt[:, :, None] * np.eye(3)
-        prow = (3 * np.arange(n_pt)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)  # 3 x 3 point blocks
-        Hpp_inv = csr_matrix((np.linalg.inv(Hpp_d).ravel(), (prow.ravel(), prow.transpose(0, 2, 1).ravel())),
+        Hpp_inv = csr_matrix((np.linalg.inv(Hpp_d).ravel(), (p.point_block_rows, p.point_block_cols)),
                              shape=(3 * n_pt, 3 * n_pt))
         HcpHi = self.Hcp @ Hpp_inv
         S = self.H_cam + mu * np.diag(self.D_cam) - (HcpHi @ self.Hcp.T).toarray()
