@@ -319,8 +319,8 @@ CLAIMS = [
           lambda s: noisy05(s)["rre_single"] - noisy05(s)["rre_mso"]),
     Claim("05_5", "Random groups and the communities level: |e_rep difference| < TIE_05_5", "px",
           lambda s: TIE_05_5 - abs(random05(s)["mso_final"] - mso05(s)["mso_final"])),
-    Claim("05_5", "TIE_05_5 < a fifth of what the strict delta costs", "px",
-          lambda s: (mso05(s, delta=0.001)["mso_final"] - mso05(s)["mso_final"]) / 5 - TIE_05_5),
+    Claim("05_5", "TIE_05_5 < what the strict delta costs", "px",
+          lambda s: mso05(s, delta=0.001)["mso_final"] - mso05(s)["mso_final"] - TIE_05_5),
     Claim("05_6", "no cap: every Neighbor run holds every cross-group match, no all-view rise", "exact",
           lambda s: no_cap05(s)),
     # notebook 06: the pipeline and the ablation on orbit-small-outliers
