@@ -28,6 +28,17 @@ Failure modes, each switchable in :class:`SynthConfig`:
     they have true poses and are flagged in ``gt_outlier``.
 (c) ``n_noisy_views`` — some views get ``noisy_factor`` times the depth noise and
     warp, with unchanged (over-confident) confidences.
+(d) ``repeated_facade`` (courtyard only) — doppelgängers: the middle of the north wall
+    (that share of its length) is a copy of the middle of the south wall, turned half
+    round the courtyard's centre, feature for feature, as repeated facades are. A view of
+    one wall and a view of the other see no common point, yet get confident matches
+    between a feature and its copy, kept like true matches (by the viewing angle, as if
+    the second camera stood where the copy maps it). Those matches are *geometrically
+    consistent*: they are the two-view geometry of the first camera and the second camera
+    turned half round, so RANSAC, the relative pose and the pointmap transfer all confirm
+    them. Benches, paving and the rest of the walls are not copied. With enough views
+    (``walk_spacing``) the walk closes its loop round the courtyard, so the true pairs
+    alone connect every view.
 
 Density calibration: features are thinned so that the median view sees
 ``keypoints_per_view`` of them (default 1500, about half of MASt3R's 8-pixel grid
@@ -77,6 +88,8 @@ class SynthConfig:
     n_outlier_views: int = 0
     n_noisy_views: int = 0
     noisy_factor: float = 5.0
+    repeated_facade: float = 0.0  # failure mode (d), courtyard only: the share of the south wall's length repeated
+    walk_spacing: float = 1.2  # m between courtyard views; the walk closes its loop (56 m) when n_views allow
 
     def __post_init__(self):
         if self.layout not in LAYOUTS:
@@ -90,14 +103,23 @@ class SynthConfig:
         for name in ("pixel_noise", "depth_noise", "depth_warp", "pointmap_focal_error", "wrong_match_fraction"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.walk_spacing > 0:
+            raise ConfigError(f"walk_spacing must be > 0 (metres between courtyard views), got {self.walk_spacing}")
         if self.keypoints_per_view < 50:
             raise ConfigError(f"keypoints_per_view must be >= 50, got {self.keypoints_per_view}")
+        if not 0 <= self.repeated_facade <= 1:
+            raise ConfigError(f"repeated_facade is the share of the south wall repeated on the north wall: it must lie "
+                              f"in [0, 1], got {self.repeated_facade}")
+        if self.repeated_facade and self.layout != "courtyard":
+            raise ConfigError(f"repeated_facade copies the courtyard's south wall onto its north wall: it needs "
+                              f"layout 'courtyard', got {self.layout!r}")
 
     def noise_free(self) -> "SynthConfig":
         """The same scene with every noise source and failure mode switched off."""
         return dataclasses.replace(
             self, pixel_noise=0.0, depth_noise=0.0, depth_warp=0.0, pointmap_focal_error=0.0,
             wrong_match_fraction=0.0, nonoverlap_matches=False, n_outlier_views=0, n_noisy_views=0,
+            repeated_facade=0.0,
         )
 
     def with_failures(self, n_outlier_views: int = 3) -> "SynthConfig":
@@ -117,6 +139,10 @@ PRESETS: dict[str, tuple[SynthConfig, str]] = {
                            "20-view courtyard walk + 3 sky views + non-overlap matches"),
     "orbit-noisy-views": (dataclasses.replace(SynthConfig(), n_noisy_views=3, nonoverlap_matches=True),
                           "20-view orbit, 3 views with 5x noisier pointmaps, non-overlap matches"),
+    "courtyard-doppelganger": (SynthConfig(layout="courtyard", n_views=32, walk_spacing=1.75, repeated_facade=0.5,
+                                           nonoverlap_matches=True),
+                               "32-view walk round a courtyard whose north wall repeats the middle half of the "
+                               "south wall (doppelgangers) + non-overlap matches"),
 }
 
 
@@ -135,6 +161,7 @@ class SynthTruth:
         true_matches_per_pair: (P,) matches of each pair that are real correspondences.
         match_is_true: (M,) bool, match is a correct correspondence.
         match_is_hallucinated: (M,) bool, match comes from failure mode (a).
+        match_is_doppelganger: (M,) bool, match joins a feature and its copy, failure mode (d).
         covisible_per_pair: (P,) features both views see, before matching.
         noisy_view: (N,) bool, view got failure mode (c).
         pointmap_scale: (N,) the unknown scale of each view's pointmap.
@@ -144,6 +171,7 @@ class SynthTruth:
     true_matches_per_pair: np.ndarray
     match_is_true: np.ndarray
     match_is_hallucinated: np.ndarray
+    match_is_doppelganger: np.ndarray
     covisible_per_pair: np.ndarray
     noisy_view: np.ndarray
     pointmap_scale: np.ndarray
@@ -158,6 +186,9 @@ class _World:
     density: np.ndarray  # (R,) relative feature density
     relief: np.ndarray  # (R,) max offset of features along the normal
     sky: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (R,) rectangle is the cloud layer
+    copy_of: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (R,) rectangle it copies, or -1
+    copy_transform: np.ndarray = field(default_factory=lambda: np.eye(4))  # original -> copy, for every copy
+    copy_half_width: float = np.inf  # only features with |x| below this are copied (the rest stay the copy's own)
 
     @property
     def normal(self) -> np.ndarray:
@@ -229,10 +260,10 @@ def _make_world(cfg: SynthConfig, rng: np.random.Generator) -> tuple[_World, np.
                                    (0.0 if side < 2 else np.pi / 2)):
                 add(*face)
         add((x0, y0, 0), (W, 0, 0), (0, D, 0), density=0.15)  # paving
-        # loop 7 m inside the walls; walk as far as n views at <= 1.2 m spacing take you
+        # loop 7 m inside the walls; walk as far as n views at <= walk_spacing take you
         lw, ld = W - 14, D - 14
         perimeter = 2 * (lw + ld)
-        spacing = min(1.2, perimeter / n)
+        spacing = min(cfg.walk_spacing, perimeter / n)
         s0 = rng.uniform(0, perimeter)
         corners = np.cumsum([0, lw, ld, lw, ld])
         for k in range(n):
@@ -264,24 +295,45 @@ def _make_world(cfg: SynthConfig, rng: np.random.Generator) -> tuple[_World, np.
             yaw, elev = yaw0 + rng.normal(0, np.radians(15)), np.radians(rng.uniform(65, 75))
             d = np.array([np.cos(elev) * np.cos(yaw), np.cos(elev) * np.sin(yaw), np.sin(elev)])
             poses.append(look_at_cam_from_world(c, c + d))
+    copy_of = np.full(len(rects), -1, np.int64)
+    half_width = np.inf
+    if cfg.repeated_facade:  # the north wall (rectangle 1) repeats the middle of the south wall (0), turned half round
+        copy_of[1] = 0
+        half_width = cfg.repeated_facade * 30.0 / 2
     world = _World(
         origin=np.array([r[0] for r in rects]), u=np.array([r[1] for r in rects]), v=np.array([r[2] for r in rects]),
         density=np.array([r[3] for r in rects]), relief=np.array([r[4] for r in rects]),
-        sky=np.array([r[5] for r in rects]),
+        sky=np.array([r[5] for r in rects]), copy_of=copy_of, copy_transform=np.diag([-1.0, -1.0, 1.0, 1.0]),
+        copy_half_width=half_width,
     )
     return world, np.array(poses), np.full(len(poses), cfg.focal)
 
 
 def _sample_features(world: _World, base_density: float, rng: np.random.Generator):
-    """Feature points on the rectangles: positions (F, 3), normals (F, 3), rectangle id (F,)."""
+    """Feature points on the rectangles: positions (F, 3), normals (F, 3), rectangle id (F,) and
+    the feature each one copies (F,), -1 for an original (failure mode (d))."""
     area = np.linalg.norm(np.cross(world.u, world.v), axis=1)
+    copies = world.copy_of >= 0
     counts = rng.poisson(area * world.density * base_density * np.where(world.sky, 0.02, 1.0))
     rid = np.repeat(np.arange(len(area)), counts)
     a, b = rng.uniform(size=(2, len(rid)))
     normals = world.normal[rid]
     pts = world.origin[rid] + a[:, None] * world.u[rid] + b[:, None] * world.v[rid]
     pts += normals * (rng.uniform(size=len(rid)) * world.relief[rid] + 1e-3)[:, None]
-    return pts, normals, rid
+    copy_of = np.full(len(rid), -1, np.int64)
+    if copies.any():  # within the repeated stretch a copy's features are the originals', moved by the transform
+        A = world.copy_transform
+        stretch = np.abs(pts[:, 0]) < world.copy_half_width
+        own = ~(stretch & copies[rid])
+        pts, normals, rid, stretch = pts[own], normals[own], rid[own], stretch[own]
+        copy_of = copy_of[own]
+        src = np.flatnonzero(np.isin(rid, world.copy_of[copies]) & stretch)
+        to_copy = {int(o): int(c) for c, o in enumerate(world.copy_of) if o >= 0}
+        pts = np.concatenate([pts, pts[src] @ A[:3, :3].T + A[:3, 3]])
+        normals = np.concatenate([normals, normals[src] @ A[:3, :3].T])
+        rid = np.concatenate([rid, [to_copy[int(r)] for r in rid[src]]]).astype(np.int64)
+        copy_of = np.concatenate([copy_of, src])
+    return pts, normals, rid, copy_of
 
 
 def _visibility(world: _World, pts, normals, rid, K, cam_from_world, image_size, min_cos=0.2):
@@ -317,7 +369,8 @@ def _visibility(world: _World, pts, normals, rid, K, cam_from_world, image_size,
 
 
 def _visible_features(world, poses: np.ndarray, K: np.ndarray, is_outlier: np.ndarray, cfg: SynthConfig, rng):
-    """Surface features and which views see them, ``(pts, normals, region ids, vis (N, F) bool)``.
+    """Surface features and which views see them, ``(pts, normals, region ids, copy_of, vis (N, F) bool)``
+    (``copy_of``: the feature each copies, -1 for originals).
 
     A sparse first pass measures how much surface the cameras see; the second samples
     densely enough that thinning can hit the target count exactly: the median scene view
@@ -326,13 +379,14 @@ def _visible_features(world, poses: np.ndarray, K: np.ndarray, is_outlier: np.nd
     n_all = len(poses)
 
     def sample(density):
-        p, nrm, r = _sample_features(world, density, rng)
-        return p, nrm, r, np.stack([_visibility(world, p, nrm, r, K[v], poses[v], cfg.image_size) for v in range(n_all)])
+        p, nrm, r, c = _sample_features(world, density, rng)
+        vis = np.stack([_visibility(world, p, nrm, r, K[v], poses[v], cfg.image_size) for v in range(n_all)])
+        return p, nrm, r, c, vis
 
     base = 20.0
     *_, vis = sample(base)
     median = max(np.median(vis[~is_outlier].sum(1)), 1.0)
-    pts, normals, rid, vis = sample(base * 1.5 * cfg.keypoints_per_view / median)
+    pts, normals, rid, copy_of, vis = sample(base * 1.5 * cfg.keypoints_per_view / median)
     for sky in (False, True):
         cols = world.sky[rid] == sky
         rows = is_outlier if sky else ~is_outlier
@@ -341,9 +395,13 @@ def _visible_features(world, poses: np.ndarray, K: np.ndarray, is_outlier: np.nd
         median = np.median(vis[np.ix_(rows, cols)].sum(1))
         keep_p = min(1.0, cfg.keypoints_per_view / max(median, 1.0))
         drop = cols & (rng.uniform(size=len(rid)) > keep_p)
+        copies = np.flatnonzero(copy_of >= 0)
+        drop[copies] = drop[copy_of[copies]]  # a copy is detected where its original is, as repeated texture is
         vis[:, drop] = False
     used = vis.any(0)
-    return pts[used], normals[used], rid[used], vis[:, used]
+    new_index = np.cumsum(used) - 1
+    copy_of = np.where((copy_of >= 0) & used[np.maximum(copy_of, 0)], new_index[np.maximum(copy_of, 0)], -1)
+    return pts[used], normals[used], rid[used], copy_of[used], vis[:, used]
 
 
 def _observe_views(cfg: SynthConfig, pts, normals, vis, poses, K, noisy, is_outlier, scale, rng) -> dict:
@@ -383,19 +441,60 @@ def _observe_views(cfg: SynthConfig, pts, normals, vis, poses, K, noisy, is_outl
     return out
 
 
-def _match_pair(i: int, j: int, cfg: SynthConfig, pts, vis, views: dict, trees, centres, is_outlier, rng):
-    """One pair's matches ``(a, b, conf, is_true, is_hallucinated, n_covisible)``, shuffled, one per keypoint pair.
+def _viewing_angle(centre_a, centre_b, points):
+    """The viewing-angle change between two camera centres at each of ``points`` (P, 3): (P,) degrees."""
+    ra, rb = centre_a - points, centre_b - points
+    cosa = np.einsum("ij,ij->i", ra, rb) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+    return np.degrees(np.arccos(np.clip(cosa, -1, 1)))
+
+
+def _doppelganger_matches(i: int, j: int, cfg: SynthConfig, pts, vis, copy_of, copy_transform, kp_of, centres, rng):
+    """Failure mode (d): a feature of view i matched to its copy in view j, or the other way round.
+
+    A copy seen from camera j looks like its original seen from camera j moved back by the
+    copy transform, so each such match is kept like a true one, by the viewing angle between
+    camera i and that moved camera j. Returns global keypoint rows ``(a, b)`` and ``survive`` (each (D,)).
+    """
+    A_inv = np.linalg.inv(copy_transform)
+    copies = np.flatnonzero(copy_of >= 0)
+    originals = copy_of[copies]
+    a_rows, b_rows, survive = [], [], []
+    for seen_i, seen_j, moved in ((originals, copies, "j"), (copies, originals, "i")):
+        both = vis[i, seen_i] & vis[j, seen_j]
+        if not both.any():
+            continue
+        ci, cj = centres[i], centres[j]
+        if moved == "j":
+            cj = A_inv[:3, :3] @ cj + A_inv[:3, 3]
+            points = pts[seen_i[both]]
+        else:
+            ci = A_inv[:3, :3] @ ci + A_inv[:3, 3]
+            points = pts[seen_j[both]]
+        p = np.exp(-((_viewing_angle(ci, cj, points) / cfg.match_angle_deg) ** 4))
+        keep = rng.uniform(size=len(p)) < p
+        a_rows.append(kp_of[i, seen_i[both][keep]])
+        b_rows.append(kp_of[j, seen_j[both][keep]])
+        survive.append(p[keep])
+    if not a_rows:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return np.concatenate(a_rows), np.concatenate(b_rows), np.concatenate(survive)
+
+
+def _match_pair(i: int, j: int, cfg: SynthConfig, pts, vis, views: dict, trees, centres, is_outlier, rng,
+                copies=None):
+    """One pair's matches ``(a, b, conf, is_true, is_hallucinated, is_doppelganger, n_covisible)``, shuffled,
+    one per keypoint pair.
 
     True matches survive with a probability that falls with the viewing angle; a few
     become wrong (half a local confusion, half anywhere in view j); with
-    ``nonoverlap_matches`` hallucinated matches join them (:func:`_hallucinate`).
+    ``nonoverlap_matches`` hallucinated matches join them (:func:`_hallucinate`); with
+    ``repeated_facade``, matches between features and their copies (``copies``:
+    ``(copy_of, copy_transform)``, :func:`_doppelganger_matches`).
     """
     kp_of, offsets, kp_xy = views["kp_of"], views["offsets"], views["xy"]
     kp_xy_all, kp_q_all = views["xy_all"], views["q_all"]
     shared = np.flatnonzero(vis[i] & vis[j])
-    ra, rb = centres[i] - pts[shared], centres[j] - pts[shared]
-    cosa = np.einsum("ij,ij->i", ra, rb) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
-    angle = np.degrees(np.arccos(np.clip(cosa, -1, 1)))
+    angle = _viewing_angle(centres[i], centres[j], pts[shared])
     survive = np.exp(-((angle / cfg.match_angle_deg) ** 4))
     keep = rng.uniform(size=len(shared)) < survive
     a, b = kp_of[i, shared[keep]], kp_of[j, shared[keep]]
@@ -419,15 +518,22 @@ def _match_pair(i: int, j: int, cfg: SynthConfig, pts, vis, views: dict, trees, 
     lo, hi = (0.8, 1.0) if confusing else cfg.hallucination_confidence
     conf_h = np.sqrt(kp_q_all[hall_a] * kp_q_all[hall_b]) * rng.uniform(lo, hi) * (
         0.5 if is_outlier[i] != is_outlier[j] else 1.0)
-    a = np.concatenate([a, hall_a])
-    b = np.concatenate([b, hall_b])
-    conf = np.concatenate([conf, conf_h])
-    is_true = np.concatenate([is_true, np.zeros(len(hall_a), bool)])
-    is_hall = np.concatenate([np.zeros(len(a) - len(hall_a), bool), np.ones(len(hall_a), bool)])
+    dop_a = dop_b = np.zeros(0, np.int64)
+    conf_d = np.zeros(0)
+    if copies is not None:
+        dop_a, dop_b, survive_d = _doppelganger_matches(i, j, cfg, pts, vis, *copies, kp_of, centres, rng)
+        conf_d = np.sqrt(kp_q_all[dop_a] * kp_q_all[dop_b]) * np.sqrt(survive_d)  # as confident as true matches
+    n_real = len(a)
+    a = np.concatenate([a, hall_a, dop_a])
+    b = np.concatenate([b, hall_b, dop_b])
+    conf = np.concatenate([conf, conf_h, conf_d])
+    is_true = np.concatenate([is_true, np.zeros(len(hall_a) + len(dop_a), bool)])
+    is_hall = np.concatenate([np.zeros(n_real, bool), np.ones(len(hall_a), bool), np.zeros(len(dop_a), bool)])
+    is_dop = np.concatenate([np.zeros(n_real + len(hall_a), bool), np.ones(len(dop_a), bool)])
     # one match per keypoint pair, shuffled so that match order carries no information
     _, first = np.unique(a * (offsets[-1] + 1) + b, return_index=True)
     perm = rng.permutation(first)
-    return a[perm], b[perm], conf[perm], is_true[perm], is_hall[perm], len(shared)
+    return a[perm], b[perm], conf[perm], is_true[perm], is_hall[perm], is_dop[perm], len(shared)
 
 
 def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
@@ -449,7 +555,7 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
     order = rng.permutation(n_all)
     poses, K = poses[order], K[order]
     is_outlier = order >= n_scene
-    pts, normals, rid, vis = _visible_features(world, poses, K, is_outlier, cfg, rng)
+    pts, normals, rid, copy_of, vis = _visible_features(world, poses, K, is_outlier, cfg, rng)
 
     noisy = np.zeros(n_all, bool)
     if cfg.n_noisy_views:
@@ -463,12 +569,13 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
     trees = [cKDTree(xy) if len(xy) else None for xy in views["xy"]]
     centres = np.array([-(T[:3, :3].T @ T[:3, 3]) for T in poses])
 
-    pair_index, match_kp, match_conf, m_true, m_hall = [], [], [], [], []
+    copies = (copy_of, world.copy_transform) if (copy_of >= 0).any() else None
+    pair_index, match_kp, match_conf, m_true, m_hall, m_dop = [], [], [], [], [], []
     true_per_pair, covis_per_pair = [], []
     for i in range(n_all):
         for j in range(i + 1, n_all):
-            a, b, conf, is_true, is_hall, n_covisible = _match_pair(i, j, cfg, pts, vis, views, trees, centres,
-                                                                    is_outlier, rng)
+            a, b, conf, is_true, is_hall, is_dop, n_covisible = _match_pair(i, j, cfg, pts, vis, views, trees,
+                                                                            centres, is_outlier, rng, copies)
             if len(a) == 0:
                 continue
             pair_index.append((i, j))
@@ -476,6 +583,7 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
             match_conf.append(conf)
             m_true.append(is_true)
             m_hall.append(is_hall)
+            m_dop.append(is_dop)
             true_per_pair.append(int(is_true.sum()))
             covis_per_pair.append(n_covisible)
 
@@ -502,6 +610,7 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
         true_matches_per_pair=np.array(true_per_pair, np.int64),
         match_is_true=np.concatenate(m_true) if m_true else np.zeros(0, bool),
         match_is_hallucinated=np.concatenate(m_hall) if m_hall else np.zeros(0, bool),
+        match_is_doppelganger=np.concatenate(m_dop) if m_dop else np.zeros(0, bool),
         covisible_per_pair=np.array(covis_per_pair, np.int64),
         noisy_view=noisy,
         pointmap_scale=scale,

@@ -127,6 +127,36 @@ def test_failure_c_noisy_views_have_worse_pointmaps():
     assert rel_err[truth.noisy_view].min() > 2 * rel_err[~truth.noisy_view].max()
 
 
+def test_failure_d_doppelgangers_match_a_feature_to_its_copy_and_pass_verification():
+    import dataclasses
+
+    from gmsfm_lite.gvp import GVPConfig, verify_pairs
+
+    exact = dataclasses.replace(preset("courtyard-doppelganger").noise_free(), repeated_facade=0.5)
+    scene, truth = synthesize(exact, seed=0)
+    dop = truth.match_is_doppelganger
+    assert dop.sum() > 1000 and not (dop & (truth.match_is_true | truth.match_is_hallucinated)).any()
+    world = np.empty((scene.n_keypoints, 3))
+    for v in range(scene.n_views):
+        rows = scene.keypoint_rows(v)
+        world[rows] = transform_points(np.linalg.inv(scene.gt_cam_from_world[v]),
+                                       scene.kp_pts3d[rows] / truth.pointmap_scale[v])
+    a, b = scene.match_kp[dop].T
+    # the copy transform, half a turn round the courtyard's vertical axis, is its own inverse: either way round
+    np.testing.assert_allclose(world[b], world[a] * [-1, -1, 1], atol=1e-6)
+    assert np.abs(world[b] - world[a]).max(1).min() > 1.0, "a feature and its copy are metres apart"
+    # pairs joined only by doppelgangers see nothing in common, yet pass verification as graph edges
+    pair_of = scene.match_pair()
+    n_dop = np.bincount(pair_of, dop, scene.n_pairs)
+    only = (n_dop > 0) & (truth.covisible_per_pair == 0)
+    verification = verify_pairs(scene)
+    assert (verification.inlier_conf[only] > GVPConfig().conf_threshold).sum() >= 5
+    with pytest.raises(ConfigError, match="courtyard"):
+        SynthConfig(repeated_facade=0.5)
+    with pytest.raises(ConfigError, match=r"\[0, 1\]"):
+        SynthConfig(layout="courtyard", repeated_facade=1.5)
+
+
 def test_every_preset_builds():
     for name in PRESETS:
         cfg = preset(name, n_views=6, keypoints_per_view=100)

@@ -1,0 +1,106 @@
+"""Repeated structure (issue 27): where the emulator's doppelgänger failure enters, and what loop consistency sees.
+
+    python benchmarks/doppelganger.py [--shares 0 0.5 1.0] [--seed 0] [--trees 2000] [--skip-methods]
+
+For each share of the courtyard's south wall repeated on its north wall (``SynthConfig.repeated_facade``,
+the preset ``courtyard-doppelganger`` otherwise), it prints:
+
+* **verification**: the scene-graph edges GVP's verification gives (summed inlier confidence over the
+  threshold), split into true edges (more true than doppelgänger inliers) and doppelgänger edges (views of
+  opposite walls, whose inliers join a feature to its copy), with the range of their weights;
+* **loop consistency of rotations**: each edge's relative rotation (from verification) against the
+  rotations of the ground truth, and against the best of ``--trees`` random spanning trees of the graph
+  (each edge's weight times a uniform draw, then the maximum spanning tree; the tree fixes every view's
+  rotation; an edge agrees when it is within 5° of it). This is the consensus that "loop consistency
+  over cycles of the pair graph" can reach: the largest total weight of edges that one set of view
+  rotations explains. If the best tree explains more weight than the truth does, no rule that keeps the
+  most consistent edges can remove the doppelgängers;
+* **the methods** (unless ``--skip-methods``): MASt3R-SfM and G-MASt3R-SfM, paper protocol: RRE, RTE,
+  AUC@5 and the views pruned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import networkx as nx
+import numpy as np
+
+from gmsfm_lite.geometry import rotation_angle_deg
+from gmsfm_lite.gvp import GVPConfig, verify_pairs
+from gmsfm_lite.pipeline import run
+from gmsfm_lite.synthetic import preset, synthesize
+
+AGREE_DEG = 5.0
+
+
+def edge_residuals(R_rel: np.ndarray, pairs: np.ndarray, R_abs: np.ndarray) -> np.ndarray:
+    """Angle (°) between each edge's relative rotation ``R_j R_i^T`` (E, 3, 3) and the one ``R_abs`` implies."""
+    implied = R_abs[pairs[:, 1]] @ np.transpose(R_abs[pairs[:, 0]], (0, 2, 1))
+    return rotation_angle_deg(np.transpose(R_rel, (0, 2, 1)) @ implied)
+
+
+def tree_rotations(n_views: int, pairs: np.ndarray, R_rel: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """View rotations (N, 3, 3) chained along the maximum spanning tree of the edges under ``keys`` (E,)."""
+    graph = nx.Graph()
+    for e, (i, j) in enumerate(pairs):
+        graph.add_edge(int(i), int(j), weight=float(keys[e]), edge=e)
+    R = np.tile(np.eye(3), (n_views, 1, 1))
+    tree = nx.maximum_spanning_tree(graph)
+    for component in nx.connected_components(tree):
+        root = min(component)
+        for a, b in nx.bfs_edges(tree, root):
+            e = tree[a][b]["edge"]
+            R[b] = R_rel[e] @ R[a] if pairs[e, 0] == a else R_rel[e].T @ R[a]
+    return R
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--shares", type=float, nargs="+", default=[0.0, 0.5, 1.0],
+                        help="shares of the south wall repeated on the north wall")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--trees", type=int, default=2000, help="random spanning trees for the consensus")
+    parser.add_argument("--skip-methods", action="store_true", help="no GA/BA runs")
+    args = parser.parse_args()
+    threshold = GVPConfig().conf_threshold
+    t0 = time.perf_counter()
+    for share in args.shares:
+        scene, truth = synthesize(preset("courtyard-doppelganger", repeated_facade=share), args.seed)
+        ver = verify_pairs(scene)
+        pair_of = scene.match_pair()
+        n_dop = np.bincount(pair_of, truth.match_is_doppelganger & ver.inlier, scene.n_pairs)
+        n_true = np.bincount(pair_of, truth.match_is_true & ver.inlier, scene.n_pairs)
+        edges = np.flatnonzero(ver.inlier_conf > threshold)
+        w, dop = ver.inlier_conf[edges], n_dop[edges] > n_true[edges]
+        pairs, R_rel = scene.pair_index[edges], ver.cam_j_from_cam_i[edges, :3, :3]
+        print(f"\nrepeated share {share:g} (seed {args.seed}): {scene.n_views} views, {scene.n_pairs} pairs, "
+              f"{truth.match_is_doppelganger.sum()} doppelganger matches")
+        for name, mask in (("true", ~dop), ("doppelganger", dop)):
+            span = f", weights {w[mask].min():.0f}-{w[mask].max():.0f}, total {w[mask].sum():.0f}" if mask.any() else ""
+            print(f"  {name:12s} edges: {mask.sum():3d}{span}")
+        agree_truth = edge_residuals(R_rel, pairs, scene.gt_cam_from_world[:, :3, :3]) < AGREE_DEG
+        rng = np.random.default_rng(args.seed)
+        best = None
+        for _ in range(args.trees):
+            agree = edge_residuals(R_rel, pairs, tree_rotations(scene.n_views, pairs, R_rel,
+                                                                 w * rng.uniform(size=len(w)))) < AGREE_DEG
+            if best is None or w[agree].sum() > w[best].sum():
+                best = agree
+        for name, agree in (("ground truth", agree_truth), (f"best of {args.trees} trees", best)):
+            print(f"  rotations of the {name:18s} explain {w[agree].sum():7.0f} of {w.sum():.0f} "
+                  f"({100 * w[agree].sum() / w.sum():4.1f} %): true edges {np.sum(agree & ~dop)}/{np.sum(~dop)}, "
+                  f"doppelganger edges {np.sum(agree & dop)}/{np.sum(dop)}")
+        if not args.skip_methods:
+            for method in ("mast3r-sfm", "g-mast3r-sfm"):
+                t = time.perf_counter()
+                result = run(scene, method)
+                m = result.metrics["paper"]
+                print(f"  {method:13s} RRE {m['rre_mean']:6.2f}°  RTE {m['rte_mean']:6.2f}°  AUC@5 {m['auc5']:5.1f}  "
+                      f"pruned {result.metrics['pruning']['n_pruned']}  ({time.perf_counter() - t:.1f} s)")
+    print(f"\n{time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
