@@ -15,6 +15,11 @@ the preset ``courtyard-doppelganger`` otherwise), it prints:
   over cycles of the pair graph" can reach: the largest total weight of edges that one set of view
   rotations explains. If the best tree explains more weight than the truth does, no rule that keeps the
   most consistent edges can remove the doppelgängers;
+* **depth agreement beyond the matches**: for each edge, every keypoint of one view (matched or not)
+  is moved by its pointmap, scaled to the verified pose, into the other camera; of those that land
+  inside its image next to one of its keypoints (within 1 % of the diagonal), the share whose depth
+  agrees with that keypoint's (within 10 %), the smaller of the two directions. A free-space test would
+  flag the pairs where it is low;
 * **the methods** (unless ``--skip-methods``): MASt3R-SfM and G-MASt3R-SfM, paper protocol: RRE, RTE,
   AUC@5 and the views pruned.
 """
@@ -26,6 +31,9 @@ import time
 
 import networkx as nx
 import numpy as np
+from scipy.spatial import cKDTree
+
+from gmsfm_lite import two_view
 
 from gmsfm_lite.geometry import rotation_angle_deg
 from gmsfm_lite.gvp import GVPConfig, verify_pairs
@@ -54,6 +62,28 @@ def tree_rotations(n_views: int, pairs: np.ndarray, R_rel: np.ndarray, keys: np.
             e = tree[a][b]["edge"]
             R[b] = R_rel[e] @ R[a] if pairs[e, 0] == a else R_rel[e].T @ R[a]
     return R
+
+
+def depth_agreement(scene, ver, pair: int, tau: float = 0.1) -> float:
+    """The smaller, over both directions, of the share of transferred keypoints whose depth agrees (see above)."""
+    i, j = (int(v) for v in scene.pair_index[pair])
+    rows = np.arange(scene.n_matches)[scene.match_rows(pair)][ver.inlier[scene.match_rows(pair)]]
+    ka, kb = scene.match_kp[rows, 0], scene.match_kp[rows, 1]
+    T, K = ver.cam_j_from_cam_i[pair], ver.intrinsics
+    X = two_view.triangulate(T[:3, :3], T[:3, 3], two_view.normalised_coordinates(scene.kp_xy[ka], K[i]),
+                             two_view.normalised_coordinates(scene.kp_xy[kb], K[j]))
+    s_i = np.median(X[:, 2] / scene.kp_pts3d[ka, 2])
+    s_j = np.median((X @ T[:3, :3].T + T[:3, 3])[:, 2] / scene.kp_pts3d[kb, 2])
+    shares = []
+    for a, b, A, s_a, s_b in ((i, j, T, s_i, s_j), (j, i, np.linalg.inv(T), s_j, s_i)):
+        Y = (s_a * scene.kp_pts3d[scene.keypoint_rows(a)]) @ A[:3, :3].T + A[:3, 3]
+        uv, ok = two_view.project(K[b], Y, scene.image_sizes[b])
+        rows_b = np.arange(scene.n_keypoints)[scene.keypoint_rows(b)]
+        dist, nn = cKDTree(scene.kp_xy[rows_b]).query(uv[ok], k=1)
+        near = dist < 0.01 * np.hypot(*scene.image_sizes[b])
+        z_b = s_b * scene.kp_pts3d[rows_b[nn[near]], 2]
+        shares.append(float(np.mean(np.abs(Y[ok][near, 2] - z_b) < tau * z_b)) if near.any() else float("nan"))
+    return min(shares)
 
 
 def main() -> None:
@@ -92,6 +122,12 @@ def main() -> None:
             print(f"  rotations of the {name:18s} explain {w[agree].sum():7.0f} of {w.sum():.0f} "
                   f"({100 * w[agree].sum() / w.sum():4.1f} %): true edges {np.sum(agree & ~dop)}/{np.sum(~dop)}, "
                   f"doppelganger edges {np.sum(agree & dop)}/{np.sum(dop)}")
+        agreement = np.array([depth_agreement(scene, ver, p) for p in edges])
+        for name, mask in (("true", ~dop), ("doppelganger", dop)):
+            if mask.any():
+                a = agreement[mask]
+                print(f"  depth agreement beyond the matches, {name:12s} edges: min {np.nanmin(a):.2f}, median "
+                      f"{np.nanmedian(a):.2f}, {np.sum(a >= 0.95)} of {mask.sum()} at 0.95 or more")
         if not args.skip_methods:
             for method in ("mast3r-sfm", "g-mast3r-sfm"):
                 t = time.perf_counter()
