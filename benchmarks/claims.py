@@ -24,7 +24,7 @@ Verdicts, over every seed and thread count run:
 
 The thread counts run in this process one after the other (``torch.set_num_threads``), each computing
 every result itself. The full run takes over an hour on a loaded 2-core machine; progress (every margin)
-goes to stderr. The ties' bounds are the tests' own (``TIE_05_5``, ``TIE_06_3`` in ``tests/test_exercises.py``).
+goes to stderr. The ties' bounds are the tests' own (``TIE_05_3``, ``TIE_05_5``, ``TIE_06_3`` in ``tests/test_exercises.py``).
 
 ``--determinism`` runs what ``gmsfm-lite demo`` runs (MASt3R-SfM on orbit-clean, G-MASt3R-SfM on
 orbit-outliers; not MASt3R-SfM on orbit-outliers, a failed reconstruction) and the noise-free orbit's
@@ -57,7 +57,7 @@ from gmsfm_lite.mso import MSOConfig, multi_stage_optimize, plan_stages
 from gmsfm_lite.synthetic import synthesize
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
-from test_exercises import TIE_05_5, TIE_06_3  # noqa: E402  the bounds the tests assert, not copies
+from test_exercises import TIE_05_3, TIE_05_5, TIE_06_3  # noqa: E402  the bounds the tests assert, not copies
 
 _memo: dict = {}
 
@@ -306,8 +306,10 @@ CLAIMS = [
           and mso05(s, k=2, l=4)["n_cycles"] > mso05(s, k=10, l=20)["n_cycles"]),
     Claim("05_2", "the patient rule ends higher (e_rep)", "px",
           lambda s: mso05(s, k=10, l=20)["mso_final"] - mso05(s, k=2, l=4)["mso_final"]),
-    Claim("05_3", "i_max 100/300/500: the gap to single-stage shrinks (smallest step)", "px",
-          lambda s: min(a - b for a, b in zip(gaps05(s), gaps05(s)[1:]))),
+    Claim("05_3", "i_max 100 -> 300: the gap to single-stage shrinks by more than TIE_05_3", "px",
+          lambda s: gaps05(s)[0] - gaps05(s)[1] - TIE_05_3),
+    Claim("05_3", "i_max 300 -> 500: the gap level, |difference| < TIE_05_3", "px",
+          lambda s: TIE_05_3 - abs(gaps05(s)[1] - gaps05(s)[2])),
     Claim("05_3", "i_max 500: the gap stays open", "px", lambda s: gaps05(s)[2]),
     Claim("05_3", "i_max 100/300/500: more cycles; no Neighbor stage at 100", "exact",
           lambda s: mso05(s, i_max=100, compare=True)["n_cycles"] < mso05(s, i_max=300, compare=True)["n_cycles"]

@@ -351,10 +351,18 @@ def test_05_2_a_nervous_rule_runs_many_short_stages_a_patient_one_few(mso05):
     assert patient["mso_final"] > nervous["mso_final"]
 
 
+#: MSO's gap to single-stage BA (final e_rep, px), i_max 300 against 500: level below this, while 100 -> 300
+#: closes more than this. benchmarks/claims.py, 05_3, seeds 0-4 on the second machine (2026-12-23): 100 -> 300
+#: 0.159, 0.171, 0.124, 0.133, 0.200 px; 300 -> 500 0.009, 0.008, 0.052, 0.048, 0.049 px, and 0.032 px at seed 0
+#: on the first machine: the machine moves that step by 0.02 px at the notebook's seed, as much as the step.
+TIE_05_3 = 0.08
+
+
 def test_05_3_a_bigger_budget_buys_cycles_and_closes_the_gap(mso05):
     runs = [mso05(i_max=i, compare=True) for i in (100, 300, 500)]
     gaps = [r["mso_final"] - r["single_final"] for r in runs]
-    assert gaps[0] > gaps[1] > gaps[2] > 0                                # smallest at 500, never closed
+    assert gaps[0] - gaps[1] > TIE_05_3 > abs(gaps[1] - gaps[2])         # most of it closes by 300, then level
+    assert gaps[2] > 0                                                     # never closed
     # seeds 0-4 (claims.py): holds on 2 of 5 seeds, not every one; tested: the notebook's scene, seed 0, where it holds
     assert runs[0]["n_cycles"] < runs[1]["n_cycles"] < runs[2]["n_cycles"]
     assert runs[0]["neighbor_iterations"] == 0                          # 100: no room for a Neighbor stage
