@@ -377,14 +377,13 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
         query[v, : len(d), 129] = 1.0
         data[v, : len(d), :128] = -2.0 * d
         data[v, : len(d), 129] = norm
-    bar = tqdm(total=n * (n - 1) // 2, desc="matching", unit="pair", disable=not progress)
-    with torch.no_grad():
-        for i in range(n):
-            ki = counts[i]
-            if ki == 0:
-                bar.update(n - 1 - i)
-                continue
-            block = max(1, budget // (ki * kmax))
+    def match_row(i):
+        """The matches of view i with every later view: ``[(j, (a, b, r)), ...]``."""
+        ki, row = counts[i], []
+        if ki == 0:
+            return row, n - 1 - i
+        block = max(1, budget // (ki * kmax))
+        with torch.no_grad():
             for j0 in range(i + 1, n, block):
                 js = list(range(j0, min(n, j0 + block)))
                 D2 = torch.matmul(query[i, :ki], data[js].transpose(1, 2))  # (B, ki, kmax)
@@ -402,9 +401,16 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
                     back = torch.matmul(query[j, chosen], data[i, :ki].T).argmin(dim=1)
                     a = cand[back[inverse] == cand]
                     if len(a):
-                        result[(i, j)] = (a.numpy().astype(np.int64), idx[b, a, 0].numpy().astype(np.int64),
-                                          r[b, a].numpy().astype(np.float64))
-                bar.update(len(js))
+                        row.append((j, (a.numpy().astype(np.int64), idx[b, a, 0].numpy().astype(np.int64),
+                                        r[b, a].numpy().astype(np.float64))))
+        return row, n - 1 - i
+
+    bar = tqdm(total=n * (n - 1) // 2, desc="matching", unit="pair", disable=not progress)
+    # one view's row of pairs per loop thread: the distances are exact integers, so any thread count
+    # gives the same matches, and torch releases the GIL in its products
+    for i, (row, done) in enumerate(map_in_threads(match_row, range(n))):
+        result.update(((i, j), m) for j, m in row)
+        bar.update(done)
     bar.close()
     return result
 
