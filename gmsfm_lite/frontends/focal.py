@@ -296,6 +296,11 @@ class PointBundleProblem:
         self.coupling_cols = (3 * obs_pt[:, None, None] + np.arange(3)[None, None, :]).repeat(6, 1).ravel()
         prow = (3 * np.arange(self.n_pt)[:, None, None] + np.arange(3)[None, :, None]).repeat(3, 2)
         self.point_block_rows, self.point_block_cols = prow.ravel(), prow.transpose(0, 2, 1).ravel()
+        # the coupling matrix's compressed rows: with the intrinsics fixed no two observations share an
+        # entry (a track holds one keypoint per view), so each linearisation only reorders its values
+        order = np.lexsort((self.coupling_cols, self.coupling_rows))
+        self.coupling_csr = (order, self.coupling_cols[order],
+                             np.searchsorted(self.coupling_rows[order], np.arange(self.n_c + 1)))
 
     def sum_per_point(self, values: np.ndarray) -> np.ndarray:
         """Sums of per-observation ``values`` (O, ...) over each point's observations: (T, ...)."""
@@ -385,8 +390,12 @@ class _PointBundleSystem:
         coupling = [(_products(wJc, Jp).ravel(), p.coupling_rows, p.coupling_cols)]
         if p.free:
             coupling.append(self._intrinsics_rows(p, Y, z, w, r, c, Jc, Jp))
-        data, rows_, cols_ = (np.concatenate(x) for x in zip(*coupling))
-        self.Hcp = csr_matrix((data, (rows_, cols_)), shape=(n_c, 3 * n_pt))
+        if p.free:  # the intrinsics' rows repeat entries: summed by the conversion
+            data, rows_, cols_ = (np.concatenate(x) for x in zip(*coupling))
+            self.Hcp = csr_matrix((data, (rows_, cols_)), shape=(n_c, 3 * n_pt))
+        else:
+            order, indices, indptr = p.coupling_csr
+            self.Hcp = csr_matrix((coupling[0][0][order], indices, indptr), shape=(n_c, 3 * n_pt))
         self.D_cam = np.diag(self.H_cam).copy()
         self.D_pt = np.einsum("pii->pi", self.Hpp) + 1e-9
         self.problem = p
