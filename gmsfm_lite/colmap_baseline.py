@@ -75,7 +75,10 @@ def run_colmap(images: ImageSet, workdir, *, intrinsics: str = "auto", max_featu
         seconds = {}
         t0 = time.perf_counter()
         reader = pycolmap.ImageReaderOptions()
-        mode = pycolmap.CameraMode.SINGLE
+        # its own prior: one camera when every image has one size, else one camera per image (the images
+        # written here carry no EXIF; COLMAP's AUTO mode gave every same-size templeRing view its own camera)
+        one_size = bool((images.image_sizes == images.image_sizes[0]).all())
+        mode = pycolmap.CameraMode.SINGLE if one_size else pycolmap.CameraMode.PER_IMAGE
         if intrinsics == "gt":
             # one camera per image: views may differ in size or calibration
             mode = pycolmap.CameraMode.PER_IMAGE

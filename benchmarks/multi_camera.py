@@ -1,0 +1,91 @@
+"""Several cameras (issue 27): a test set where every view has its own focal and size, with the true K known.
+
+    python benchmarks/multi_camera.py [DATASET] [--out DIR] [--seed 0] [--no-compare]
+
+Each view of a calibrated dataset (default ``$GMSFM_DATA/middlebury/templeRing``) is cropped about its
+centre to a random share of its size (0.6-1.0, a different field of view, as a zoom or another sensor
+gives) and resized so that its long side is a random 320-640 px (a different focal in pixels). The true
+intrinsics follow exactly (pixel centres at integers: ``x' = (x - x0 + 0.5) s - 0.5``), the poses are
+the dataset's. The set is written as an ETH3D scene (``DIR/multicam_<name>``, one PINHOLE camera per
+image), so ``gmsfm-lite predict`` / ``compare`` read it like any other. Then, unless ``--no-compare``,
+``compare`` runs G-MASt3R-SfM with the true K and with the focal from the images (``--intrinsics auto``),
+beside COLMAP, and the script prints each view's true focal against the one the front end used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from gmsfm_lite.compare import compare_imageset, table
+from gmsfm_lite.datasets import ImageSet, load_dataset, load_eth3d_scene, write_eth3d_layout
+
+
+def multi_camera_set(images: ImageSet, folder: Path, seed: int = 0, crop=(0.6, 1.0), long_side=(320, 640)) -> ImageSet:
+    """``images`` cropped and resized view by view (module docstring); the files go to ``folder``."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths, sizes, K = [], [], []
+    for v in range(images.n_views):
+        img = images.read_image(v)
+        h, w = img.shape[:2]
+        c = rng.uniform(*crop)
+        cw, ch = int(round(c * w)), int(round(c * h))
+        x0, y0 = (w - cw) // 2, (h - ch) // 2
+        target = rng.uniform(*long_side)
+        out_w, out_h = int(round(cw * target / max(cw, ch))), int(round(ch * target / max(cw, ch)))
+        out = cv2.resize(img[y0:y0 + ch, x0:x0 + cw], (out_w, out_h), interpolation=cv2.INTER_AREA)
+        sx, sy = out_w / cw, out_h / ch
+        k = images.gt_K[v].copy()
+        k[0, 0], k[0, 1], k[1, 1] = k[0, 0] * sx, k[0, 1] * sx, k[1, 1] * sy
+        k[0, 2], k[1, 2] = (k[0, 2] - x0 + 0.5) * sx - 0.5, (k[1, 2] - y0 + 0.5) * sy - 0.5
+        path = folder / f"{Path(images.names[v]).stem}.png"
+        cv2.imwrite(str(path), out)
+        paths.append(str(path))
+        sizes.append((out_w, out_h))
+        K.append(k)
+    sizes = np.array(sizes, dtype=np.int64)
+    return ImageSet(paths=np.array(paths), names=images.names, image_sizes=sizes, original_sizes=sizes,
+                    gt_K=np.array(K), gt_cam_from_world=images.gt_cam_from_world, gt_points3d=images.gt_points3d,
+                    source=f"{images.source}, cropped and resized per view (seed {seed})")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    data = os.environ.get("GMSFM_DATA")
+    parser.add_argument("dataset", nargs="?", default=f"{data}/middlebury/templeRing" if data else None)
+    parser.add_argument("--out", default=None, help="where the ETH3D scene goes (default: a temporary folder)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-compare", action="store_true", help="only write the set")
+    args = parser.parse_args()
+    if args.dataset is None:
+        parser.error("no dataset given and GMSFM_DATA is not set (the real scenes live in ../shared/data)")
+    source = load_dataset(args.dataset)
+    root = Path(args.out or tempfile.mkdtemp(prefix="multicam-"))
+    name = f"multicam_{Path(source.paths[0]).parent.name}"
+    cropped = multi_camera_set(source, root / "cropped", args.seed)
+    scene_dir = write_eth3d_layout(cropped, root, name)
+    f = 0.5 * (cropped.gt_K[:, 0, 0] + cropped.gt_K[:, 1, 1])
+    print(f"{scene_dir}: {cropped.n_views} views, sizes {cropped.image_sizes[:, 0].min()}-"
+          f"{cropped.image_sizes[:, 0].max()} px wide, true focal {f.min():.0f}-{f.max():.0f} px")
+    if args.no_compare:
+        return
+    images = load_eth3d_scene(scene_dir, max_images=None)
+    for intrinsics in ("gt", "auto"):
+        rows = compare_imageset(images, methods=("g-mast3r-sfm",), intrinsics=intrinsics,
+                                workdir=root / "colmap", keep_results=True)
+        print(f"\nintrinsics {intrinsics}\n" + table(rows))
+        used = rows["g-mast3r-sfm"]["scene"].intrinsics_K  # the focals the front end's pointmaps assume
+        err = 100 * (0.5 * (used[:, 0, 0] + used[:, 1, 1]) / f - 1)
+        print(f"the front end's focal against the truth, per view: median |error| {np.median(np.abs(err)):.1f} %, "
+              f"max {np.abs(err).max():.1f} %; {np.sum(np.abs(err) <= 3)} of {len(err)} views within 3 %")
+
+
+if __name__ == "__main__":
+    main()
