@@ -459,17 +459,16 @@ def _doppelganger_matches(i: int, j: int, cfg: SynthConfig, pts, vis, copy_of, c
     copies = np.flatnonzero(copy_of >= 0)
     originals = copy_of[copies]
     a_rows, b_rows, survive = [], [], []
-    for seen_i, seen_j, moved in ((originals, copies, "j"), (copies, originals, "i")):
+    for seen_i, seen_j, copy_in_j in ((originals, copies, True), (copies, originals, False)):
         both = vis[i, seen_i] & vis[j, seen_j]
         if not both.any():
             continue
+        # the camera that sees the copies, moved back to where it would see their originals
         ci, cj = centres[i], centres[j]
-        if moved == "j":
-            cj = A_inv[:3, :3] @ cj + A_inv[:3, 3]
-            points = pts[seen_i[both]]
+        if copy_in_j:
+            cj, points = A_inv[:3, :3] @ cj + A_inv[:3, 3], pts[seen_i[both]]
         else:
-            ci = A_inv[:3, :3] @ ci + A_inv[:3, 3]
-            points = pts[seen_j[both]]
+            ci, points = A_inv[:3, :3] @ ci + A_inv[:3, 3], pts[seen_j[both]]
         p = np.exp(-((_viewing_angle(ci, cj, points) / cfg.match_angle_deg) ** 4))
         keep = rng.uniform(size=len(p)) < p
         a_rows.append(kp_of[i, seen_i[both][keep]])
