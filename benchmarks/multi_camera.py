@@ -9,12 +9,15 @@ intrinsics follow exactly (pixel centres at integers: ``x' = (x - x0 + 0.5) s - 
 the dataset's. The set is written as an ETH3D scene (``DIR/multicam_<name>``, one PINHOLE camera per
 image), so ``gmsfm-lite predict`` / ``compare`` read it like any other. Then, unless ``--no-compare``,
 ``compare`` runs G-MASt3R-SfM with the true K and with the focal from the images (``--intrinsics auto``),
-beside COLMAP, and the script prints each view's true focal against the one the front end used.
+with either solver of Eq. 1 and Eq. 2 (Adam, the paper's, and LM: ``compare --solver lm``), COLMAP beside
+the Adam runs, and the script prints each view's focal against the truth: the one the front end's pointmaps
+assume, and the one Eq. 2 ends with (it refines a focal per view).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import tempfile
 from pathlib import Path
@@ -23,6 +26,7 @@ import numpy as np
 
 from gmsfm_lite.compare import compare_imageset, table
 from gmsfm_lite.datasets import ImageSet, load_dataset, load_eth3d_scene, write_eth3d_layout
+from gmsfm_lite.pipeline import PipelineConfig
 
 
 def multi_camera_set(images: ImageSet, folder: Path, seed: int = 0, crop=(0.6, 1.0), long_side=(320, 640)) -> ImageSet:
@@ -77,14 +81,22 @@ def main() -> None:
     if args.no_compare:
         return
     images = load_eth3d_scene(scene_dir, max_images=None)
-    for intrinsics in ("gt", "auto"):
-        rows = compare_imageset(images, methods=("g-mast3r-sfm",), intrinsics=intrinsics,
-                                workdir=root / "colmap", keep_results=True)
-        print(f"\nintrinsics {intrinsics}\n" + table(rows))
-        used = rows["g-mast3r-sfm"]["scene"].intrinsics_K  # the focals the front end's pointmaps assume
-        err = 100 * (0.5 * (used[:, 0, 0] + used[:, 1, 1]) / f - 1)
-        print(f"the front end's focal against the truth, per view: median |error| {np.median(np.abs(err)):.1f} %, "
-              f"max {np.abs(err).max():.1f} %; {np.sum(np.abs(err) <= 3)} of {len(err)} views within 3 %")
+
+    def focal_errors(K):
+        err = np.abs(100 * (0.5 * (K[:, 0, 0] + K[:, 1, 1]) / f - 1))
+        return f"median |error| {np.nanmedian(err):.1f} %, max {np.nanmax(err):.1f} %, {np.sum(err <= 3)} of {len(err)} within 3 %"
+
+    for solver in ("adam", "lm"):
+        base = PipelineConfig()
+        config = dataclasses.replace(base, ba=dataclasses.replace(base.ba, solver=solver),
+                                     alignment=dataclasses.replace(base.alignment, solver=solver))
+        for intrinsics in ("gt", "auto"):
+            rows = compare_imageset(images, methods=("g-mast3r-sfm",), intrinsics=intrinsics, config=config,
+                                    colmap=solver == "adam", workdir=root / "colmap", keep_results=True)
+            ours = rows["g-mast3r-sfm"]
+            print(f"\nsolver {solver}, intrinsics {intrinsics}\n" + table(rows))
+            print(f"focal per view against the truth: the front end's {focal_errors(ours['scene'].intrinsics_K)}; "
+                  f"after Eq. 2 {focal_errors(ours['result'].reconstruction.K)}")
 
 
 if __name__ == "__main__":
