@@ -2,7 +2,8 @@
 
     python benchmarks/multi_camera.py [DATASET] [--out DIR] [--seed 0] [--no-compare]
 
-Each view of a calibrated dataset (default ``$GMSFM_DATA/middlebury/templeRing``) is cropped about its
+Each view of a calibrated dataset (default ``$GMSFM_DATA/middlebury/templeRing``; undistorted first where it
+has lens distortion, e.g. ``$GMSFM_DATA/colmap/lund_door``) is cropped about its
 centre to a random share of its size (0.6-1.0, a different field of view, as a zoom or another sensor
 gives) and resized so that its long side is a random 320-640 px (a different focal in pixels). The true
 intrinsics follow exactly (pixel centres at integers: ``x' = (x - x0 + 0.5) s - 0.5``), the poses are
@@ -38,6 +39,8 @@ def multi_camera_set(images: ImageSet, folder: Path, seed: int = 0, crop=(0.6, 1
     paths, sizes, K = [], [], []
     for v in range(images.n_views):
         img = images.read_image(v)
+        if images.gt_distortion is not None and np.any(images.gt_distortion[v] != 0):
+            img = cv2.undistort(img, images.gt_K[v], images.gt_distortion[v], None, images.gt_K[v])  # pinhole out
         h, w = img.shape[:2]
         c = rng.uniform(*crop)
         cw, ch = int(round(c * w)), int(round(c * h))
@@ -72,7 +75,7 @@ def main() -> None:
         parser.error("no dataset given and GMSFM_DATA is not set (the real scenes live in ../shared/data)")
     source = load_dataset(args.dataset)
     root = Path(args.out or tempfile.mkdtemp(prefix="multicam-"))
-    name = f"multicam_{Path(source.paths[0]).parent.name}"
+    name = f"multicam_{Path(args.dataset).resolve().name}"
     cropped = multi_camera_set(source, root / "cropped", args.seed)
     scene_dir = write_eth3d_layout(cropped, root, name)
     f = 0.5 * (cropped.gt_K[:, 0, 0] + cropped.gt_K[:, 1, 1])
