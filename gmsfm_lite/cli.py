@@ -210,7 +210,8 @@ def _cmd_compare(args) -> int:
         rows = compare_dataset(args.dataset, max_side=args.max_side, max_images=args.max_images, mix_in=args.mix_in,
                                mix_count=args.mix_count, methods=args.methods, colmap=not args.no_colmap,
                                intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
-                               progress=not args.quiet, workers=args.workers, config=_solver_config(args))
+                               progress=not args.quiet, workers=args.workers, config=_solver_config(args),
+                               camera_mode=args.camera_mode)
     say(table(rows))
     if any("scene_views" in r["metrics"] for r in rows.values()):
         say("\nscene views only (without the mixed-in views):")
@@ -340,6 +341,9 @@ def build_parser() -> Parser:
     p.add_argument("--mix-in", help="another dataset whose views are mixed in as planted outliers")
     p.add_argument("--mix-count", type=number(int, 1), default=3, help="how many views to mix in (default 3)")
     _add_compare_options(p, "both")  # the calibrated pair and the uncalibrated one
+    p.add_argument("--camera-mode", choices=["auto", "single", "per-image"], default="auto",
+                   help="which views share a camera in our front end: 'auto' (same file size and EXIF camera; "
+                        "default), 'single', 'per-image' (as predict --camera-mode)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("eth3d", help="the paper's ETH3D protocol over the scenes under --root (Table 1 style)")

@@ -65,7 +65,8 @@ def _cmd_predict(args) -> int:
             other = load_dataset(args.mix_in, max_side=args.max_side, max_images=args.max_images)
             images = images.with_foreign_views(other, args.mix_count)
         cfg = ClassicalConfig()
-        cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints)
+        cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints,
+                                  camera_mode=args.camera_mode)
         say(f"{images.source}: {images.n_views} views")
         result = run_classical(images, cfg, intrinsics=args.intrinsics, scene_path=out, progress=not args.quiet)
     write_scene(_with_warnings(result.scene, notes), out)
@@ -105,6 +106,11 @@ def add_commands(subparsers) -> None:
                    help="what the pointmaps assume: 'auto' (focal estimated from the images, with the guess as "
                         "prior; default), 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x longest side), "
                         "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
+    p.add_argument("--camera-mode", choices=["auto", "single", "per-image"], default="auto",
+                   help="which views share a camera (one focal) with --intrinsics auto: 'auto' (same file size and "
+                        "EXIF camera; default), 'single' (all views), 'per-image' (each view its own: photos from "
+                        "many cameras; each keeps its prior and Eq. 2 refines a focal per view, best with "
+                        "run --solver lm, docs/real-images.md)")
     p.add_argument("--max-images", type=number(int, 1), default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")
     p.add_argument("--mix-in", metavar="OTHER_DATASET",

@@ -151,16 +151,17 @@ def table(rows: dict, protocol: str = "paper") -> str:
 
 
 def compare_dataset(path, *, max_side: int = 640, max_images: int | None = 50, mix_in=None, mix_count: int = 3,
-                    **kwargs) -> dict:
+                    camera_mode: str = "auto", **kwargs) -> dict:
     """:func:`compare_imageset` on a dataset folder (any layout ``datasets.load_dataset`` knows).
 
     ``mix_in``: another dataset whose first ``mix_count`` views are appended as planted
-    outliers (e.g. lund_door views into templeRing).
+    outliers (e.g. lund_door views into templeRing). ``camera_mode``: the front end's
+    (:func:`~gmsfm_lite.frontends.classical.camera_groups`).
     """
     images = load_dataset(path, max_side=max_side, max_images=max_images)
     if mix_in is not None:
         images = images.with_foreign_views(load_dataset(mix_in, max_side=max_side), mix_count)
-    return compare_imageset(images, frontend=ClassicalConfig(max_side=max_side), **kwargs)
+    return compare_imageset(images, frontend=ClassicalConfig(max_side=max_side, camera_mode=camera_mode), **kwargs)
 
 
 def eth3d(root, scenes=None, *, max_side: int = 640, out_dir=None, **kwargs) -> dict:

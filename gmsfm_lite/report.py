@@ -27,20 +27,33 @@ def run_report(result, scene) -> dict:
     if result.gvp is not None:
         report["gvp"] = gvp_report(result.gvp, names, scene)
     if scene.intrinsics_K is not None:
-        report["intrinsics"] = intrinsics_report(scene)
+        report["intrinsics"] = intrinsics_report(scene, recon.K)
     return report
 
 
-def intrinsics_report(scene) -> dict:
-    """The focal the front end's pointmaps assume, where it came from, and its error where the truth is known."""
+def intrinsics_report(scene, refined_K: np.ndarray | None = None) -> dict:
+    """The focal the front end's pointmaps assume, where it came from, and its error where the truth is known.
+
+    With ``refined_K`` (N, 3, 3), the reconstruction's intrinsics (NaN for views not registered), also
+    each view's focal after Eq. 2 (``per_view``: name, front end's focal, refined focal, true focal).
+    """
     f = 0.5 * (scene.intrinsics_K[:, 0, 0] + scene.intrinsics_K[:, 1, 1])
     out = {"focal_px_median": float(np.median(f)), "focal_px": [float(x) for x in f],
            "source": sorted(set(scene.intrinsics_source.tolist())) if scene.intrinsics_source is not None else None}
-    if scene.gt_K is not None:
-        gt = 0.5 * (scene.gt_K[:, 0, 0] + scene.gt_K[:, 1, 1])
+    gt = None if scene.gt_K is None else 0.5 * (scene.gt_K[:, 0, 0] + scene.gt_K[:, 1, 1])
+    if gt is not None:
         err = f / gt - 1
         out.update(gt_focal_px_median=float(np.median(gt)), focal_rel_error_median=float(np.median(err)),
                    focal_rel_error_max_abs=float(np.abs(err).max()))
+    if refined_K is not None:
+        refined = 0.5 * (refined_K[:, 0, 0] + refined_K[:, 1, 1])
+        out["per_view"] = [{"view": str(scene.view_names[v]), "focal_px": float(f[v]),
+                            "refined_focal_px": float(refined[v]) if np.isfinite(refined[v]) else None,
+                            **({"gt_focal_px": float(gt[v])} if gt is not None else {})}
+                           for v in range(scene.n_views)]
+        if gt is not None and np.isfinite(refined).any():
+            err = np.abs(refined / gt - 1)[np.isfinite(refined)]
+            out.update(refined_rel_error_median_abs=float(np.median(err)), refined_rel_error_max_abs=float(err.max()))
     return out
 
 

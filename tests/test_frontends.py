@@ -147,6 +147,26 @@ def test_classical_scene_keeps_ground_truth_and_paths(planes, tmp_path):
     report = intrinsics_report(back)
     assert report["source"] == [back.intrinsics_source[0]]
     assert report["focal_rel_error_median"] == pytest.approx(np.median(f) / F - 1)
+    # with the reconstruction's intrinsics: each view's focal after Eq. 2 (None where not registered)
+    refined = back.gt_K.copy()
+    refined[:, [0, 1], [0, 1]] *= np.array([1.0, 1.02, np.nan])[:, None]
+    per_view = intrinsics_report(back, refined)
+    assert [row["view"] for row in per_view["per_view"]] == back.view_names.tolist()
+    assert per_view["per_view"][2]["refined_focal_px"] is None
+    assert per_view["refined_rel_error_max_abs"] == pytest.approx(0.02)
+
+
+def test_camera_modes_group_the_views_as_asked(planes):
+    from gmsfm_lite.frontends.classical import camera_groups
+
+    images = planes[0].subset([0, 1, 2, 3])
+    assert [v.tolist() for v in camera_groups(images).values()] == [[0, 1, 2, 3]]  # one size, no EXIF
+    assert [v.tolist() for v in camera_groups(images, "single").values()] == [[0, 1, 2, 3]]
+    assert [v.tolist() for v in camera_groups(images, "per-image").values()] == [[0], [1], [2], [3]]
+    with pytest.raises(ConfigError, match="camera mode"):
+        camera_groups(images, "per-camera")
+    with pytest.raises(ConfigError, match="camera_mode"):
+        ClassicalConfig(camera_mode="each")
 
 
 def test_classical_front_end_is_deterministic(planes):

@@ -57,6 +57,8 @@ from .focal import FocalEstimate, FocalSearchConfig, estimate_focal
 
 
 INTRINSICS_MODES = ("auto", "guess", "gt")
+#: which views share a camera, hence one focal (:func:`camera_groups`)
+CAMERA_MODES = ("auto", "single", "per-image")
 #: the least a pair with two-view geometry sums to after the pair-sum scaling (MASt3R units): one match at
 #: MASt3R's lowest confidence (its confidences are >= 1), three orders below GVP's 1,000. A pair whose overlap
 #: measures 0, or whose triangulation angle makes the model's sum vanish, keeps its verified matches at the
@@ -114,6 +116,7 @@ class ClassicalConfig:
     max_keypoints: int = 2048
     ratio: float = 0.8
     intrinsics: str = "auto"
+    camera_mode: str = "auto"
     focal_guess: float = 1.2
     min_geometry_matches: int = 30
     min_geometry_inliers: int = 20
@@ -138,6 +141,8 @@ class ClassicalConfig:
             raise ConfigError(f"ratio must lie in (0, 1), got {self.ratio}")
         if self.intrinsics not in INTRINSICS_MODES:
             raise ConfigError(f"intrinsics must be one of {INTRINSICS_MODES}, got {self.intrinsics!r}")
+        if self.camera_mode not in CAMERA_MODES:
+            raise ConfigError(f"camera_mode must be one of {CAMERA_MODES}, got {self.camera_mode!r}")
         if self.focal_guess <= 0:
             raise ConfigError(f"focal_guess must be > 0, got {self.focal_guess}")
         if self.min_geometry_inliers < 8 or self.min_geometry_matches < self.min_geometry_inliers:
@@ -261,12 +266,21 @@ def _check_focal_range(K_file: np.ndarray, imageset: ImageSet) -> None:
                           "bundle adjustment's start read off the pointmaps")
 
 
-def camera_groups(imageset: ImageSet) -> dict[str, np.ndarray]:
-    """Views that share one camera: ``{label: views (n,)}``, by file size and EXIF camera.
+def camera_groups(imageset: ImageSet, mode: str = "auto") -> dict[str, np.ndarray]:
+    """Views that share one camera: ``{label: views (n,)}``.
 
-    Views whose files have the same size and the same EXIF Make, Model and FocalLength
-    (or no EXIF at all) form one group; EXIF saying the cameras differ splits them.
+    ``mode="auto"``: by file size and EXIF camera — views whose files have the same size and the
+    same EXIF Make, Model and FocalLength (or no EXIF at all) form one group; EXIF saying the
+    cameras differ splits them. ``"single"``: one camera for every view (e.g. one camera whose
+    photos were resized differently). ``"per-image"``: every view its own camera (photos from
+    many cameras: each view then keeps its prior here, and Eq. 2 refines a focal per view).
     """
+    if mode not in CAMERA_MODES:
+        raise ConfigError(f"camera mode must be one of {CAMERA_MODES}, got {mode!r}")
+    if mode == "single":
+        return {"one camera": np.arange(imageset.n_views)}
+    if mode == "per-image":
+        return {str(name): np.array([v]) for v, name in enumerate(imageset.names)}
     keys = []
     for v, path in enumerate(imageset.paths):
         w, h = (int(x) for x in imageset.original_sizes[v])
@@ -286,7 +300,7 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     sources = np.empty(imageset.n_views, dtype=object)
     estimates: dict[str, FocalEstimate] = {}
     labels = []
-    groups = camera_groups(imageset)
+    groups = camera_groups(imageset, config.camera_mode)
     for key, views in groups.items():
         prior = float(np.median(0.5 * (K_prior[views, 0, 0] + K_prior[views, 1, 1])))
         est = estimate_focal([f[0] for f in feats], matches, imageset.image_sizes, prior, config.focal_search,
