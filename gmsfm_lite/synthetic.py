@@ -299,7 +299,7 @@ def _make_world(cfg: SynthConfig, rng: np.random.Generator) -> tuple[_World, np.
     half_width = np.inf
     if cfg.repeated_facade:  # the north wall (rectangle 1) repeats the middle of the south wall (0), turned half round
         copy_of[1] = 0
-        half_width = cfg.repeated_facade * 30.0 / 2
+        half_width = cfg.repeated_facade * W / 2  # the walls run along x, centred on x = 0
     world = _World(
         origin=np.array([r[0] for r in rects]), u=np.array([r[1] for r in rects]), v=np.array([r[2] for r in rects]),
         density=np.array([r[3] for r in rects]), relief=np.array([r[4] for r in rects]),
@@ -387,6 +387,7 @@ def _visible_features(world, poses: np.ndarray, K: np.ndarray, is_outlier: np.nd
     *_, vis = sample(base)
     median = max(np.median(vis[~is_outlier].sum(1)), 1.0)
     pts, normals, rid, copy_of, vis = sample(base * 1.5 * cfg.keypoints_per_view / median)
+    copies = np.flatnonzero(copy_of >= 0)
     for sky in (False, True):
         cols = world.sky[rid] == sky
         rows = is_outlier if sky else ~is_outlier
@@ -395,7 +396,6 @@ def _visible_features(world, poses: np.ndarray, K: np.ndarray, is_outlier: np.nd
         median = np.median(vis[np.ix_(rows, cols)].sum(1))
         keep_p = min(1.0, cfg.keypoints_per_view / max(median, 1.0))
         drop = cols & (rng.uniform(size=len(rid)) > keep_p)
-        copies = np.flatnonzero(copy_of >= 0)
         drop[copies] = drop[copy_of[copies]]  # a copy is detected where its original is, as repeated texture is
         vis[:, drop] = False
     used = vis.any(0)
