@@ -23,7 +23,7 @@ import errno  # noqa: E402 (after the handler, on purpose)
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from .cli_args import (Parser, Terminated, device, number, say, stderr_line, stop_signals,
+from .cli_args import (Parser, Terminated, add_camera_mode, device, number, say, stderr_line, stop_signals,
                        warnings_to_stderr)  # noqa: E402
 from .errors import GmsfmError, GmsfmWarning  # noqa: E402
 
@@ -341,9 +341,8 @@ def build_parser() -> Parser:
     p.add_argument("--mix-in", help="another dataset whose views are mixed in as planted outliers")
     p.add_argument("--mix-count", type=number(int, 1), default=3, help="how many views to mix in (default 3)")
     _add_compare_options(p, "both")  # the calibrated pair and the uncalibrated one
-    p.add_argument("--camera-mode", choices=["auto", "single", "per-image"], default="auto",
-                   help="which views share a camera in our front end: 'auto' (same file size and EXIF camera; "
-                        "default), 'single', 'per-image' (as predict --camera-mode)")
+    add_camera_mode(p, "which views share a camera in our front end: 'auto' (same file size and EXIF camera; "
+                       "default), 'single', 'per-image' (as predict --camera-mode)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("eth3d", help="the paper's ETH3D protocol over the scenes under --root (Table 1 style)")

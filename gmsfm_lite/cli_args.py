@@ -68,6 +68,15 @@ def device(text: str) -> str:
     return text
 
 
+#: ``frontends.classical.CAMERA_MODES``, spelt out so that building the parser imports no torch
+CAMERA_MODES = ("auto", "single", "per-image")
+
+
+def add_camera_mode(p, help_text: str) -> None:
+    """The ``--camera-mode`` option of ``predict`` and ``compare``: which views share one focal."""
+    p.add_argument("--camera-mode", choices=CAMERA_MODES, default="auto", help=help_text)
+
+
 def printable(text) -> str:
     """``str(text)`` with every character a terminal would act on written as an escape.
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli_args import number, say, warnings_to_stderr
+from .cli_args import add_camera_mode, number, say, warnings_to_stderr
 from .errors import ConfigError
 
 
@@ -106,11 +106,10 @@ def add_commands(subparsers) -> None:
                    help="what the pointmaps assume: 'auto' (focal estimated from the images, with the guess as "
                         "prior; default), 'guess' (EXIF 35 mm-equivalent focal, else 1.2 x longest side), "
                         "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
-    p.add_argument("--camera-mode", choices=["auto", "single", "per-image"], default="auto",
-                   help="which views share a camera (one focal) with --intrinsics auto: 'auto' (same file size and "
-                        "EXIF camera; default), 'single' (all views), 'per-image' (each view its own: photos from "
-                        "many cameras; each keeps its prior and Eq. 2 refines a focal per view, best with "
-                        "run --solver lm, docs/real-images.md)")
+    add_camera_mode(p, "which views share a camera (one focal) with --intrinsics auto: 'auto' (same file size and "
+                       "EXIF camera; default), 'single' (all views), 'per-image' (each view its own: photos from "
+                       "many cameras; each keeps its prior and Eq. 2 refines a focal per view, best with "
+                       "run --solver lm, docs/real-images.md)")
     p.add_argument("--max-images", type=number(int, 1), default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")
     p.add_argument("--mix-in", metavar="OTHER_DATASET",

@@ -167,6 +167,10 @@ def test_camera_modes_group_the_views_as_asked(planes):
         camera_groups(images, "per-camera")
     with pytest.raises(ConfigError, match="camera_mode"):
         ClassicalConfig(camera_mode="each")
+    from gmsfm_lite import cli_args
+    from gmsfm_lite.frontends.classical import CAMERA_MODES
+
+    assert cli_args.CAMERA_MODES == CAMERA_MODES  # the CLI spells them out so that --help imports no torch
 
 
 def test_classical_front_end_is_deterministic(planes):
