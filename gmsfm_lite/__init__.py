@@ -15,7 +15,7 @@ __version__ = "0.1.0"
 import sys
 
 #: modules that import neither torch nor OpenCV: the command line's entry and its Ctrl-C handler
-_LIGHT = {f"{__name__}.{m}" for m in ("cli", "cli_args", "errors", "parallel")}
+_LIGHT = {f"{__name__}.{m}" for m in ("cli", "cli_args", "errors", "pairing", "parallel")}
 
 
 class _PolicyFirst:
@@ -42,6 +42,7 @@ _HOME = {
     "correspondences": "Correspondences",
     "errors": "ConfigError DatasetError GmsfmError OutputExistsError ReconstructionError SceneFormatError",
     "metrics": "auc evaluate pair_errors point_cloud_metrics pose_metrics pruning_precision_recall",
+    "pairing": "default_pair_graph parse_pair_graph select_pairs",
     "pipeline": "METHODS PipelineConfig RunResult run run_methods",
     "pointmaps": "focal_from_pointmap focals_from_scene intrinsics_from_pointmap intrinsics_from_scene",
     "reconstruction": "Reconstruction",
@@ -71,6 +72,7 @@ def __dir__() -> list[str]:
 __all__ = [
     "__version__", "Scene", "read_scene", "write_scene", "scene_from_arrays",
     "SynthConfig", "PRESETS", "preset", "synthesize", "make_scene", "load_saved_scene",
+    "default_pair_graph", "parse_pair_graph", "select_pairs",
     "Correspondences", "focal_from_pointmap", "focals_from_scene", "intrinsics_from_pointmap", "intrinsics_from_scene",
     "AlignmentConfig", "AlignmentResult", "global_alignment",
     "BAConfig", "BAResult", "BundleAdjuster", "bundle_adjust", "start_from_alignment",

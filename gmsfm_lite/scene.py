@@ -168,6 +168,27 @@ class Scene:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
+    def pairs_mask(self, pairs) -> np.ndarray:
+        """(P,) bool: which of the scene's pairs are among ``pairs`` ((Q, 2) view indices ``i < j``)."""
+        lookup = self.pair_lookup()
+        mask = np.zeros(self.n_pairs, dtype=bool)
+        mask[[lookup[p] for p in map(tuple, np.asarray(pairs, dtype=np.int64).reshape(-1, 2).tolist())
+              if p in lookup]] = True
+        return mask
+
+    def keep_pairs(self, keep) -> "Scene":
+        """The scene with only the pairs where ``keep`` (P,) bool is True, and their matches; views and
+        keypoints unchanged. A sparser pair graph over the same matches (``gmsfm_lite.pairing``)."""
+        keep = np.asarray(keep, dtype=bool)
+        if keep.shape != (self.n_pairs,):
+            raise SceneFormatError("pair_index", f"keep_pairs needs one bool per pair, shape ({self.n_pairs},), "
+                                                 f"got {keep.shape}")
+        rows = keep[self.match_pair()]
+        counts = np.diff(self.match_offsets)[keep]
+        return self.replace(pair_index=self.pair_index[keep],
+                            match_offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                            match_kp=self.match_kp[rows], match_conf=self.match_conf[rows])
+
     def subset(self, views) -> "Scene":
         """The scene restricted to ``views`` (in that order), keypoints and matches re-indexed."""
         views = np.asarray(views, dtype=np.int64)

@@ -14,6 +14,18 @@ rectangle. From what each camera sees the emulator writes what MASt3R would give
   that falls with the viewing-angle change (matching fails under large viewpoint
   changes), plus a few wrong matches; **match confidences** ``sqrt(Q_a Q_b)``.
 
+Layouts: ``orbit`` (cameras on a circle round boxes), ``courtyard`` (a walk round the
+inside of four walls, facing them) and ``street`` (the courtyard drawn out so that its
+loop is ``n_views`` times ``walk_spacing`` long: a view sees about as much, and overlaps
+as many others, whatever the number of views — the scene for measuring how costs grow).
+
+Pairs: ``pairs`` picks the pair graph (:mod:`gmsfm_lite.pairing`); only its pairs get
+matches. Retrieval compares a bag of visual words per view: each feature carries a
+word, drawn from a vocabulary of :data:`VOCABULARY` (so unrelated views share a few
+words by chance), and a copy of failure mode (d) carries its original's word, as a
+repeated facade looks the same to retrieval as to matching. Knowing exactly what each
+view sees, this retrieval is kinder than a real one.
+
 Failure modes, each switchable in :class:`SynthConfig`:
 
 (a) ``nonoverlap_matches`` — MASt3R returns correspondences for every pair, even
@@ -57,9 +69,14 @@ from scipy.spatial import cKDTree
 
 from .errors import ConfigError
 from .geometry import intrinsics_matrix, look_at_cam_from_world
+from .pairing import select_pairs, parse_pair_graph
 from .scene import Scene
 
-LAYOUTS = ("orbit", "courtyard")
+LAYOUTS = ("orbit", "courtyard", "street")
+MAX_VIEWS = 400
+#: visual words of the emulator's retrieval: two views that share nothing still share about
+#: 1500² / VOCABULARY = 225 of their words by chance
+VOCABULARY = 10_000
 
 
 @dataclass(frozen=True)
@@ -90,14 +107,16 @@ class SynthConfig:
     noisy_factor: float = 5.0
     repeated_facade: float = 0.0  # failure mode (d), courtyard only: the share of the south wall's length repeated
     walk_spacing: float = 1.2  # m between courtyard views; the walk closes its loop (56 m) when n_views allow
+    pairs: str = "complete"  # the pair graph matched (gmsfm_lite.pairing): complete, swin-W[-cyclic], retrieval-K
 
     def __post_init__(self):
         if self.layout not in LAYOUTS:
             raise ConfigError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
-        if not 6 <= self.n_views <= 100:
-            raise ConfigError(f"n_views must lie in [6, 100], got {self.n_views}")
-        if not 0 <= self.n_outlier_views <= 10:
-            raise ConfigError(f"n_outlier_views must lie in [0, 10], got {self.n_outlier_views}")
+        if not 6 <= self.n_views <= MAX_VIEWS:
+            raise ConfigError(f"n_views must lie in [6, {MAX_VIEWS}], got {self.n_views}")
+        parse_pair_graph(self.pairs)
+        if not 0 <= self.n_outlier_views <= MAX_VIEWS // 10:
+            raise ConfigError(f"n_outlier_views must lie in [0, {MAX_VIEWS // 10}], got {self.n_outlier_views}")
         if not 0 <= self.n_noisy_views <= self.n_views:
             raise ConfigError(f"n_noisy_views must lie in [0, n_views], got {self.n_noisy_views}")
         for name in ("pixel_noise", "depth_noise", "depth_warp", "pointmap_focal_error", "wrong_match_fraction"):
@@ -143,6 +162,9 @@ PRESETS: dict[str, tuple[SynthConfig, str]] = {
                                            nonoverlap_matches=True),
                                "32-view walk round a courtyard whose north wall repeats the middle half of the "
                                "south wall (doppelgangers) + non-overlap matches"),
+    "street-outliers": (SynthConfig(layout="street", n_views=80, pairs="retrieval-10").with_failures(8),
+                        "80-view walk down a street and back + 8 sky views + non-overlap matches; only the "
+                        "retrieval-10 pairs are matched (--views scales the street)"),
 }
 
 
@@ -166,6 +188,9 @@ class SynthTruth:
         noisy_view: (N,) bool, view got failure mode (c).
         pointmap_scale: (N,) the unknown scale of each view's pointmap.
         kp_true_depth: (K,) true depth (camera z) of every keypoint's feature.
+        view_covisible: (N, N) features both views see, for every pair (chosen or not).
+        view_descriptor: (N, VOCABULARY) the global descriptor retrieval compared.
+        capture_order: (N,) the view taken k-th is ``capture_order[k]`` (what ``swin`` follows).
     """
 
     true_matches_per_pair: np.ndarray
@@ -176,6 +201,9 @@ class SynthTruth:
     noisy_view: np.ndarray
     pointmap_scale: np.ndarray
     kp_true_depth: np.ndarray
+    view_covisible: np.ndarray
+    view_descriptor: np.ndarray
+    capture_order: np.ndarray
 
 
 @dataclass
@@ -247,12 +275,16 @@ def _make_world(cfg: SynthConfig, rng: np.random.Generator) -> tuple[_World, np.
             poses.append(look_at_cam_from_world(centre, target))
     else:  # courtyard: walls with relief, benches, cameras walking a loop and facing the walls
         W, D, H = 30.0, 26.0, 10.0
+        n_benches = 6
+        if cfg.layout == "street":  # the courtyard drawn out so that the loop is n views at walk_spacing long
+            W = max(W, n * cfg.walk_spacing / 2 - (D - 14) + 14)
+            n_benches = round(6 * W / 30.0)
         x0, y0 = -W / 2, -D / 2
         add((x0, y0, 0), (0, 0, H), (W, 0, 0), relief=0.4)  # south wall, normal +y
         add((x0, -y0, 0), (W, 0, 0), (0, 0, H), relief=0.4)  # north wall, normal -y
         add((x0, y0, 0), (0, D, 0), (0, 0, H), relief=0.4)  # west wall, normal +x
         add((-x0, y0, 0), (0, 0, H), (0, D, 0), relief=0.4)  # east wall, normal -x
-        for _ in range(6):
+        for _ in range(n_benches):
             side = rng.integers(4)
             t = rng.uniform(-0.35, 0.35)
             centre = [(t * W, y0 + 1.2, 0), (t * W, -y0 - 1.2, 0), (x0 + 1.2, t * D, 0), (-x0 - 1.2, t * D, 0)][side]
@@ -441,6 +473,25 @@ def _observe_views(cfg: SynthConfig, pts, normals, vis, poses, K, noisy, is_outl
     return out
 
 
+def view_descriptors(vis: np.ndarray, copy_of: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The emulator's global descriptors: per view, the counts of the visual words it sees, (N, VOCABULARY).
+
+    Each feature draws a word; a copy (failure mode (d), ``copy_of >= 0``) takes its original's.
+    ``vis`` (N, F) bool: which views see which features."""
+    words = rng.integers(0, VOCABULARY, vis.shape[1])
+    words = np.where(copy_of >= 0, words[np.maximum(copy_of, 0)], words)
+    out = np.zeros((len(vis), VOCABULARY), np.float32)
+    for v in range(len(vis)):
+        out[v] = np.bincount(words[vis[v]], minlength=VOCABULARY)
+    return out
+
+
+def _covisible(vis: np.ndarray) -> np.ndarray:
+    """(N, N) int64: how many features each two views both see (the diagonal: each view's own count)."""
+    v = vis.astype(np.float32)
+    return np.rint(v @ v.T).astype(np.int64)  # counts < 2**24: exact in float32
+
+
 def _viewing_angle(centre_a, centre_b, points):
     """The viewing-angle change between two camera centres at each of ``points`` (P, 3): (P,) degrees."""
     ra, rb = centre_a - points, centre_b - points
@@ -569,22 +620,29 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
     centres = np.array([-(T[:3, :3].T @ T[:3, 3]) for T in poses])
 
     copies = (copy_of, world.copy_transform) if (copy_of >= 0).any() else None
+    # retrieval's words come from their own generator: the complete graph's scenes stay what they were
+    descriptors = view_descriptors(vis, copy_of, np.random.default_rng([seed, 29]))
+    chosen = select_pairs(cfg.pairs, n_all, descriptors, capture_order=np.argsort(order))
     pair_index, match_kp, match_conf, m_true, m_hall, m_dop = [], [], [], [], [], []
     true_per_pair, covis_per_pair = [], []
-    for i in range(n_all):
-        for j in range(i + 1, n_all):
-            a, b, conf, is_true, is_hall, is_dop, n_covisible = _match_pair(i, j, cfg, pts, vis, views, trees,
-                                                                            centres, is_outlier, rng, copies)
-            if len(a) == 0:
-                continue
-            pair_index.append((i, j))
-            match_kp.append(np.stack([a, b], 1))
-            match_conf.append(conf)
-            m_true.append(is_true)
-            m_hall.append(is_hall)
-            m_dop.append(is_dop)
-            true_per_pair.append(int(is_true.sum()))
-            covis_per_pair.append(n_covisible)
+    complete = parse_pair_graph(cfg.pairs).kind == "complete"
+    for i, j in chosen.tolist():
+        # a sparse graph draws each pair from its own generator, so a pair gets the same matches whatever
+        # else is chosen, as a matcher would give; the complete graph keeps the one stream it always had
+        pair_rng = rng if complete else np.random.default_rng([seed, 29, i, j])
+        a, b, conf, is_true, is_hall, is_dop, n_covisible = _match_pair(i, j, cfg, pts, vis, views, trees,
+                                                                        centres, is_outlier, pair_rng, copies)
+        if len(a) == 0:
+            continue
+        pair_index.append((i, j))
+        match_kp.append(np.stack([a, b], 1))
+        match_conf.append(conf)
+        m_true.append(is_true)
+        m_hall.append(is_hall)
+        m_dop.append(is_dop)
+        true_per_pair.append(int(is_true.sum()))
+        covis_per_pair.append(n_covisible)
+
 
     names = np.array([f"view_{v:03d}" for v in range(n_all)])
     scene_pts = vis[~is_outlier].sum(0) >= 2
@@ -614,6 +672,9 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
         noisy_view=noisy,
         pointmap_scale=scale,
         kp_true_depth=np.concatenate(views["z"]),
+        view_covisible=_covisible(vis),
+        view_descriptor=descriptors,
+        capture_order=np.argsort(order),
     )
     return scene, truth
 
