@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from gmsfm_lite.datasets import load_dataset
-from gmsfm_lite.frontends.classical import extract_features, match_all_pairs
+from gmsfm_lite.frontends.classical import extract_features, match_pairs
 from gmsfm_lite.frontends.focal import FocalSearchConfig, estimate_focal
 from gmsfm_lite.synthetic import load_saved_scene
 
@@ -75,7 +75,7 @@ def main() -> None:
         images = load_dataset(path, max_side=640).downscaled(640)
         images = images.subset(np.arange(0, images.n_views, stride))
         feats = extract_features(images, 2048, progress=False)
-        matches = match_all_pairs(feats, progress=False)
+        matches = match_pairs(feats, progress=False)
         truth = float(np.median(0.5 * (images.gt_K[:, 0, 0] + images.gt_K[:, 1, 1])))
         report(f"{name} at 640 px", [f[0] for f in feats], matches, images.image_sizes, truth, config)
 

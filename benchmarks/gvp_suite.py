@@ -1,6 +1,6 @@
 """GVP on a suite of synthetic scenes: the numbers issue 4 asks for.
 
-    python benchmarks/gvp_suite.py [--seeds 5] [--skip-baseline]
+    python benchmarks/gvp_suite.py [--seeds 5] [--skip-baseline] [--pairs GRAPH] [--views N]
 
 * pruned views vs planted outliers on scenes with outliers (orbit and courtyard,
   seeds 0..S-1): precision and recall over all scenes together;
@@ -9,6 +9,10 @@
   well-overlapping pairs (true matches summing to >= 1.5 x the threshold) with one;
 * MASt3R-SfM with and without GVP on the outlier scenes: mean RRE / RTE of the
   scene views (the views not planted as outliers).
+
+``--pairs`` matches only that pair graph (``retrieval-10``, ``swin-5``; default every pair) and
+``--views`` changes the number of scene views of every preset (default theirs, 20), so the suite
+measures GVP on sparse graphs too (docs/scaling.md).
 """
 
 from __future__ import annotations
@@ -27,7 +31,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=5, help="seeds per layout")
     parser.add_argument("--skip-baseline", action="store_true", help="only GVP, no GA/BA runs")
+    parser.add_argument("--pairs", default="complete", help="pair graph matched (gmsfm_lite.pairing)")
+    parser.add_argument("--views", type=int, help="scene views per scene (default: the presets' 20)")
     args = parser.parse_args()
+    overrides = {"pairs": args.pairs, **({"n_views": args.views} if args.views else {})}
     t_start = time.perf_counter()
     threshold = GVPConfig().conf_threshold
     tp = fp = fn = 0
@@ -35,7 +42,7 @@ def main() -> None:
     rows = []
     for layout in ("orbit", "courtyard"):
         for seed in range(args.seeds):
-            scene, truth = synthesize(preset(f"{layout}-outliers"), seed)
+            scene, truth = synthesize(preset(f"{layout}-outliers", **overrides), seed)
             g = gvp(scene)
             o = scene.gt_outlier
             tp += int((g.pruned & o).sum())
@@ -49,7 +56,8 @@ def main() -> None:
             non_edge += int((nonoverlap & g.edge_pairs).sum())
             well += int(welloverlap.sum())
             well_edge += int((welloverlap & g.edge_pairs).sum())
-            line = {"scene": f"{layout}-outliers seed {seed}", "pruned": int(g.pruned.sum()), "planted": int(o.sum())}
+            line = {"scene": f"{layout}-outliers seed {seed}", "pairs": scene.n_pairs, "pruned": int(g.pruned.sum()),
+                    "planted": int(o.sum())}
             if not args.skip_baseline:
                 for method in ("mast3r-sfm", "mast3r-sfm+gvp"):
                     m = run(scene, method).metrics["scene_views"]
@@ -59,11 +67,11 @@ def main() -> None:
     clean_pruned = 0
     for layout in ("orbit", "courtyard"):
         for seed in range(args.seeds):
-            scene, _ = synthesize(preset(f"{layout}-clean"), seed)
+            scene, _ = synthesize(preset(f"{layout}-clean", **overrides), seed)
             clean_pruned += int(gvp(scene).pruned.sum())
 
     n_scenes = 2 * args.seeds
-    print(f"\n## GVP on {n_scenes} scenes with planted outliers, {n_scenes} without")
+    print(f"\n## GVP on {n_scenes} scenes with planted outliers, {n_scenes} without (pairs: {args.pairs})")
     print(f"- pruned vs planted: TP {tp}, FP {fp}, FN {fn}: precision {tp / max(tp + fp, 1):.3f}, "
           f"recall {tp / max(tp + fn, 1):.3f}")
     print(f"- views pruned on the {n_scenes} scenes without outliers: {clean_pruned}")

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from gmsfm_lite.datasets import load_dataset
-from gmsfm_lite.frontends.classical import ClassicalConfig, extract_features, match_all_pairs, two_view_depths
+from gmsfm_lite.frontends.classical import ClassicalConfig, extract_features, match_pairs, two_view_depths
 
 
 def ring_angles(cam_from_world: np.ndarray) -> np.ndarray:
@@ -85,7 +85,7 @@ def across_gaps(images, views: list[int], angles: np.ndarray, n_gaps: int = 2) -
     for k in np.argsort(widths)[::-1][:n_gaps]:
         a, b = sorted((int(k), int(k + 1) % len(order)))
         for ratio in (config.ratio, 0.9):
-            ka, kb, _ = match_all_pairs([feats[a], feats[b]], ratio, progress=False)[(0, 1)]
+            ka, kb, _ = match_pairs([feats[a], feats[b]], ratio=ratio, progress=False)[(0, 1)]
             xy_a, xy_b = feats[a][0][ka], feats[b][0][kb]
             on_line = int((epipolar_distance(xy_a, xy_b, K[a], K[b], T[b] @ np.linalg.inv(T[a])) < 2.0).sum())
             geometry = two_view_depths(xy_a, xy_b, K[a], K[b], config.ransac_px, config.min_geometry_inliers,

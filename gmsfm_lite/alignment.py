@@ -161,9 +161,12 @@ def _component_of_anchor(n_views: int, corr: Correspondences, weights: np.ndarra
     strength = np.array([graph.degree(v, weight="weight") for v in range(n_views)], dtype=float)
     if strength.max(initial=0) <= 0:
         raise ReconstructionError("no pair has any match to align views with")
-    anchor = int(np.argmax(strength))
+    # the component with the most views (then the most weight), not the strongest view's: a small
+    # tight cluster (views of something else, all matched to each other) can hold the strongest view
+    largest = max(nx.connected_components(graph), key=lambda c: (len(c), strength[list(c)].sum(), -min(c)))
     component = np.zeros(n_views, bool)
-    component[list(nx.node_connected_component(graph, anchor))] = True
+    component[list(largest)] = True
+    anchor = int(np.argmax(np.where(component, strength, -np.inf)))
     return graph, anchor, component
 
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -107,6 +107,17 @@ class BAResult:
     seconds: float = 0.0
     step_seconds: list[float] = field(default_factory=list)
     solver: str = "adam"
+
+
+class _LMPlan(NamedTuple):
+    """One LM sub-problem's rows and structure, in its own numbering: ``views`` (n,) and ``kps`` (k,) are the
+    adjuster's views and keypoint columns it holds; ``kv`` (k,) each keypoint's view in that numbering."""
+
+    rows: ReprojectionRows
+    structure: SchurStructure
+    views: torch.Tensor
+    kps: torch.Tensor
+    kv: torch.Tensor
 
 
 class BundleAdjuster:
@@ -218,26 +229,44 @@ class BundleAdjuster:
         view = np.concatenate([self.corr.view_a[rows], self.corr.view_b[rows]])
         return src, dst, view, np.tile(self.corr.conf[rows], 2)
 
-    def _lm_plan(self, rows: np.ndarray) -> tuple[ReprojectionRows, SchurStructure]:
-        """Match ``rows`` as LM's float64 :class:`ReprojectionRows` and their Schur structure (cached)."""
-        key = rows.tobytes()
+    def _lm_plan(self, rows: np.ndarray, compact: bool = True) -> "_LMPlan":
+        """Match ``rows`` as LM's float64 :class:`ReprojectionRows` and their Schur structure (cached).
+
+        ``compact``: the problem holds only the views and keypoints the rows touch, renumbered in
+        order. A Neighbor run of MSO then costs what its own views and matches cost, not the whole
+        scene's (the reduced camera system is dense in the views: N² blocks). The renumbering keeps
+        the order, so a step is the one over every view up to rounding (a test holds it to 1e-9).
+        """
+        key = (rows.tobytes(), compact)
         if key not in self._lm_cache:
             src, dst, view, conf = self._directions(rows)
-            kv = self.scene.keypoint_view()[self.used_kp]
-            n, dev = self.scene.n_views, self.dev
-            pair_keys = view * n + kv[src]
+            kv_all = self.scene.keypoint_view()[self.used_kp]
+            if compact:
+                kps = np.unique(src)
+                views = np.unique(np.concatenate([kv_all[kps], view]))
+            else:
+                kps, views = np.arange(len(self.used_kp)), np.arange(self.scene.n_views)
+            kv = np.searchsorted(views, kv_all[kps])
+            src_local, view_local = np.searchsorted(kps, src), np.searchsorted(views, view)
+            n, dev = len(views), self.dev
+            pair_keys = view_local * n + kv[src_local]
             order = np.argsort(pair_keys, kind="stable")
             observed = self.scene.kp_xy[self.used_kp[dst[order]]].T
             lm_rows = ReprojectionRows(
-                src=torch.tensor(src[order], device=dev), view_src=torch.tensor(kv[src[order]], device=dev),
-                view_dst=torch.tensor(view[order], device=dev),
+                src=torch.tensor(src_local[order], device=dev), view_src=torch.tensor(kv[src_local[order]], device=dev),
+                view_dst=torch.tensor(view_local[order], device=dev),
                 observed=torch.tensor(observed, dtype=torch.float64, device=dev),
                 weight=torch.tensor(conf[order] / max(conf.sum() / 2, 1e-12), dtype=torch.float64, device=dev),
                 pair=torch.tensor(pair_keys[order], device=dev), pair_keys=pair_keys[order])
             # room for every sub-problem of an MSO cycle (Local, one Neighbor per group, Global): LM
-            # revisits each once per cycle, and building the structure costs about one LM iteration
-            _make_room(self._lm_cache, size=8)
-            self._lm_cache[key] = (lm_rows, SchurStructure(lm_rows, kv, n, dev))
+            # revisits each once per cycle, and building the structure costs about one LM iteration. Their
+            # matches add up to about 5 times the adjuster's, whatever the number of groups
+            while self._lm_cache and sum(len(c.rows.src) for c in self._lm_cache.values()) + 2 * len(rows) > \
+                    12 * len(self.corr):
+                self._lm_cache.pop(next(iter(self._lm_cache)))
+            self._lm_cache[key] = _LMPlan(lm_rows, SchurStructure(lm_rows, kv, n, dev),
+                                          torch.tensor(views, device=dev), torch.tensor(kps, device=dev),
+                                          torch.tensor(kv, device=dev))
         return self._lm_cache[key]
 
     def _loss_and_residuals(self, plan, params):
@@ -300,9 +329,9 @@ class BundleAdjuster:
         bool block pattern of the reduced camera system after the Schur complement.
         """
         rows = np.arange(len(self.corr)) if rows is None else np.asarray(rows, dtype=np.int64)
-        lm_rows, structure = self._lm_plan(rows)
+        plan = self._lm_plan(rows, compact=False)
         n = self.scene.n_views
-        return jacobian_pattern(lm_rows, n), reduced_camera_pattern(lm_rows, structure, n)
+        return jacobian_pattern(plan.rows, n), reduced_camera_pattern(plan.rows, plan.structure, n)
 
     @torch.no_grad()
     def cost(self, rows=None) -> float:
@@ -369,19 +398,25 @@ class BundleAdjuster:
     def _optimize_lm(self, iterations, rows, pose, focal_rows, depth_rows, stop, on_step, progress, desc):
         """:meth:`optimize` with Levenberg–Marquardt: float64 copies of the parameters are
         stepped and written back after every step (so ``on_step`` sees the new state)."""
-        lm_rows, structure = self._lm_plan(rows)
-        cams = self.cameras_float64()
-        camera_free = torch.stack([pose] * 6 + [focal_rows], 1)  # (N, 7): rotation, translation, log focal
-        problem = ReprojectionProblem(cams, lm_rows, camera_free, depth_rows, self.config.robust_g, structure,
-                                      self._logd_start, JACOBIAN_PRECISIONS[self.config.lm.jacobian_precision])
+        plan = self._lm_plan(rows)
+        v, k = plan.views, plan.kps
+        full = self.cameras_float64()
+        cams = ReprojectionCameras(R=full.R[v], t=full.t[v], logf=full.logf[v], pp=full.pp[:, v], logd=full.logd[k],
+                                   xy=full.xy[:, k], kv=plan.kv)
+        camera_free = torch.stack([pose] * 6 + [focal_rows], 1)[v]  # (n, 7): rotation, translation, log focal
+        problem = ReprojectionProblem(cams, plan.rows, camera_free, depth_rows[k], self.config.robust_g,
+                                      plan.structure, self._logd_start[k],
+                                      JACOBIAN_PRECISIONS[self.config.lm.jacobian_precision])
 
         def after_step(err):
             with torch.no_grad():
                 c = problem.cams
-                self._R_base = c.R.to(torch.float32)
-                self._t.copy_(c.t)
-                self._logf.copy_(c.logf)
-                self._logd.copy_(c.logd)
+                R = self._R_base.clone()
+                R[v] = c.R.to(torch.float32)
+                self._R_base = R
+                self._t[v] = c.t.to(self._t.dtype)
+                self._logf[v] = c.logf.to(self._logf.dtype)
+                self._logd[k] = c.logd.to(self._logd.dtype)
             self.iterations_done += 1
             if on_step is not None:
                 on_step(err)

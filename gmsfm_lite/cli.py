@@ -23,7 +23,7 @@ import errno  # noqa: E402 (after the handler, on purpose)
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from .cli_args import (Parser, Terminated, add_camera_mode, device, number, say, stderr_line, stop_signals,
+from .cli_args import (Parser, Terminated, add_camera_mode, add_pairs, device, number, say, stderr_line, stop_signals,
                        warnings_to_stderr)  # noqa: E402
 from .errors import GmsfmError, GmsfmWarning  # noqa: E402
 
@@ -52,6 +52,8 @@ def _cmd_synth(args) -> int:
             overrides["n_views"] = args.views
         if args.outliers is not None:
             overrides["n_outlier_views"] = args.outliers
+        if args.pairs is not None:
+            overrides["pairs"] = args.pairs
         scene, _ = synthesize(preset(args.preset, **overrides), args.seed)
         write_scene(scene, args.out)
     say(f"wrote {args.out}")
@@ -211,7 +213,7 @@ def _cmd_compare(args) -> int:
                                mix_count=args.mix_count, methods=args.methods, colmap=not args.no_colmap,
                                intrinsics=args.intrinsics, workdir=args.workdir, device=args.device,
                                progress=not args.quiet, workers=args.workers, config=_solver_config(args),
-                               camera_mode=args.camera_mode)
+                               camera_mode=args.camera_mode, pairs=args.pairs)
     say(table(rows))
     if any("scene_views" in r["metrics"] for r in rows.values()):
         say("\nscene views only (without the mixed-in views):")
@@ -296,8 +298,10 @@ def build_parser() -> Parser:
     p.add_argument("--list", action="store_true", help="list the presets and exit")
     p.add_argument("--preset", help="preset name (see --list)")
     p.add_argument("--seed", type=number(int, 0), default=0, help="random seed >= 0 (same seed, same scene)")
-    p.add_argument("--views", type=number(int, 6, 100), help="override the number of scene views (6-100)")
-    p.add_argument("--outliers", type=number(int, 0, 10), help="override the number of planted outlier views (0-10)")
+    p.add_argument("--views", type=number(int, 6, 400), help="override the number of scene views (6-400)")
+    p.add_argument("--outliers", type=number(int, 0, 40), help="override the number of planted outlier views (0-40)")
+    add_pairs(p, "override the pairs that get matches: 'complete' (the presets'), 'swin-W' (each view with the "
+                 "next W it was taken after), 'retrieval-K' (its K most similar views + keyframes)")
     p.add_argument("--out", help="output scene file (.npz)")
     p.add_argument("--saved", metavar="DIR", help="rewrite the saved scenes and manifest in DIR")
     p.add_argument("--overwrite", action="store_true", help="replace an existing scene file (or saved scenes)")
@@ -343,6 +347,7 @@ def build_parser() -> Parser:
     _add_compare_options(p, "both")  # the calibrated pair and the uncalibrated one
     add_camera_mode(p, "which views share a camera in our front end: 'auto' (same file size and EXIF camera; "
                        "default), 'single', 'per-image' (as predict --camera-mode)")
+    add_pairs(p, "the pairs our front end matches (as predict --pairs; COLMAP matches every pair)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("eth3d", help="the paper's ETH3D protocol over the scenes under --root (Table 1 style)")

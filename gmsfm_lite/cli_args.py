@@ -77,6 +77,22 @@ def add_camera_mode(p, help_text: str) -> None:
     p.add_argument("--camera-mode", choices=CAMERA_MODES, default="auto", help=help_text)
 
 
+def pair_graph(text: str) -> str:
+    """An argparse ``type=`` for ``--pairs``: a pair graph :mod:`gmsfm_lite.pairing` knows."""
+    from .errors import ConfigError
+    from .pairing import parse_pair_graph
+
+    try:
+        return str(parse_pair_graph(text))
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_pairs(p, help_text: str) -> None:
+    """The ``--pairs`` option of ``predict``, ``compare`` and ``synth``: the pair graph matched."""
+    p.add_argument("--pairs", type=pair_graph, metavar="GRAPH", help=help_text)
+
+
 def printable(text) -> str:
     """``str(text)`` with every character a terminal would act on written as an escape.
 

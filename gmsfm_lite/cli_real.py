@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli_args import add_camera_mode, number, say, warnings_to_stderr
+from .cli_args import add_camera_mode, add_pairs, number, say, warnings_to_stderr
 from .errors import ConfigError
 
 
@@ -66,7 +66,7 @@ def _cmd_predict(args) -> int:
             images = images.with_foreign_views(other, args.mix_count)
         cfg = ClassicalConfig()
         cfg = dataclasses.replace(cfg, max_side=args.max_side, max_keypoints=args.max_keypoints,
-                                  camera_mode=args.camera_mode)
+                                  camera_mode=args.camera_mode, pairs=args.pairs)
         say(f"{images.source}: {images.n_views} views")
         result = run_classical(images, cfg, intrinsics=args.intrinsics, scene_path=out, progress=not args.quiet)
     write_scene(_with_warnings(result.scene, notes), out)
@@ -110,6 +110,10 @@ def add_commands(subparsers) -> None:
                        "EXIF camera; default), 'single' (all views), 'per-image' (each view its own: photos from "
                        "many cameras; each keeps its prior and Eq. 2 refines a focal per view, best with "
                        "run --solver lm, docs/real-images.md)")
+    add_pairs(p, "which pairs get matched: 'complete' (every pair), 'swin-W' (each image with the next W in "
+                 "name order: ordered captures; 'swin-W-cyclic' closes the loop), 'retrieval-K' (each image with "
+                 "its K most similar by a VLAD descriptor, plus keyframes); default: complete up to 30 images, "
+                 "retrieval-10 above (docs/scaling.md)")
     p.add_argument("--max-images", type=number(int, 1), default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")
     p.add_argument("--mix-in", metavar="OTHER_DATASET",

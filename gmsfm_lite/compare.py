@@ -151,24 +151,27 @@ def table(rows: dict, protocol: str = "paper") -> str:
 
 
 def compare_dataset(path, *, max_side: int = 640, max_images: int | None = 50, mix_in=None, mix_count: int = 3,
-                    camera_mode: str = "auto", **kwargs) -> dict:
+                    camera_mode: str = "auto", pairs: str | None = None, **kwargs) -> dict:
     """:func:`compare_imageset` on a dataset folder (any layout ``datasets.load_dataset`` knows).
 
     ``mix_in``: another dataset whose first ``mix_count`` views are appended as planted
     outliers (e.g. lund_door views into templeRing). ``camera_mode``: the front end's
-    (:func:`~gmsfm_lite.frontends.classical.camera_groups`).
+    (:func:`~gmsfm_lite.frontends.classical.camera_groups`). ``pairs``: the pair graph our front
+    end matches (:mod:`gmsfm_lite.pairing`; None: its default for the number of views).
     """
     images = load_dataset(path, max_side=max_side, max_images=max_images)
     if mix_in is not None:
         images = images.with_foreign_views(load_dataset(mix_in, max_side=max_side), mix_count)
-    return compare_imageset(images, frontend=ClassicalConfig(max_side=max_side, camera_mode=camera_mode), **kwargs)
+    return compare_imageset(images, frontend=ClassicalConfig(max_side=max_side, camera_mode=camera_mode, pairs=pairs),
+                            **kwargs)
 
 
 def eth3d(root, scenes=None, *, max_side: int = 640, out_dir=None, **kwargs) -> dict:
     """The paper's ETH3D protocol on every scene under ``root`` (or ``scenes``): Table 1 style.
 
     Each scene: at most 50 images (more: every second one), images downscaled to
-    ``max_side``, every method of :func:`compare_imageset`. Means over scenes.
+    ``max_side``, every pair matched (the paper: "we estimate correspondences for all pairs
+    of input images in all methods"), every method of :func:`compare_imageset`. Means over scenes.
     """
     names = list(scenes) if scenes else list_eth3d_scenes(root)
     if not names:
@@ -176,7 +179,8 @@ def eth3d(root, scenes=None, *, max_side: int = 640, out_dir=None, **kwargs) -> 
     per_scene = {}
     for name in names:
         images = load_eth3d_scene(Path(root) / name, max_images=50, max_side=max_side)
-        per_scene[name] = compare_imageset(images, frontend=ClassicalConfig(max_side=max_side), **kwargs)
+        per_scene[name] = compare_imageset(images, frontend=ClassicalConfig(max_side=max_side, pairs="complete"),
+                                           **kwargs)
     methods = list(next(iter(per_scene.values())))
     mean = {}
     for method in methods:

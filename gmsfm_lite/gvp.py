@@ -337,9 +337,22 @@ def communities_of(graph: nx.Graph, resolution: float = 1.0, seed: int = 0) -> l
     return sorted((sorted(int(v) for v in c) for c in found), key=lambda c: c[0])
 
 
+def spring_iterations(n_views: int) -> int:
+    """Fruchterman–Reingold iterations for a graph of ``n_views`` nodes: ``max(50, 2 n_views - 50)``.
+
+    networkx's 50 (what the paper's graphs of a few dozen views get, and unchanged up to 50
+    views) cools a larger layout before it has spread out: each node travels a bounded distance
+    per iteration while the rested layout keeps growing with the views. Measured on a 176-view
+    street with 16 planted views (docs/scaling.md): the planted community's Eq. 3 score was 0.44
+    after 50 iterations, 2.4-6.2 after 300 (layout seeds 0-2), the other communities' at most 1.04."""
+    return max(50, 2 * int(n_views) - 50)
+
+
 def spring_positions(graph: nx.Graph, k: float = 0.8, seed: int = 0) -> np.ndarray:
-    """Spring-layout positions (N, 2) of the nodes 0..N-1 (edge weights attract)."""
-    pos = nx.spring_layout(graph, k=k, seed=seed, weight="weight")
+    """Spring-layout positions (N, 2) of the nodes 0..N-1 (edge weights attract), after
+    :func:`spring_iterations` iterations."""
+    pos = nx.spring_layout(graph, k=k, seed=seed, weight="weight",
+                           iterations=spring_iterations(graph.number_of_nodes()))
     return np.array([pos[v] for v in range(graph.number_of_nodes())], dtype=np.float64).reshape(-1, 2)
 
 

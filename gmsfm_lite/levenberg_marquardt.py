@@ -236,15 +236,14 @@ def _block_sums(segments, A: torch.Tensor, B: torch.Tensor, n_keys: int) -> torc
     """``Σ_r A_r B_r^T`` per run of equal keys (``segments``, from :func:`_segments`): ([c,] p, R), ([c,] q, R) -> (n_keys, p, q).
 
     The leading dimension c is summed too; A and B may be strided views (row slices of a
-    larger array). One matrix product per run (per view pair) and component, never a
-    loop over rows.
+    larger array). One batched matrix product per run (per view pair), never a loop over
+    rows; a key may come in more than one run.
     """
     if A.dim() == 2:
         A, B = A[None], B[None]
     out = A.new_zeros((n_keys, A.shape[-2], B.shape[-2]))
     for key, s, e in zip(*segments):
-        for i in range(A.shape[0]):  # strided slices go to BLAS as they are; einsum would copy them
-            out[key] += A[i, :, s:e] @ B[i, :, s:e].T
+        out[key] += torch.matmul(A[:, :, s:e], B[:, :, s:e].transpose(1, 2)).sum(0)
     return out
 
 

@@ -39,6 +39,7 @@ from .gvp import GVPConfig, Verification, gvp_from_verification
 from .metrics import (PoseMetrics, align_to_ground_truth, auc, pair_errors, pose_metrics, pruning_precision_recall,
                       transform_cameras)
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
+from .pairing import select_pairs
 from .synthetic import preset, synthesize
 
 #: Columns :func:`metrics_table` shows by default (names of :class:`~gmsfm_lite.metrics.PoseMetrics`).
@@ -484,6 +485,36 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
     if spared:
         lines += ["", "* above the threshold, but every community was: GVP never prunes them all and keeps "
                       "the largest (gvp.prune)"]
+    return PanelResult(numbers=numbers, figure=fig, table="\n".join(lines))
+
+
+def pair_graph_panel(descriptors: np.ndarray, overlap: np.ndarray, capture_order: np.ndarray, window: int = 5,
+                     neighbours: int = 8, min_overlap: int = 300) -> PanelResult:
+    """Notebook 04: which pairs ``swin-W`` and ``retrieval-K`` would match, against the complete graph.
+
+    Nothing is matched here: the pairs are chosen (:func:`gmsfm_lite.pairing.select_pairs`) from
+    the views' global descriptors and capture order, and compared with the true overlap
+    (``figures.pair_graphs``). ``min_overlap``: features two views must share to count as
+    overlapping.
+
+    Numbers, per graph ``g`` in ``complete``, ``swin``, ``retrieval``: ``{g}_pairs`` (pairs chosen),
+    ``{g}_kept`` (overlapping pairs among them), ``{g}_extra`` (chosen pairs that do not overlap);
+    ``overlapping`` (pairs that overlap).
+    """
+    n = len(overlap)
+    chosen = {"complete": select_pairs("complete", n),
+              f"swin-{int(window)}": select_pairs(f"swin-{int(window)}", n, capture_order=capture_order),
+              f"retrieval-{int(neighbours)}": select_pairs(f"retrieval-{int(neighbours)}", n, descriptors)}
+    strong = np.asarray(overlap) >= int(min_overlap)
+    numbers = {"overlapping": int(np.triu(strong, 1).sum())}
+    lines = [f"{numbers['overlapping']} of {n * (n - 1) // 2} pairs share at least {int(min_overlap)} features", "",
+             "graph          pairs  overlapping kept  not overlapping"]
+    for name, pairs in chosen.items():
+        key = name.split("-")[0]
+        hit = strong[pairs[:, 0], pairs[:, 1]]
+        numbers.update({f"{key}_pairs": len(pairs), f"{key}_kept": int(hit.sum()), f"{key}_extra": int((~hit).sum())})
+        lines.append(f"{name:13s}  {len(pairs):5d}  {int(hit.sum()):16d}  {int((~hit).sum()):15d}")
+    fig = figures.pair_graphs(chosen, overlap, order=capture_order, min_overlap=int(min_overlap))
     return PanelResult(numbers=numbers, figure=fig, table="\n".join(lines))
 
 

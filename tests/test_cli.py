@@ -25,6 +25,20 @@ def test_synth_writes_a_valid_scene(tmp_path, capsys):
     assert scene.n_views == 8 and np.isfinite(scene.gt_cam_from_world).all()
 
 
+def test_synth_matches_only_the_pair_graph_asked_for(tmp_path, capsys):
+    out = tmp_path / "s.npz"
+    assert main(["synth", "--preset", "street-outliers", "--views", "40", "--outliers", "4", "--pairs",
+                 "retrieval-6", "--out", str(out)]) == 0
+    scene = read_scene(out)
+    assert scene.n_views == 44 and 0 < scene.n_pairs <= 44 * 7 + 7 * 6 // 2
+    # the same scene with every pair: the same views, many more pairs
+    assert main(["synth", "--preset", "street-outliers", "--views", "40", "--outliers", "4", "--pairs",
+                 "complete", "--out", str(tmp_path / "c.npz")]) == 0
+    full = read_scene(tmp_path / "c.npz")
+    np.testing.assert_array_equal(full.gt_cam_from_world, scene.gt_cam_from_world)
+    assert full.n_pairs > 2 * scene.n_pairs
+
+
 def test_errors_are_one_clear_line(tmp_path, capsys):
     assert main(["synth", "--preset", "nope", "--out", str(tmp_path / "x.npz")]) == 2
     err = capsys.readouterr().err

@@ -17,7 +17,7 @@ from gmsfm_lite.errors import ConfigError, DatasetError, GmsfmError
 from gmsfm_lite.frontends import (ClassicalConfig, load_mast3r_folder, predict_scene, run_classical,
                                   save_mast3r_folder, scene_from_mast3r_arrays)
 from gmsfm_lite.frontends.classical import (extract_features, fuse_view_depths, guess_intrinsics,
-                                            match_all_pairs, view_overlap)
+                                            match_pairs, view_overlap)
 from gmsfm_lite.frontends.mast3r_adapter import intrinsics_for_run
 from gmsfm_lite.geometry import intrinsics_matrix, look_at_cam_from_world
 from gmsfm_lite.pointmaps import focals_from_scene
@@ -203,12 +203,55 @@ def test_classical_front_end_is_the_same_on_one_thread_and_two(planes):
 def test_ratio_test_ratios_are_exact(planes):
     images, _ = planes
     feats = extract_features(images.subset([0, 1]), max_keypoints=300, progress=False)
-    a, b, r = match_all_pairs(feats, progress=False)[(0, 1)]
+    a, b, r = match_pairs(feats, progress=False)[(0, 1)]
     da, db = feats[0][1].astype(np.int64), feats[1][1].astype(np.int64)  # integer descriptors: exact distances
     d2 = (da[a] ** 2).sum(1)[:, None] + (db ** 2).sum(1)[None] - 2 * da[a] @ db.T
     two = np.sort(d2, axis=1)[:, :2].astype(np.float64)
     np.testing.assert_array_equal(r, np.sqrt(two[:, 0] / two[:, 1]))
     assert (r < 0.8).all() and len(r) > 20
+
+
+def test_matching_chosen_pairs_gives_those_pairs_matches_of_every_pair(planes):
+    images, _ = planes
+    feats = extract_features(images, max_keypoints=300, progress=False)
+    every = match_pairs(feats, progress=False)
+    chosen = np.array([[0, 2], [1, 4], [3, 4]])
+    some = match_pairs(feats, chosen, progress=False, budget=300 * 300)  # a small budget: one partner per block
+    assert set(some) == {(0, 2), (1, 4), (3, 4)} <= set(every)
+    for pair, (a, b, r) in some.items():
+        for got, want in zip((a, b, r), every[pair]):
+            np.testing.assert_array_equal(got, want)
+
+
+def test_classical_front_end_matches_only_the_pair_graph_it_is_given(planes):
+    images, _ = planes
+    window = run_classical(images, ClassicalConfig(max_side=320, max_keypoints=512, pairs="swin-1"),
+                           intrinsics="gt", progress=False).scene
+    assert window.pair_index.tolist() == [[0, 1], [1, 2], [2, 3], [3, 4]]
+    with pytest.raises(ConfigError, match="pair graph 'all'"):
+        ClassicalConfig(pairs="all")
+
+
+def test_vlad_retrieval_pairs_most_templering_views_with_their_ring_neighbours(shared_data):
+    """Retrieval on real images: VLAD over each view's own SIFT descriptors, ``retrieval-10``.
+
+    templeRing's 47 views go round the temple in file order, so a view's ring neighbours see the
+    most of the same surface. Measured (320 px, 1024 keypoints): 87 % of the neighbouring pairs are
+    chosen (91 % at 640 px); the temple looks alike from opposite sides, and for 10 of the 47 views
+    the most similar view is 13-18 places round the ring.
+    """
+    from gmsfm_lite.frontends.classical import vlad_descriptors
+    from gmsfm_lite.pairing import retrieval_pairs
+
+    temple = load_dataset(shared_data / "middlebury" / "templeRing", max_side=320)
+    feats = extract_features(temple, max_keypoints=1024, progress=False)
+    desc = vlad_descriptors(feats)
+    np.testing.assert_array_equal(desc, vlad_descriptors(feats))  # seeded vocabulary: same input, same output
+    n = len(feats)
+    chosen = {tuple(p) for p in retrieval_pairs(desc, 10).tolist()}
+    ring = [(v, v + 1) for v in range(n - 1)] + [(0, n - 1)]
+    assert np.mean([p in chosen for p in ring]) > 0.8
+    assert len(chosen) < n * (n - 1) / 2 / 3
 
 
 def test_given_intrinsics_are_rescaled_to_the_working_size(planes):

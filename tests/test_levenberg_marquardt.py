@@ -82,7 +82,7 @@ def schur_problem():
     c, K, d = start_from_alignment(scene, ga)
     views = np.flatnonzero(ga.aligned)
     ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver="lm"))
-    rows, _ = ba._lm_plan(np.arange(len(ba.corr)))
+    rows = ba._lm_plan(np.arange(len(ba.corr)), compact=False).rows
     n, ku = scene.n_views, len(ba.used_kp)
     cams = ba.cameras_float64()
     camera_free = torch.zeros(n, 7, dtype=torch.bool)
@@ -174,7 +174,8 @@ def test_float32_jacobian_rows_reach_the_float64_optimum(orbit_small):
 
     views = np.flatnonzero(ga.aligned)
     n = scene.n_views
-    rows, structure = full_ba._lm_plan(np.arange(len(full_ba.corr)))
+    plan = full_ba._lm_plan(np.arange(len(full_ba.corr)), compact=False)
+    rows, structure = plan.rows, plan.structure
     at = full_ba.cameras_float64()
     camera_free = torch.zeros(n, 7, dtype=torch.bool)
     camera_free[views] = True
@@ -249,7 +250,7 @@ def test_same_optimum_as_scipy_least_squares():
     c, K, d = start_from_alignment(scene, ga)
     views = np.flatnonzero(ga.aligned)
     ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver="lm", lm=LMConfig(ftol=1e-12, xtol=1e-12)))
-    rows, _ = ba._lm_plan(np.arange(len(ba.corr)))
+    rows = ba._lm_plan(np.arange(len(ba.corr)), compact=False).rows
     start = ba.cameras_float64()
     iterations = len(ba.optimize(300, fixed_views=[ga.anchor]))
 
@@ -328,3 +329,41 @@ def test_command_line_solver_options_reach_the_config():
     args = build_parser().parse_args(["ablation", "--out", "abl", "--solver", "lm", "--ga-solver", "adam"])
     assert (_solver_config(args).ba.solver, _solver_config(args).alignment.solver) == ("lm", "adam")
     assert _pipeline_config(build_parser().parse_args(["run", "s.npz", "--out", "o"])).ba.solver == "adam"
+
+
+def test_a_sub_problem_in_its_own_numbering_takes_the_same_step():
+    """MSO's sub-problems hold only their own views and keypoints (``_lm_plan(compact=True)``): one LM
+    step on a Neighbor-like subset equals the step of the same rows in the scene's numbering."""
+    from gmsfm_lite.levenberg_marquardt import ReprojectionCameras, ReprojectionProblem
+
+    scene, _ = synthesize(SynthConfig(n_views=10, keypoints_per_view=80), seed=1)
+    corr = Correspondences.from_scene(scene)
+    ga = global_alignment(scene, corr)
+    c, K, d = start_from_alignment(scene, ga)
+    ba = BundleAdjuster(scene, corr, c, K, d, np.flatnonzero(ga.aligned), BAConfig(solver="lm"))
+    subset = np.flatnonzero(ga.aligned)[2:7]
+    rows = ba.rows_within(subset)
+    steps = {}
+    for compact in (True, False):
+        plan = ba._lm_plan(rows, compact=compact)
+        v, k = plan.views, plan.kps
+        full = ba.cameras_float64()
+        cams = ReprojectionCameras(R=full.R[v], t=full.t[v], logf=full.logf[v], pp=full.pp[:, v],
+                                   logd=full.logd[k], xy=full.xy[:, k], kv=plan.kv)
+        free = torch.zeros(scene.n_views, 7, dtype=torch.bool)
+        free[subset] = True
+        free[subset[0], :6] = False
+        # every depth free: in the scene's numbering, a keypoint without a row has no gradient and steps 0
+        problem = ReprojectionProblem(cams, plan.rows, free[v], torch.ones(len(k), dtype=torch.bool), 0.5,
+                                      plan.structure, ba._logd_start[k], F64)
+        step, _ = problem.linearise().solve(1e-3)
+        n_local = len(v)
+        cam_step = torch.zeros(scene.n_views, 7, dtype=F64)
+        cam_step[v] = step[: 7 * n_local].reshape(n_local, 7)
+        depth_step = torch.zeros(len(ba.used_kp), dtype=F64)
+        depth_step[k] = step[7 * n_local:]
+        steps[compact] = (cam_step, depth_step)
+        if compact:
+            assert n_local == len(subset) and len(k) < len(ba.used_kp)
+    for a, b in zip(steps[True], steps[False]):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)

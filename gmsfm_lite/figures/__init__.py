@@ -48,6 +48,7 @@ from .frontend import (  # noqa: F401
     image_keypoints,
     image_grid,
     pointmap_from_above,
+    pair_graphs,
 )
 from .bundle_adjustment import (  # noqa: F401
     reprojection_residuals_in_view,

@@ -1,4 +1,5 @@
-"""MASt3R's outputs (notebooks 01 and 07): matches, pair confidences, keypoints on images, pointmaps."""
+"""MASt3R's outputs (notebooks 01 and 07): matches, pair confidences, keypoints on images, pointmaps,
+and which pairs get matched (the pair graph, notebook 04)."""
 
 from __future__ import annotations
 
@@ -248,4 +249,49 @@ def pointmap_from_above(pts3d: np.ndarray, values: np.ndarray | None = None, *, 
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     ax.set_title(title or f"pointmap from above: {len(P)} points", fontsize=10)
+    return fig
+
+
+def pair_graphs(chosen: dict, overlap: np.ndarray, *, order: Sequence[int] | None = None, min_overlap: int = 300,
+                figsize: tuple[float, float] = (12.0, 4.2)) -> Figure:
+    """Which pairs each pair graph matches, against which pairs truly overlap: one (N, N) panel per graph.
+
+    A cell (i, j) is green where the pair is chosen and the views share at least ``min_overlap``
+    features, purple where it is chosen but they share fewer (matches there are mostly
+    hallucinated; GVP has to remove them), light grey where the views overlap but the pair is
+    not chosen (what the graph misses), white otherwise. Each title counts the chosen pairs
+    and the overlapping ones kept.
+
+    Args:
+        chosen: graph name -> (P, 2) chosen pairs (:func:`gmsfm_lite.pairing.select_pairs`).
+        overlap: (N, N) features both views see (the emulator's ``SynthTruth.view_covisible``).
+        order: views in this order along both axes (e.g. the capture order); default 0..N-1.
+    """
+    n = len(overlap)
+    order = np.arange(n) if order is None else np.asarray(order, dtype=np.int64)
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
+    strong = (np.asarray(overlap) >= min_overlap) & ~np.eye(n, dtype=bool)
+    fig, axes = make_figure(figsize, ncols=len(chosen))
+    axes = np.atleast_1d(axes)
+    rgb = {k: np.array([int(c[i:i + 2], 16) / 255 for i in (1, 3, 5)]) for k, c in
+           (("kept", COLORS["true"]), ("extra", COLORS["hallucinated"]), ("missed", "#DDDDDD"))}
+    for ax, (name, pairs) in zip(axes, chosen.items()):
+        pick = np.zeros((n, n), bool)
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        pick[pairs[:, 0], pairs[:, 1]] = pick[pairs[:, 1], pairs[:, 0]] = True
+        image = np.ones((n, n, 3))
+        image[strong & ~pick] = rgb["missed"]
+        image[pick & strong] = rgb["kept"]
+        image[pick & ~strong] = rgb["extra"]
+        ax.imshow(image[np.ix_(order, order)], interpolation="nearest", gid=f"pairs-{name}")
+        kept = int((pick & strong).sum() // 2)
+        ax.set_title(f"{name}: {len(pairs)} pairs, {kept} of {int(strong.sum() // 2)} overlapping", fontsize=9)
+        ax.set_xlabel("view (capture order)" if order is not None else "view")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    handles = [Rectangle((0, 0), 1, 1, color=rgb[k]) for k in ("kept", "extra", "missed")]
+    fig.legend(handles, ["chosen, overlapping", "chosen, no real overlap", "overlapping, not chosen"],
+               loc="lower center", ncols=3, fontsize=8, frameon=False)
+    fig.get_layout_engine().set(rect=(0, 0.06, 1, 0.94))
     return fig

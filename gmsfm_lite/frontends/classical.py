@@ -52,6 +52,7 @@ from ..datasets import ImageSet, exif_camera, exif_focal_px, scale_intrinsics
 from ..errors import ConfigError, DatasetError, GmsfmWarning
 from ..geometry import intrinsics_matrix
 from ..parallel import map_in_threads
+from ..pairing import complete_pairs, default_pair_graph, parse_pair_graph, select_pairs
 from ..scene import Scene
 from .focal import FocalEstimate, FocalSearchConfig, estimate_focal
 
@@ -110,6 +111,9 @@ class ClassicalConfig:
         density_weight_range: bounds of the density weight.
         seed: base seed of the RANSAC runs.
         match_budget: similarity-matrix entries computed at once (memory bound).
+        pairs: the pair graph matched (:mod:`gmsfm_lite.pairing`): ``"complete"``, ``"swin-W"``
+            (over the images' sorted order), ``"retrieval-K"`` (by :func:`vlad_descriptors`);
+            None: :func:`~gmsfm_lite.pairing.default_pair_graph` of the number of images.
     """
 
     max_side: int | None = 640
@@ -131,8 +135,11 @@ class ClassicalConfig:
     fuse_slopes: bool = True
     overlap_radius: float = 0.02
     overlap_depth_tol: float = 0.05
+    pairs: str | None = None
 
     def __post_init__(self):
+        if self.pairs is not None:
+            parse_pair_graph(self.pairs)
         if self.max_side is not None and self.max_side < 32:
             raise ConfigError(f"max_side must be >= 32 px, got {self.max_side}")
         if self.max_keypoints < 8:
@@ -358,16 +365,23 @@ def extract_features(imageset: ImageSet, max_keypoints: int = 2048, progress: bo
     return list(tqdm(views, total=imageset.n_views, desc="SIFT", unit="view", disable=not progress))
 
 
-def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progress: bool = True):
-    """Exhaustive matching: ratio test + mutual nearest neighbours for every pair i < j.
+def match_pairs(features, pairs: np.ndarray | None = None, ratio: float = 0.8, budget: int = 8_000_000,
+                progress: bool = True):
+    """Ratio test + mutual nearest neighbours for each chosen pair ``i < j``.
 
     Squared distances come out of one matrix product of augmented descriptors,
     ``[a, |a|^2, 1] . [-2 b, 1, |b|^2] = |a - b|^2``, all exact integers (see
-    :func:`extract_features`). Each view is compared with a block of later views at
+    :func:`extract_features`). Each view is compared with a block of its partners at
     once (padded rows get a norm larger than any distance, so they never win). The
     mutual check computes the reverse distances only for the keypoints of j that
-    some keypoint of i chose. Returns ``{(i, j): (a (m,), b (m,), r (m,))}``: local
-    keypoint indices in i and j and the distance ratio ``d1 / d2`` of each match.
+    some keypoint of i chose.
+
+    Args:
+        features: N ``(xy, desc)`` of :func:`extract_features`.
+        pairs: (P, 2) the pairs to match, ``i < j`` (:mod:`gmsfm_lite.pairing`); None: every pair.
+
+    Returns ``{(i, j): (a (m,), b (m,), r (m,))}``: local keypoint indices in i and j and
+    the distance ratio ``d1 / d2`` of each match (pairs without a match are left out).
     """
     import torch
     from tqdm.auto import tqdm
@@ -391,15 +405,20 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
         query[v, : len(d), 129] = 1.0
         data[v, : len(d), :128] = -2.0 * d
         data[v, : len(d), 129] = norm
+    partners = [[] for _ in range(n)]
+    chosen_pairs = complete_pairs(n) if pairs is None else np.asarray(pairs, np.int64).reshape(-1, 2)
+    for i, j in chosen_pairs.tolist():
+        partners[i].append(j)
+
     def match_row(i):
-        """The matches of view i with every later view: ``[(j, (a, b, r)), ...]``."""
-        ki, row = counts[i], []
+        """The matches of view i with its later partners: ``[(j, (a, b, r)), ...]``."""
+        ki, row, later = counts[i], [], partners[i]
         if ki == 0:
-            return row, n - 1 - i
+            return row, len(later)
         block = max(1, budget // (ki * kmax))
         with torch.no_grad():
-            for j0 in range(i + 1, n, block):
-                js = list(range(j0, min(n, j0 + block)))
+            for b0 in range(0, len(later), block):
+                js = later[b0:b0 + block]
                 D2 = torch.matmul(query[i, :ki], data[js].transpose(1, 2))  # (B, ki, kmax)
                 top, idx = torch.topk(D2, 2, dim=2, largest=False)
                 # the ratio in float64 numpy: in torch float32 it came out up to 3e-4 off in some fresh
@@ -417,9 +436,9 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
                     if len(a):
                         row.append((j, (a.numpy().astype(np.int64), idx[b, a, 0].numpy().astype(np.int64),
                                         r[b, a].numpy().astype(np.float64))))
-        return row, n - 1 - i
+        return row, len(later)
 
-    bar = tqdm(total=n * (n - 1) // 2, desc="matching", unit="pair", disable=not progress)
+    bar = tqdm(total=len(chosen_pairs), desc="matching", unit="pair", disable=not progress)
     # one view's row of pairs per loop thread: the distances are exact integers, so any thread count
     # gives the same matches, and torch releases the GIL in its products
     for i, (row, done) in enumerate(map_in_threads(match_row, range(n))):
@@ -427,6 +446,47 @@ def match_all_pairs(features, ratio: float = 0.8, budget: int = 8_000_000, progr
         bar.update(done)
     bar.close()
     return result
+
+
+def vlad_descriptors(features, n_words: int = 64, seed: int = 0, max_samples: int = 50_000) -> np.ndarray:
+    """One global descriptor per view for retrieval: VLAD over its RootSIFT descriptors, (N, n_words · 128).
+
+    The vocabulary is learnt from the image set itself (k-means on at most ``max_samples``
+    of its descriptors, drawn with ``seed``; no trained weights to download). Per view, each
+    descriptor's residual to its nearest word is summed per word; each word's sum is
+    normalised (intra-normalisation, so bursts of repeated texture do not dominate), then
+    the vector is square-rooted with its sign and scaled to unit length. Views showing the
+    same surfaces then have a large dot product (Arandjelović & Zisserman, "All about VLAD").
+    """
+    descs = [np.asarray(f[1], np.float64) / 255.0 for f in features]
+    every = np.concatenate([d for d in descs if len(d)] or [np.zeros((0, 128))])
+    out = np.zeros((len(descs), n_words * 128), np.float32)
+    if len(every) < n_words:
+        return out
+    rng = np.random.default_rng(seed)
+    sample = every[rng.choice(len(every), min(max_samples, len(every)), replace=False)]
+    words = sample[rng.choice(len(sample), n_words, replace=False)]
+    for _ in range(15):  # Lloyd's k-means; an empty word keeps its place
+        members = _word_members(sample, words)
+        count = members.sum(0)[:, None]
+        words = np.where(count > 0, members.T @ sample / np.maximum(count, 1), words)
+    for v, d in enumerate(descs):
+        if not len(d):
+            continue
+        members = _word_members(d, words)
+        vlad = members.T @ d - members.sum(0)[:, None] * words  # Σ (d - word) over each word's descriptors
+        vlad /= np.maximum(np.linalg.norm(vlad, axis=1, keepdims=True), 1e-12)
+        vlad = (np.sign(vlad) * np.sqrt(np.abs(vlad))).ravel()
+        out[v] = vlad / max(np.linalg.norm(vlad), 1e-12)
+    return out
+
+
+def _word_members(x: np.ndarray, words: np.ndarray) -> np.ndarray:
+    """(n, W) one-hot: which word (row of ``words``) is nearest to each row of ``x`` (sums become products)."""
+    nearest = np.argmin((words * words).sum(1)[None, :] - 2.0 * x @ words.T, axis=1)
+    out = np.zeros((len(x), len(words)))
+    out[np.arange(len(x)), nearest] = 1.0
+    return out
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -819,7 +879,10 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     n_feat = np.array([len(f[0]) for f in feats], dtype=np.int64)
 
     t0 = time.perf_counter()
-    matches = match_all_pairs(feats, config.ratio, config.match_budget, progress)
+    pair_graph = config.pairs or default_pair_graph(images.n_views)
+    chosen = select_pairs(pair_graph, images.n_views,
+                          vlad_descriptors(feats, seed=config.seed) if pair_graph.startswith("retrieval") else None)
+    matches = match_pairs(feats, chosen, config.ratio, config.match_budget, progress)
     timings["matching"] = time.perf_counter() - t0
     view_sources = np.full(images.n_views, intrinsics_source)
     focal_estimates: dict[str, FocalEstimate] = {}

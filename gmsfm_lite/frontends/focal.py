@@ -668,7 +668,7 @@ def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarr
     Args:
         kp_xy: per view (K_v, 2) keypoint pixels.
         matches: ``{(i, j): (a (m,), b (m,), r (m,))}`` local keypoint indices (as
-            :func:`~gmsfm_lite.frontends.classical.match_all_pairs` returns).
+            :func:`~gmsfm_lite.frontends.classical.match_pairs` returns).
         image_sizes: (N, 2) working sizes (W, H).
         prior: the focal the sweep is centred on (EXIF, or the guess), working pixels.
         views: restrict to these views (e.g. one camera of several); None: all.
