@@ -74,6 +74,8 @@ def _cmd_predict(args) -> int:
     say(f"wrote {out}: features {t['features']:.1f} s, matching {t['matching']:.1f} s, "
         f"{'focal ' + format(t['focal'], '.1f') + ' s, ' if 'focal' in t else ''}geometry {t['geometry']:.1f} s, "
         f"total {t['total']:.1f} s")
+    n = result.scene.n_views
+    say(f"pairs matched: {result.pair_graph}, {result.n_chosen} of the {n * (n - 1) // 2} pairs")
     say(f"intrinsics the pointmaps assume: {result.intrinsics_source}")
     say(result.scene.summary())
     return 0

@@ -225,9 +225,10 @@ def test_matching_chosen_pairs_gives_those_pairs_matches_of_every_pair(planes):
 
 def test_classical_front_end_matches_only_the_pair_graph_it_is_given(planes):
     images, _ = planes
-    window = run_classical(images, ClassicalConfig(max_side=320, max_keypoints=512, pairs="swin-1"),
-                           intrinsics="gt", progress=False).scene
-    assert window.pair_index.tolist() == [[0, 1], [1, 2], [2, 3], [3, 4]]
+    result = run_classical(images, ClassicalConfig(max_side=320, max_keypoints=512, pairs="swin-1"),
+                           intrinsics="gt", progress=False)
+    assert result.scene.pair_index.tolist() == [[0, 1], [1, 2], [2, 3], [3, 4]]
+    assert (result.pair_graph, result.n_chosen) == ("swin-1", 4)
     with pytest.raises(ConfigError, match="pair graph 'all'"):
         ClassicalConfig(pairs="all")
 

@@ -182,6 +182,8 @@ class ClassicalResult:
             proxy of what GVP's verification will sum (``pair_sum_model`` applied).
         timings: seconds per step (``features``, ``matching``, ``geometry``,
             ``fusion``, ``total``).
+        pair_graph: the pair graph that was matched (e.g. ``"retrieval-10"``) and ``n_chosen``
+            the pairs it chose (the scene keeps those with at least one match).
     """
 
     scene: Scene
@@ -195,6 +197,8 @@ class ClassicalResult:
     pair_inlier_confidence: np.ndarray
     focal_estimates: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    pair_graph: str = "complete"
+    n_chosen: int = 0
 
 
 # ----------------------------------------------------------------------------- intrinsics
@@ -963,7 +967,8 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     return ClassicalResult(scene=scene, K=K, intrinsics_source=intrinsics_source, view_sources=view_sources,
                            pair_overlap=overlap, pair_angle_deg=angle, n_features=n_feat,
                            pair_geometry_inliers=inliers, pair_inlier_confidence=inlier_conf,
-                           focal_estimates=focal_estimates, timings=timings)
+                           focal_estimates=focal_estimates, timings=timings, pair_graph=pair_graph,
+                           n_chosen=len(chosen))
 
 
 def predict_scene(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(), *, intrinsics=None,
