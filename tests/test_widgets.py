@@ -418,3 +418,20 @@ def test_panels_that_only_redraw_run_no_optimiser_and_verify_at_most_one_pair(sm
     assert len(verified) == 1   # the pair panel does re-verify its pair: the counting sees a call
     with pytest.raises(AssertionError, match="only redraws called Adam.step"):
         gw.global_alignment_panel(scene, iterations=2)   # notebook 02's panel optimises, and the guard sees it
+
+
+def test_pair_graph_panel_counts_follow_the_knobs():
+    from gmsfm_lite.synthetic import SynthConfig
+
+    _, truth = synthesize(SynthConfig(layout="street", n_views=48, pairs="swin-1"), 0)
+    args = (truth.view_descriptor, truth.view_covisible, truth.capture_order)
+    base = gw.pair_graph_panel(*args)
+    n = 48
+    assert base["complete_pairs"] == n * (n - 1) // 2 and base["complete_kept"] == base["overlapping"]
+    assert base["retrieval_kept"] <= base["overlapping"] and base["swin_kept"] < base["overlapping"]  # the loop
+    wider = gw.pair_graph_panel(*args, window=12, neighbours=16)
+    assert wider["swin_pairs"] > base["swin_pairs"] and wider["retrieval_pairs"] > base["retrieval_pairs"]
+    assert wider["retrieval_kept"] >= base["retrieval_kept"]
+    looser = gw.pair_graph_panel(*args, min_overlap=50)
+    assert looser["overlapping"] > base["overlapping"]
+    assert "retrieval-8" in base.table and base.figure is not None
