@@ -258,11 +258,10 @@ class BundleAdjuster:
                 observed=torch.tensor(observed, dtype=torch.float64, device=dev),
                 weight=torch.tensor(conf[order] / max(conf.sum() / 2, 1e-12), dtype=torch.float64, device=dev),
                 pair=torch.tensor(pair_keys[order], device=dev), pair_keys=pair_keys[order])
-            # room for every sub-problem of an MSO cycle (Local, one Neighbor per group, Global): LM
-            # revisits each once per cycle, and building the structure costs about one LM iteration. Their
-            # matches add up to about 5 times the adjuster's, whatever the number of groups
+            # room for the plans of about one whole problem's rows: keeping every sub-problem of an MSO
+            # cycle (about 5 times the rows) saved 4 % of the time at 176 views and cost 25 % more memory
             while self._lm_cache and sum(len(c.rows.src) for c in self._lm_cache.values()) + 2 * len(rows) > \
-                    12 * len(self.corr):
+                    2 * len(self.corr):
                 self._lm_cache.pop(next(iter(self._lm_cache)))
             self._lm_cache[key] = _LMPlan(lm_rows, SchurStructure(lm_rows, kv, n, dev),
                                           torch.tensor(views, device=dev), torch.tensor(kps, device=dev),

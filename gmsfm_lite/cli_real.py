@@ -97,7 +97,7 @@ def add_commands(subparsers) -> None:
                         "(images/ + colmap_ground_truth/ or sparse/), a folder of images, "
                         "or (with --frontend mast3r) a MASt3R run folder")
     p.add_argument("--frontend", choices=["classical", "mast3r"], default="classical",
-                   help="classical: SIFT + exhaustive matching + triangulated pointmaps (default); "
+                   help="classical: SIFT + matching of the chosen pairs (--pairs) + triangulated pointmaps (default); "
                         "mast3r: convert a saved MASt3R run")
     p.add_argument("--out", required=True, help="output scene file (.npz)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")

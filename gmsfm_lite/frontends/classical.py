@@ -1,7 +1,7 @@
-"""A classical MASt3R stand-in: SIFT, exhaustive matching, pointmaps by triangulation.
+"""A classical MASt3R stand-in: SIFT, matching of the chosen pairs, pointmaps by triangulation.
 
 What MASt3R hands to MASt3R-SfM — keypoints, a pointmap value in the view's own
-camera frame at each keypoint with a confidence, and matches for *every* pair with
+camera frame at each keypoint with a confidence, and matches for every chosen pair with
 a confidence each — is produced here from real images with OpenCV, so the whole
 pipeline can run on real data on a CPU. How it differs from MASt3R, and how its
 confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
@@ -9,10 +9,12 @@ confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
 1. **Features**: OpenCV SIFT (at most ``max_keypoints`` per view, strongest first)
    on the image at the working resolution (longest side ``max_side``), RootSIFT
    descriptors quantised to integers.
-2. **Matching**: every pair ``i < j`` (exhaustive, like MASt3R's complete graph),
-   nearest neighbour with Lowe's ratio test and a mutual check. Nothing else filters
-   the matches: pairs that share nothing keep their (wrong) matches, as MASt3R's do
-   — removing them is GVP's job downstream.
+2. **Matching**: the pairs of the pair graph (``pairs``, :mod:`gmsfm_lite.pairing`: every
+   pair ``i < j`` up to 30 images, like MASt3R-SfM's complete graph; above, each image with
+   its 10 most similar by :func:`vlad_descriptors`, plus keyframes), nearest neighbour
+   with Lowe's ratio test and a mutual check. Nothing else filters the matches: pairs
+   that share nothing keep their (wrong) matches, as MASt3R's do — removing them is
+   GVP's job downstream.
 3. **Pointmaps**: for each pair with enough matches an essential matrix (OpenCV
    USAC) and relative pose, then triangulation of its inliers, which gives each keypoint
    a depth in *that pair's* scale. Per view, the per-pair depths are brought to one
