@@ -38,7 +38,7 @@ from .errors import ConfigError
 RETRIEVAL_ABOVE = 30
 DEFAULT_RETRIEVAL_K = 10
 
-_SPEC = re.compile(r"^(complete|swin-(?P<w>[1-9][0-9]*)(?P<cyc>-cyclic)?|retrieval-(?P<k>[1-9][0-9]*))$")
+_SPEC = re.compile(r"^(complete|swin-(?P<w>[0-9]+)(?P<cyc>-cyclic)?|retrieval-(?P<k>[0-9]+))$")
 
 
 class PairGraph(NamedTuple):
@@ -60,7 +60,7 @@ class PairGraph(NamedTuple):
 def parse_pair_graph(spec: str) -> PairGraph:
     """``"complete"``, ``"swin-W"``, ``"swin-W-cyclic"`` or ``"retrieval-K"`` (W, K >= 1) as a :class:`PairGraph`."""
     m = _SPEC.match(str(spec).strip())
-    if m is None:
+    if m is None or int(m["w"] or m["k"] or 1) < 1:
         raise ConfigError(f"pair graph {spec!r} is not one of 'complete', 'swin-W', 'swin-W-cyclic', "
                           f"'retrieval-K' (W, K whole numbers >= 1, e.g. 'retrieval-10')")
     if m["w"] is not None:
@@ -96,6 +96,7 @@ def sliding_window_pairs(n_views: int, window: int, cyclic: bool = False) -> np.
 
     ``cyclic`` wraps the window round the end (a capture that closes a loop)."""
     n = int(n_views)
+    window = max(0, min(int(window), n - 1))  # a wider window adds no pair (and would not fit in memory)
     i = np.repeat(np.arange(n), window)
     j = i + np.tile(np.arange(1, window + 1), n)
     if cyclic:

@@ -40,6 +40,10 @@ def test_complete_and_window_pairs_are_what_they_say():
     assert swin.tolist() == [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3], [2, 4], [3, 4], [3, 5], [4, 5]]
     cyc = sliding_window_pairs(6, 2, cyclic=True)
     assert {(0, 5), (0, 4), (1, 5)} <= {tuple(p) for p in cyc.tolist()} and len(cyc) == 12
+    # a window wider than the capture: every pair, once
+    np.testing.assert_array_equal(select_pairs("swin-99999999999999999999", 6), complete_pairs(6))
+    np.testing.assert_array_equal(select_pairs("swin-7-cyclic", 6), complete_pairs(6))
+    assert parse_pair_graph("retrieval-010") == PairGraph("retrieval", 10)
     # the window follows the capture order, not the file order
     order = np.array([3, 0, 5, 1, 4, 2])  # the view taken k-th is order[k]
     chosen = {tuple(p) for p in select_pairs("swin-1", 6, capture_order=order).tolist()}
