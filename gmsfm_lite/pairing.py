@@ -115,7 +115,8 @@ def descriptor_similarity(descriptors: np.ndarray) -> np.ndarray:
     if not np.isfinite(d).all():
         raise ConfigError("global descriptors contain NaN or inf")
     norm = np.linalg.norm(d, axis=1, keepdims=True)
-    sim = (d / np.where(norm > 0, norm, 1.0)) @ (d / np.where(norm > 0, norm, 1.0)).T
+    unit = d / np.where(norm > 0, norm, 1.0)
+    sim = unit @ unit.T
     np.fill_diagonal(sim, -np.inf)
     return sim
 

@@ -622,7 +622,8 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
     copies = (copy_of, world.copy_transform) if (copy_of >= 0).any() else None
     # retrieval's words come from their own generator: the complete graph's scenes stay what they were
     descriptors = view_descriptors(vis, copy_of, np.random.default_rng([seed, 29]))
-    chosen = select_pairs(cfg.pairs, n_all, descriptors, capture_order=np.argsort(order))
+    capture_order = np.argsort(order)  # the view taken k-th: views were shuffled by ``order``
+    chosen = select_pairs(cfg.pairs, n_all, descriptors, capture_order=capture_order)
     pair_index, match_kp, match_conf, m_true, m_hall, m_dop = [], [], [], [], [], []
     true_per_pair, covis_per_pair = [], []
     complete = parse_pair_graph(cfg.pairs).kind == "complete"
@@ -674,7 +675,7 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
         kp_true_depth=np.concatenate(views["z"]),
         view_covisible=_covisible(vis),
         view_descriptor=descriptors,
-        capture_order=np.argsort(order),
+        capture_order=capture_order,
     )
     return scene, truth
 

@@ -268,9 +268,8 @@ def pair_graphs(chosen: dict, overlap: np.ndarray, *, order: Sequence[int] | Non
         order: views in this order along both axes (e.g. the capture order); default 0..N-1.
     """
     n = len(overlap)
+    xlabel = "view" if order is None else "view (capture order)"
     order = np.arange(n) if order is None else np.asarray(order, dtype=np.int64)
-    rank = np.empty(n, dtype=np.int64)
-    rank[order] = np.arange(n)
     strong = (np.asarray(overlap) >= min_overlap) & ~np.eye(n, dtype=bool)
     fig, axes = make_figure(figsize, ncols=len(chosen))
     axes = np.atleast_1d(axes)
@@ -287,7 +286,7 @@ def pair_graphs(chosen: dict, overlap: np.ndarray, *, order: Sequence[int] | Non
         ax.imshow(image[np.ix_(order, order)], interpolation="nearest", gid=f"pairs-{name}")
         kept = int((pick & strong).sum() // 2)
         ax.set_title(f"{name}: {len(pairs)} pairs, {kept} of {int(strong.sum() // 2)} overlapping", fontsize=9)
-        ax.set_xlabel("view (capture order)" if order is not None else "view")
+        ax.set_xlabel(xlabel)
         ax.set_xticks([])
         ax.set_yticks([])
     handles = [Rectangle((0, 0), 1, 1, color=rgb[k]) for k in ("kept", "extra", "missed")]

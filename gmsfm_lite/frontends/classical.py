@@ -886,8 +886,8 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
 
     t0 = time.perf_counter()
     pair_graph = config.pairs or default_pair_graph(images.n_views)
-    chosen = select_pairs(pair_graph, images.n_views,
-                          vlad_descriptors(feats, seed=config.seed) if pair_graph.startswith("retrieval") else None)
+    retrieval = parse_pair_graph(pair_graph).kind == "retrieval"
+    chosen = select_pairs(pair_graph, images.n_views, vlad_descriptors(feats, seed=config.seed) if retrieval else None)
     matches = match_pairs(feats, chosen, config.ratio, config.match_budget, progress)
     timings["matching"] = time.perf_counter() - t0
     view_sources = np.full(images.n_views, intrinsics_source)
