@@ -38,7 +38,7 @@ from .correspondences import Correspondences
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation, rigid_matrix
 from .levenberg_marquardt import (JACOBIAN_PRECISIONS, LMConfig, ReprojectionCameras, ReprojectionProblem,
-                                  ReprojectionRows, SchurStructure, check_solver, jacobian_pattern,
+                                  ReprojectionRows, SchurStructure, PP_RANGE, check_solver, jacobian_pattern,
                                   levenberg_marquardt, reduced_camera_pattern)
 from .optim import LazyAdam, ViewChunks, check_robust_exponent, cosine_lr, resolve_device, robust_kernel, robust_offset
 from .pointmaps import intrinsics_from_scene, principal_point_centre
@@ -55,8 +55,9 @@ class BAConfig:
     and slide the focal along the focal/depth valley (``docs/optimisation.md``).
 
     ``solver="lm"``: Levenberg–Marquardt (``lm`` its settings; ``iterations`` is then its
-    cap, and the learning-rate fields are unused). It optimises pose, focal and depths,
-    not a shared focal or the principal point.
+    cap, and the learning-rate fields are unused). It optimises pose, focal and depths (and the
+    principal point with ``optimize_principal_point``, within ``PP_RANGE`` of the image centre),
+    not a shared focal.
     """
 
     iterations: int = 500
@@ -78,9 +79,8 @@ class BAConfig:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
         check_robust_exponent(self.robust_g, "BAConfig.robust_g")
         check_solver(self.solver)
-        if self.solver == "lm" and (self.shared_focal or self.optimize_principal_point):
-            raise ConfigError("solver 'lm' optimises a focal per view and holds the principal point: "
-                              "use solver 'adam' for shared_focal or optimize_principal_point")
+        if self.solver == "lm" and self.shared_focal:
+            raise ConfigError("solver 'lm' optimises a focal per view: use solver 'adam' for shared_focal")
 
 
 @dataclass
@@ -170,6 +170,7 @@ class BundleAdjuster:
         # normalises it: in pixels, a step of lr would move it by thousandths of a pixel
         self._pp_unit = torch.tensor(scene.image_sizes.max(1)[:, None], dtype=f32, device=dev)
         self._pp = torch.tensor(pp / scene.image_sizes.max(1)[:, None], dtype=f32, device=dev, requires_grad=True)
+        self._pp_centre = torch.tensor(centre.T, dtype=torch.float64, device=dev)  # (2, N): LM's box is about it
         self._logd = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=f32, device=dev, requires_grad=True)
         self._logd_start = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=torch.float64, device=dev)
         # rows of _rotvec, _t, _logf, _pp are views; rows of _logd are keypoints
@@ -375,7 +376,8 @@ class BundleAdjuster:
         plan = self._plan(rows)
         pose, focal_rows, pp_rows, depth_rows = self._step_rows(plan, free_views, fixed_views)
         if self.config.solver == "lm":
-            return self._optimize_lm(iterations, rows, pose, focal_rows, depth_rows, stop, on_step, progress, desc)
+            return self._optimize_lm(iterations, rows, pose, focal_rows, pp_rows, depth_rows, stop, on_step, progress,
+                                     desc)
         step_rows = [pose, pose, focal_rows, depth_rows, pp_rows]
         schedule = lr or (lambda i: cosine_lr(self.config.lr, i, iterations))
         for it in tqdm(range(iterations), desc=desc, disable=not progress, leave=False):
@@ -394,7 +396,7 @@ class BundleAdjuster:
         self._bake(pose)
         return history
 
-    def _optimize_lm(self, iterations, rows, pose, focal_rows, depth_rows, stop, on_step, progress, desc):
+    def _optimize_lm(self, iterations, rows, pose, focal_rows, pp_rows, depth_rows, stop, on_step, progress, desc):
         """:meth:`optimize` with Levenberg–Marquardt: float64 copies of the parameters are
         stepped and written back after every step (so ``on_step`` sees the new state)."""
         plan = self._lm_plan(rows)
@@ -402,10 +404,16 @@ class BundleAdjuster:
         full = self.cameras_float64()
         cams = ReprojectionCameras(R=full.R[v], t=full.t[v], logf=full.logf[v], pp=full.pp[:, v], logd=full.logd[k],
                                    xy=full.xy[:, k], kv=plan.kv)
-        camera_free = torch.stack([pose] * 6 + [focal_rows], 1)[v]  # (n, 7): rotation, translation, log focal
+        # (n, 7): rotation, translation, log focal; (n, 9) with the principal point's x and y
+        camera_free = torch.stack([pose] * 6 + [focal_rows] + [pp_rows] * (2 * self.config.optimize_principal_point),
+                                  1)[v]
+        pp_box = None
+        if self.config.optimize_principal_point:
+            centre, half = self._pp_centre[:, v], PP_RANGE * self._pp_unit[v, 0].to(torch.float64)
+            pp_box = (centre - half, centre + half)
         problem = ReprojectionProblem(cams, plan.rows, camera_free, depth_rows[k], self.config.robust_g,
                                       plan.structure, self._logd_start[k],
-                                      JACOBIAN_PRECISIONS[self.config.lm.jacobian_precision])
+                                      JACOBIAN_PRECISIONS[self.config.lm.jacobian_precision], pp_box)
 
         def after_step(err):
             with torch.no_grad():
@@ -416,6 +424,8 @@ class BundleAdjuster:
                 self._t[v] = c.t.to(self._t.dtype)
                 self._logf[v] = c.logf.to(self._logf.dtype)
                 self._logd[k] = c.logd.to(self._logd.dtype)
+                if self.config.optimize_principal_point:
+                    self._pp[v] = (c.pp.T / self._pp_unit[v].to(torch.float64)).to(self._pp.dtype)
             self.iterations_done += 1
             if on_step is not None:
                 on_step(err)

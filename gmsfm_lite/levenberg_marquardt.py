@@ -59,6 +59,10 @@ from .optim import robust_kernel, robust_offset
 SOLVERS = ("adam", "lm")
 SCALE_GAUGES = ("anchor", "smallest")  # Eq. 1: which pointmap scale is held (alignment.AlignmentConfig)
 CAMERA_DOF = 7  # rotation 3, translation 3, log focal (Eq. 2) or log scale (Eq. 1)
+CAMERA_DOF_PP = 9  # Eq. 2 with the principal point free: the 7, then its x and y (pixels)
+# a free principal point stays within this share of the image's longer side of its centre (the box
+# of ReprojectionProblem); a real camera's is within a few percent, and a weak scene lets it run off
+PP_RANGE = 0.15
 MIN_RESIDUAL_PX = 1e-3  # Eq. 2's IRLS floor, pixels: ρ'(r)/r ~ 1/r would blow up at exact matches
 MIN_RESIDUAL_GA = 1e-7  # Eq. 1's floor, in median depths of the anchor
 BOUND_TOL = 1e-6  # Eq. 1, scale gauge "smallest": a log scale this close to 0 is at its bound
@@ -248,20 +252,20 @@ def _block_sums(segments, A: torch.Tensor, B: torch.Tensor, n_keys: int) -> torc
 
 
 def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch.Tensor, pair_segments,
-                            n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``J^T W J`` and ``J^T W e`` of residuals that each touch two views' 7 camera parameters.
+                            n: int, k: int = CAMERA_DOF) -> tuple[torch.Tensor, torch.Tensor]:
+    """``J^T W J`` and ``J^T W e`` of residuals that each touch two views' k camera parameters.
 
     Args:
-        A: (c, 15 or more, R) per residual component: rows 0–13 ``√W J`` (columns 0–6 of view
-            ``view_a``, 7–13 of ``view_b``), row 14 ``√W e``; further rows are ignored.
+        A: (c, 2k + 1 or more, R) per residual component: rows 0 to 2k − 1 ``√W J`` (the first k
+            of view ``view_a``, the next k of ``view_b``), row 2k ``√W e``; further rows are ignored.
         view_a, view_b: (R,) int64; pair_segments: :func:`_segments` of the sorted keys ``view_b N + view_a``.
+        k: camera parameters per view (7, or 9 with the principal point).
 
-    Returns ``H`` (N², 7, 7), the block (v, w) at ``v N + w``, and the gradient (7N,) view-major.
-    The gradient comes out of the same per-pair products as H (row 14 times rows 0–13),
+    Returns ``H`` (N², k, k), the block (v, w) at ``v N + w``, and the gradient (kN,) view-major.
+    The gradient comes out of the same per-pair products as H (row 2k times rows 0 to 2k − 1),
     so the rows are read once.
     """
-    k = CAMERA_DOF
-    blocks = _block_sums(pair_segments, A[:, :2 * k + 1], A[:, :2 * k], n * n)  # (N², 15, 14) at key b N + a
+    blocks = _block_sums(pair_segments, A[:, :2 * k + 1], A[:, :2 * k], n * n)  # (N², 2k + 1, 2k) at key b N + a
     key = torch.arange(n * n, device=A.device)
     a, b = key % n, key // n
     H = A.new_zeros((n * n, k, k))
@@ -274,13 +278,13 @@ def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch
 
 
 def block_diagonal(H: torch.Tensor, n: int) -> torch.Tensor:
-    """The diagonal (7N,) of a camera system stored as (N², 7, 7) blocks."""
+    """The diagonal (kN,) of a camera system stored as (N², k, k) blocks."""
     return torch.diagonal(H[torch.arange(n, device=H.device) * (n + 1)], dim1=1, dim2=2).reshape(-1)
 
 
 def dense_camera_system(H: torch.Tensor, n: int) -> torch.Tensor:
-    """(N², 7, 7) blocks -> the (7N, 7N) matrix, view-major."""
-    k = CAMERA_DOF
+    """(N², k, k) blocks -> the (kN, kN) matrix, view-major."""
+    k = H.shape[-1]
     return H.view(n, n, k, k).permute(0, 2, 1, 3).reshape(n * k, n * k)
 
 
@@ -506,7 +510,8 @@ def project_rows(cams: ReprojectionCameras, rows: ReprojectionRows) -> _Projecti
 
 def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, jacobian: bool = False,
                            row_weight: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
-                           projection: _Projection | None = None, out: torch.Tensor | None = None):
+                           projection: _Projection | None = None, out: torch.Tensor | None = None,
+                           principal_point: bool = False):
     """Eq. 2's residuals ``e = x_obs − π_b(X_a)`` (2, R) and, if asked, their analytic Jacobians.
 
     ``X_a = R_a^T (d q − t_a)`` is the world point of keypoint src (pixel x, depth
@@ -514,34 +519,40 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
     ``π_b = f_b Y_xy / Y_z + pp_b``. Rotations are perturbed on the left, ``R ← exp([ω]x) R``,
     as the Adam BA does. With ``M = R_b R_a^T``, ``Z = d q − t_a``, ``P = ∂π/∂Y``:
 
-        ∂e/∂ω_b = P [M Z]x      ∂e/∂t_b = −P     ∂e/∂logf_b = −(π − pp_b)
+        ∂e/∂ω_b = P [M Z]x      ∂e/∂t_b = −P     ∂e/∂logf_b = −(π − pp_b)     ∂e/∂pp_b = −I
         ∂e/∂ω_a = −P M [Z]x     ∂e/∂t_a = P M    ∂e/∂logf_a = d P M [q_x, q_y, 0]
-        ∂e/∂logd = −P M d q
+        ∂e/∂pp_a = (d / f_a) P M [I; 0]           ∂e/∂logd = −P M d q
 
     Returns ``(e, r)`` — r (R,) the residual norms — or, with ``jacobian=True``,
     ``(e, r, A, usable)``: usable (R,) bool, the point lies in front of view b and within
-    ``MAX_RAY_SLOPE`` focal lengths of its axis (see below); A (2, 16, R), per residual
-    component the rows the normal equations are made of, each times ``√W``:
-    rows 0–13 the camera Jacobian ``[ω_a, t_a, logf_a, ω_b, t_b, logf_b]``, row 14 the
-    residual, row 15 the log-depth Jacobian. ``W = row_weight(r, usable)`` (R,), default 1.
-    Every entry of the Jacobian carries f_b / z or f_b, so the weight is applied once, to
+    ``MAX_RAY_SLOPE`` focal lengths of its axis (see below); A (2, 2k + 2, R), per residual
+    component the rows the normal equations are made of, each times ``√W``: rows 0 to 2k − 1
+    the camera Jacobian ``[ω_a, t_a, logf_a, ω_b, t_b, logf_b]`` (k = 7) or, with
+    ``principal_point``, ``[ω_a, t_a, logf_a, pp_a, ω_b, t_b, logf_b, pp_b]`` (k = 9); row 2k the
+    residual, row 2k + 1 the log-depth Jacobian. ``W = row_weight(r, usable)`` (R,), default 1.
+    Every entry but ∂e/∂pp_b carries f_b / z or f_b, so the weight is applied once, to
     those factors, not in a pass over A. ``tests/test_levenberg_marquardt.py`` checks A
     against autograd. ``projection``: :func:`project_rows` at ``cams``, if already computed;
-    ``out``: a (2, 16, R) array to write A into, of the cameras' dtype or a lower one (LM keeps
+    ``out``: a (2, 2k + 2, R) array to write A into, of the cameras' dtype or a lower one (LM keeps
     one per problem, in ``LMConfig.jacobian_precision``: a fresh
-    array of that size — 51 MB at 200k rows — is mapped page by page, which costs about as
+    array of that size — 51 MB at 200k rows and k = 7 — is mapped page by page, which costs about as
     much as filling it).
     """
     fwd = project_rows(cams, rows) if projection is None else projection
     e, r, q, dr, Z, M, V, Y, z, fb, p_xy = fwd
     if not jacobian:
         return e, r
+    k = CAMERA_DOF_PP if principal_point else CAMERA_DOF
     usable = (Y[2] > 0) & (p_xy[0].abs() < MAX_RAY_SLOPE) & (p_xy[1].abs() < MAX_RAY_SLOPE)
+    w = None
     if row_weight is not None:
         w = row_weight(r, usable).sqrt()
         fb = fb * w
     fz = fb / z
-    A = e.new_empty((2, 16, e.shape[1])) if out is None else out
+    A = e.new_empty((2, 2 * k + 2, e.shape[1])) if out is None else out
+    if principal_point:
+        d_over_fa = dr / torch.exp(cams.logf).index_select(0, rows.view_src)
+        minus_w = -w if w is not None else torch.full_like(fz, -1.0)
     for i in range(2):  # each entry is written in place into its row of A: A is the big array here
         Ai = A[i]
         Pz = -fz * p_xy[i]  # row i of ∂π/∂Y: (fz, 0, Pz) for x, (0, fz, Pz) for y
@@ -551,16 +562,21 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
         _cross_into(Z, PM, Ai[0:3])  # ∂/∂ω_a: −(P M)_i [Z]x = Z x (P M)_i
         PMq = torch.addcmul(PM[0] * q[0], PM[1], q[1])
         torch.mul(PMq, dr, out=Ai[6])  # ∂/∂logf_a
-        _cross_into([fz, None, Pz] if i == 0 else [None, fz, Pz], V, Ai[7:10])  # ∂/∂ω_b: P_i [V]x = P_i x V
-        torch.mul(fz, -1.0, out=Ai[10 + i])  # ∂/∂t_b = −P_i (mul, not neg: neg needs out of its own dtype)
-        Ai[11 - i].zero_()
-        torch.mul(Pz, -1.0, out=Ai[12])
-        torch.mul(fb, p_xy[i], out=Ai[13]).neg_()  # ∂/∂logf_b
-        if row_weight is None:
-            Ai[14].copy_(e[i])
+        _cross_into([fz, None, Pz] if i == 0 else [None, fz, Pz], V, Ai[k:k + 3])  # ∂/∂ω_b: P_i [V]x = P_i x V
+        torch.mul(fz, -1.0, out=Ai[k + 3 + i])  # ∂/∂t_b = −P_i (mul, not neg: neg needs out of its own dtype)
+        Ai[k + 4 - i].zero_()
+        torch.mul(Pz, -1.0, out=Ai[k + 5])
+        torch.mul(fb, p_xy[i], out=Ai[k + 6]).neg_()  # ∂/∂logf_b
+        if principal_point:
+            torch.mul(PM[0], d_over_fa, out=Ai[7])  # ∂/∂pp_a
+            torch.mul(PM[1], d_over_fa, out=Ai[8])
+            Ai[k + 7 + i].copy_(minus_w)  # ∂/∂pp_b = −√W on its own component
+            Ai[k + 8 - i].zero_()
+        if w is None:
+            Ai[2 * k].copy_(e[i])
         else:
-            torch.mul(e[i], w, out=Ai[14])
-        torch.add(PMq, PM[2], out=Ai[15]).mul_(dr).neg_()  # ∂/∂logd
+            torch.mul(e[i], w, out=Ai[2 * k])
+        torch.add(PMq, PM[2], out=Ai[2 * k + 1]).mul_(dr).neg_()  # ∂/∂logd
     return e, r, A, usable
 
 
@@ -622,12 +638,14 @@ class ReprojectionProblem:
         cams: start parameters (float64, on the device).
         rows: the residual rows (both directions of each match).
         camera_free: (N, 7) bool, which camera parameters move (the held pose of the gauge
-            view, views outside the sub-problem, focals when they are not optimised: False).
+            view, views outside the sub-problem, focals when they are not optimised: False);
+            (N, 9) to make the principal point a parameter too (:data:`CAMERA_DOF_PP`).
         depth_free: (Ku,) bool, which keypoint depths move.
         g: the robust kernel's exponent (0.5).
         structure: the rows' :class:`SchurStructure` (cached by the caller).
         logd_start: (Ku,) log depths the box ``± LOG_DEPTH_RANGE`` is centred on.
         jacobian_dtype: the dtype of the Jacobian rows (:class:`LMConfig`'s ``jacobian_precision``).
+        pp_box: with a free principal point, ``(low, high)`` (2, N) pixels it is clamped to.
 
     The box: a wrong match can lower Eq. 2 by sliding its keypoint's depth towards
     infinity (the projection tends to the vanishing point of the ray, the residual to a
@@ -638,10 +656,14 @@ class ReprojectionProblem:
 
     def __init__(self, cams: ReprojectionCameras, rows: ReprojectionRows, camera_free: torch.Tensor,
                  depth_free: torch.Tensor, g: float, structure: SchurStructure, logd_start: torch.Tensor,
-                 jacobian_dtype: torch.dtype = torch.float32):
+                 jacobian_dtype: torch.dtype = torch.float32, pp_box: tuple[torch.Tensor, torch.Tensor] | None = None):
         self.cams, self.rows, self.g, self.structure = cams, rows, g, structure
         self.logd_low, self.logd_high = logd_start - LOG_DEPTH_RANGE, logd_start + LOG_DEPTH_RANGE
-        self.n = cams.R.shape[0]
+        self.n, self.k = cams.R.shape[0], camera_free.shape[1]
+        if self.k not in (CAMERA_DOF, CAMERA_DOF_PP):
+            raise ConfigError(f"camera_free must have {CAMERA_DOF} or {CAMERA_DOF_PP} columns, got {self.k}")
+        self.principal_point = self.k == CAMERA_DOF_PP
+        self.pp_box = pp_box
         self.camera_free = camera_free.reshape(-1)
         self.free_index = torch.nonzero(self.camera_free).squeeze(1)
         self.depth_free = depth_free.to(F64)
@@ -651,11 +673,16 @@ class ReprojectionProblem:
         self.rows_buffer: torch.Tensor | None = None  # A of each linearisation, see reprojection_residuals
 
     def _moved(self, step: torch.Tensor) -> ReprojectionCameras:
-        n, c = self.n, self.cams
-        dc = step[: n * CAMERA_DOF].reshape(n, CAMERA_DOF)
+        n, k, c = self.n, self.k, self.cams
+        dc = step[: n * k].reshape(n, k)
         R = axis_angle_to_rotmat(dc[:, :3]) @ c.R
-        logd = torch.minimum(torch.maximum(c.logd + step[n * CAMERA_DOF:], self.logd_low), self.logd_high)
-        return c._replace(R=R, t=c.t + dc[:, 3:6], logf=c.logf + dc[:, 6], logd=logd)
+        logd = torch.minimum(torch.maximum(c.logd + step[n * k:], self.logd_low), self.logd_high)
+        pp = c.pp
+        if self.principal_point:
+            pp = pp + dc[:, 7:9].T
+            if self.pp_box is not None:
+                pp = torch.minimum(torch.maximum(pp, self.pp_box[0]), self.pp_box[1])
+        return c._replace(R=R, t=c.t + dc[:, 3:6], logf=c.logf + dc[:, 6], pp=pp, logd=logd)
 
     def cost_at(self, step: torch.Tensor) -> float:
         moved = self._moved(step)
@@ -677,27 +704,27 @@ class ReprojectionProblem:
 class _ReprojectionSystem:
     """The IRLS normal equations of Eq. 2 at the problem's parameters, solved by the Schur complement.
 
-    Camera quantities are stored view-major: index ``7 v + j`` is parameter j of view v.
+    Camera quantities are stored view-major: index ``k v + j`` is parameter j of view v (k = 7 or 9).
     """
 
     def __init__(self, problem: ReprojectionProblem):
         p, rows = problem, problem.rows
-        n, ku, k = p.n, p.cams.logd.shape[0], CAMERA_DOF
+        n, ku, k = p.n, p.cams.logd.shape[0], p.k
 
         def weight(r, usable):
             return irls_weight(r, rows.weight, p.g, MIN_RESIDUAL_PX) * usable
 
         if p.rows_buffer is None:
-            p.rows_buffer = p.cams.R.new_empty((2, 16, rows.src.shape[0]), dtype=p.jacobian_dtype)
+            p.rows_buffer = p.cams.R.new_empty((2, 2 * k + 2, rows.src.shape[0]), dtype=p.jacobian_dtype)
         e, r, A, _ = reprojection_residuals(p.cams, rows, jacobian=True, row_weight=weight, projection=p.projection,
-                                            out=p.rows_buffer)
+                                            out=p.rows_buffer, principal_point=p.principal_point)
         self.cost = robust_cost(r, rows.weight, p.g)
         self.error = float(r.mean())
-        A[:, 15] *= p.depth_free.index_select(0, rows.src)  # a held depth has no column
-        H, g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, p.structure.pair_segments, n)
+        A[:, 2 * k + 1] *= p.depth_free.index_select(0, rows.src)  # a held depth has no column
+        H, g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, p.structure.pair_segments, n, k)
         self.H, self.g_cam = H.to(F64), g_cam.to(F64)
         # the depth block (diagonal) and the couplings Σ_i J_i^T W J_d,i of each row
-        e_w, Jd_w = A[:, 14], A[:, 15]  # √W e, √W J_d
+        e_w, Jd_w = A[:, 2 * k], A[:, 2 * k + 1]  # √W e, √W J_d
         self.H_dd = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * Jd_w).sum(0)).to(F64)
         self.g_d = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * e_w).sum(0)).to(F64)
         # the entries (see SchurStructure), with g_d of their keypoint as an 8th row: the products
@@ -706,29 +733,29 @@ class _ReprojectionSystem:
         torch.addcmul(A[0, k:2 * k] * Jd_w[0], A[1, k:2 * k], Jd_w[1], out=ent[:k, ku:])  # view b's, per row
         ent[:k, :ku] = A.new_zeros((k, ku)).index_add_(1, rows.src, torch.addcmul(A[0, :k] * Jd_w[0], A[1, :k], Jd_w[1]))
         ent[k] = self.g_d.index_select(0, p.structure.ent_kp)
-        self.entries_and_g, self.entries = ent, ent[:k]  # (8, Ku + R), (7, Ku + R)
+        self.entries_and_g, self.entries = ent, ent[:k]  # (k + 1, Ku + R), (k, Ku + R)
         self.D_cam = marquardt_diagonal(block_diagonal(self.H, n))
         self.D_d = marquardt_diagonal(self.H_dd)
         self.problem, self.n, self.ku = problem, n, ku
 
     def reduced_system(self, mu: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``S`` (7N, 7N), its right-hand side (7N,) and ``1 / (H_dd + μ D_d)`` (Ku,) at damping μ.
+        """``S`` (kN, kN), its right-hand side (kN,) and ``1 / (H_dd + μ D_d)`` (Ku,) at damping μ.
 
         ``S`` holds the damping of the depths, not that of the cameras (:meth:`solve` adds it).
         """
-        n, k, st = self.n, CAMERA_DOF, self.problem.structure
+        n, k, st = self.n, self.problem.k, self.problem.structure
         inv_dd = self.problem.depth_free / (self.H_dd + mu * self.D_d)
-        scaled = self.entries * inv_dd.index_select(0, st.ent_kp).to(self.entries.dtype)  # (7, E): H_cd H_dd⁻¹
-        own = _block_sums(st.self_segments, scaled, self.entries_and_g, n * n).to(F64)  # (N², 7, 8)
+        scaled = self.entries * inv_dd.index_select(0, st.ent_kp).to(self.entries.dtype)  # (k, E): H_cd H_dd⁻¹
+        own = _block_sums(st.self_segments, scaled, self.entries_and_g, n * n).to(F64)  # (N², k, k + 1)
         cross = _block_sums(st.cross_segments, take_columns(scaled, st.cross_first),
                             take_columns(self.entries, st.cross_second), n * n).to(F64)
         S = self.H - own[:, :, :k] - cross - cross.view(n, n, k, k).transpose(0, 1).transpose(2, 3).reshape(n * n, k, k)
         S = dense_camera_system(S, n)
-        rhs = own[torch.arange(n, device=S.device) * (n + 1), :, k]  # (N, 7): H_cd H_dd⁻¹ g_d, view by view
+        rhs = own[torch.arange(n, device=S.device) * (n + 1), :, k]  # (N, k): H_cd H_dd⁻¹ g_d, view by view
         return S, rhs.reshape(-1) - self.g_cam, inv_dd
 
     def solve(self, mu: float):
-        p, n, k, st = self.problem, self.n, CAMERA_DOF, self.problem.structure
+        p, n, k, st = self.problem, self.n, self.problem.k, self.problem.structure
         S, rhs, inv_dd = self.reduced_system(mu)
         dc = _solve_free(S, rhs, self.D_cam, mu, p.free_index)
         if dc is None:

@@ -37,6 +37,11 @@ from .errors import ConfigError
 #: ``complete``: at 30 views the complete graph has 435 pairs, retrieval about 220 (docs/scaling.md)
 RETRIEVAL_ABOVE = 30
 DEFAULT_RETRIEVAL_K = 10
+#: the same where most views have a camera of their own and no focal (the classical front end cannot
+#: estimate one): Eq. 2 then recovers a focal per view from its pairs, and on templeRing's 47 views,
+#: each cropped and resized (``benchmarks/multi_camera.py``), retrieval-10 and -20 left 5 and 1 of
+#: them 10-18 % and 5-7 % off, AUC@5 39.4 and 76.2 against 85.8 with every pair (LM; docs/real-images.md)
+RETRIEVAL_ABOVE_UNKNOWN_FOCALS = 60
 
 _SPEC = re.compile(r"^(complete|swin-(?P<w>[0-9]+)(?P<cyc>-cyclic)?|retrieval-(?P<k>[0-9]+))$")
 
@@ -72,9 +77,14 @@ def parse_pair_graph(spec: str) -> PairGraph:
     return graph
 
 
-def default_pair_graph(n_views: int) -> str:
-    """``complete`` up to :data:`RETRIEVAL_ABOVE` views, ``retrieval-10`` above."""
-    return "complete" if n_views <= RETRIEVAL_ABOVE else f"retrieval-{DEFAULT_RETRIEVAL_K}"
+def default_pair_graph(n_views: int, unknown_focals: bool = False) -> str:
+    """``complete`` up to :data:`RETRIEVAL_ABOVE` views, ``retrieval-10`` above.
+
+    ``unknown_focals``: most views' focals are left to Eq. 2 (a camera of their own, no EXIF focal);
+    then ``complete`` up to :data:`RETRIEVAL_ABOVE_UNKNOWN_FOCALS` views.
+    """
+    limit = RETRIEVAL_ABOVE_UNKNOWN_FOCALS if unknown_focals else RETRIEVAL_ABOVE
+    return "complete" if n_views <= limit else f"retrieval-{DEFAULT_RETRIEVAL_K}"
 
 
 def _as_pairs(i: np.ndarray, j: np.ndarray) -> np.ndarray:

@@ -37,6 +37,32 @@ def _texture(rng, w, h):
     return np.clip(cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC), 0, 255).astype(np.uint8)
 
 
+def test_focals_left_to_eq2_are_the_guessed_ones_of_cameras_too_small_to_sweep(planes):
+    from gmsfm_lite.frontends.classical import _working_intrinsics, focals_left_to_eq2
+
+    images, config = planes[0].subset([0, 1, 2, 3]), ClassicalConfig(intrinsics="auto")
+    K, _ = _working_intrinsics(images, "auto", config)
+    assert focals_left_to_eq2(images, K, config).tolist() == []  # one camera of 4 views: the sweep decides
+    per_image = ClassicalConfig(intrinsics="auto", camera_mode="per-image")
+    assert focals_left_to_eq2(images, K, per_image).tolist() == [0, 1, 2, 3]
+    K_known = K.copy()
+    K_known[1, 0, 0] = K_known[1, 1, 1] = 2 * K[1, 0, 0]  # e.g. an EXIF focal: not a guess
+    assert focals_left_to_eq2(images, K_known, per_image).tolist() == [0, 2, 3]
+
+
+def test_the_default_pair_graph_matches_every_pair_longer_where_focals_are_left_to_eq2(planes, monkeypatch):
+    from gmsfm_lite import pairing
+    from gmsfm_lite.frontends.classical import run_classical
+
+    monkeypatch.setattr(pairing, "RETRIEVAL_ABOVE", 3)  # 4 views: "many" for the default
+    monkeypatch.setattr(pairing, "RETRIEVAL_ABOVE_UNKNOWN_FOCALS", 4)
+    images = planes[0].subset([0, 1, 2, 3])
+    shared = run_classical(images, ClassicalConfig(intrinsics="auto"), progress=False)
+    own = run_classical(images, ClassicalConfig(intrinsics="auto", camera_mode="per-image"), progress=False)
+    given = run_classical(images, ClassicalConfig(intrinsics="gt", camera_mode="per-image"), progress=False)
+    assert (shared.pair_graph, own.pair_graph, given.pair_graph) == ("retrieval-10", "complete", "retrieval-10")
+
+
 def render_planes(folder, n_views=5, seed=0):
     """Images of the two planes from cameras on a short arc; returns the ImageSet with exact ground truth."""
     rng = np.random.default_rng(seed)

@@ -70,10 +70,39 @@ def test_analytic_jacobian_matches_autograd():
     torch.testing.assert_close(A32.double(), A, rtol=1e-5, atol=1e-4)
 
 
-@pytest.fixture(scope="module")
-def schur_problem():
+def test_analytic_jacobian_with_the_principal_point_matches_autograd():
+    # k = 9: the principal point's columns after the log focal, of both views; the rest unchanged
+    cams, rows = _tiny_problem(seed=1)
+    n, ku, k = cams.R.shape[0], cams.logd.shape[0], 9
+
+    def residuals(omega, dt, dlogf, dpp, dlogd):
+        moved = cams._replace(R=axis_angle_to_rotmat(omega) @ cams.R, t=cams.t + dt, logf=cams.logf + dlogf,
+                              pp=cams.pp + dpp.T, logd=cams.logd + dlogd)
+        return reprojection_residuals(moved, rows)[0]
+
+    zeros = (torch.zeros(n, 3, dtype=F64), torch.zeros(n, 3, dtype=F64), torch.zeros(n, dtype=F64),
+             torch.zeros(n, 2, dtype=F64), torch.zeros(ku, dtype=F64))
+    j_omega, j_t, j_f, j_pp, j_d = torch.autograd.functional.jacobian(residuals, zeros)
+    expected = torch.cat([torch.cat([j_omega, j_t, j_f[..., None], j_pp], -1).reshape(2, 8, n * k), j_d], -1)
+    sqrt_w = torch.linspace(0.5, 2.0, 8, dtype=F64)  # a row weight, which ∂e/∂pp_b must carry too
+    e, _, A, _ = reprojection_residuals(cams, rows, jacobian=True, row_weight=lambda r, usable: sqrt_w ** 2,
+                                        principal_point=True)
+    assert A.shape == (2, 2 * k + 2, 8)
+    torch.testing.assert_close(A[:, 2 * k], e * sqrt_w, rtol=1e-12, atol=1e-12)
+    analytic = torch.zeros(2, 8, n * k + ku, dtype=F64)
+    r = torch.arange(8)
+    for side, view in ((0, rows.view_src), (1, rows.view_dst)):
+        for j in range(k):
+            analytic[:, r, view * k + j] += A[:, side * k + j]
+    analytic[:, r, n * k + rows.src] += A[:, 2 * k + 1]
+    torch.testing.assert_close(analytic, expected * sqrt_w[None, :, None], rtol=1e-9, atol=1e-9)
+
+
+@pytest.fixture(scope="module", params=[7, 9], ids=["principal-point-held", "principal-point-free"])
+def schur_problem(request):
     """A 6-view scene's LM linearisation (float64 rows, some depths held) and, independently of its
-    analytic Jacobian, the dense normal equations: J by autograd, ``J^T W J`` and ``J^T W e``."""
+    analytic Jacobian, the dense normal equations: J by autograd, ``J^T W J`` and ``J^T W e``.
+    With 7 camera parameters per view, or 9 (the principal point free)."""
     from gmsfm_lite.levenberg_marquardt import MIN_RESIDUAL_PX, ReprojectionProblem, SchurStructure, irls_weight
 
     scene, _ = synthesize(SynthConfig(n_views=6, keypoints_per_view=50), seed=0)
@@ -85,7 +114,8 @@ def schur_problem():
     rows = ba._lm_plan(np.arange(len(ba.corr)), compact=False).rows
     n, ku = scene.n_views, len(ba.used_kp)
     cams = ba.cameras_float64()
-    camera_free = torch.zeros(n, 7, dtype=torch.bool)
+    k = request.param
+    camera_free = torch.zeros(n, k, dtype=torch.bool)
     camera_free[views] = True
     camera_free[ga.anchor, :6] = False  # the gauge view's pose is held, its focal is not
     depth_free = torch.ones(ku, dtype=torch.bool)
@@ -95,17 +125,19 @@ def schur_problem():
                                  F64).linearise()
 
     def residuals(theta):  # e (2, R) at the parameters moved by the full step vector theta
-        dc = theta[: n * 7].reshape(n, 7)
+        dc = theta[: n * k].reshape(n, k)
+        pp = cams.pp + dc[:, 7:9].T if k == 9 else cams.pp
         return reprojection_residuals(cams._replace(R=axis_angle_to_rotmat(dc[:, :3]) @ cams.R, t=cams.t + dc[:, 3:6],
-                                                    logf=cams.logf + dc[:, 6], logd=cams.logd + theta[n * 7:]), rows)[0]
+                                                    logf=cams.logf + dc[:, 6], pp=pp, logd=cams.logd + theta[n * k:]),
+                                      rows)[0]
 
-    zero = torch.zeros(n * 7 + ku, dtype=F64)
+    zero = torch.zeros(n * k + ku, dtype=F64)
     J = torch.autograd.functional.jacobian(residuals, zero, vectorize=True).reshape(2 * len(rows.src), -1)
     e, r, _, usable = reprojection_residuals(cams, rows, jacobian=True)
     W = (irls_weight(r, rows.weight, 0.5, MIN_RESIDUAL_PX) * usable).repeat(2)  # x rows, then y rows
     H, g = J.T @ (W[:, None] * J), J.T @ (W * e.reshape(-1))
     free = torch.cat([camera_free.reshape(-1), depth_free])
-    return system, H, g, free, n * 7
+    return system, H, g, free, n * k
 
 
 @pytest.mark.parametrize("mu", [1e-4, 1e-2, 1.0])
@@ -367,3 +399,28 @@ def test_a_sub_problem_in_its_own_numbering_takes_the_same_step():
             assert n_local == len(subset) and len(k) < len(ba.used_kp)
     for a, b in zip(steps[True], steps[False]):
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
+
+
+def test_lm_with_a_free_principal_point_moves_a_wrong_one_towards_the_truth(orbit_small):
+    # half the views start with the principal point 14.4 px off (the truth is the centre); LM with it
+    # free brings those nearer, held leaves it where it started. Weakly: a principal-point shift is a
+    # small rotation to first order, so the views that started right drift by a few pixels too
+    from gmsfm_lite.levenberg_marquardt import PP_RANGE
+
+    scene, corr, ga = orbit_small
+    c, K, d = start_from_alignment(scene, ga)
+    K = K.copy()
+    shifted = np.arange(scene.n_views) % 2 == 0
+    K[shifted, :2, 2] += (12.0, -8.0)
+    views = np.flatnonzero(ga.aligned)
+    ends = {}
+    for free in (False, True):
+        ba = BundleAdjuster(scene, corr, c, K, d, views, BAConfig(solver="lm", optimize_principal_point=free))
+        ba.optimize(100, fixed_views=[ga.anchor])
+        ends[free] = (ba.intrinsics()[:, :2, 2], ba.cost())
+    err = {free: np.linalg.norm(pp - scene.gt_K[:, :2, 2], axis=1) for free, (pp, _) in ends.items()}
+    np.testing.assert_allclose(ends[False][0], K[:, :2, 2], atol=1e-3)
+    assert err[True][shifted].mean() < 0.6 * err[False][shifted].mean()
+    assert ends[True][1] < ends[False][1]
+    off_centre = np.abs(ends[True][0] - (scene.image_sizes - 1) / 2)
+    assert (off_centre <= PP_RANGE * scene.image_sizes.max(1)[:, None] + 1e-3).all()

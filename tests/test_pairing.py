@@ -32,6 +32,10 @@ def test_parse_pair_graph_refuses_what_it_cannot_build_and_names_the_choices(bad
 def test_default_is_complete_up_to_the_threshold_then_retrieval():
     assert default_pair_graph(30) == "complete"
     assert default_pair_graph(31) == "retrieval-10"
+    # focals left to Eq. 2 need more pairs: complete up to 60 views
+    assert default_pair_graph(47, unknown_focals=True) == "complete"
+    assert default_pair_graph(60, unknown_focals=True) == "complete"
+    assert default_pair_graph(61, unknown_focals=True) == "retrieval-10"
 
 
 def test_complete_and_window_pairs_are_what_they_say():

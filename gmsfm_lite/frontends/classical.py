@@ -56,7 +56,7 @@ from ..geometry import intrinsics_matrix
 from ..parallel import map_in_threads
 from ..pairing import complete_pairs, default_pair_graph, parse_pair_graph, select_pairs
 from ..scene import Scene
-from .focal import FocalEstimate, FocalSearchConfig, estimate_focal
+from .focal import MIN_SWEEP_VIEWS, FocalEstimate, FocalSearchConfig, estimate_focal
 
 
 INTRINSICS_MODES = ("auto", "guess", "gt")
@@ -299,6 +299,20 @@ def camera_groups(imageset: ImageSet, mode: str = "auto") -> dict[str, np.ndarra
         w, h = (int(x) for x in imageset.original_sizes[v])
         keys.append(f"{w}x{h}" + (f", {cam}" if (cam := exif_camera(path)) else ""))
     return {key: np.array([v for v, k in enumerate(keys) if k == key]) for key in dict.fromkeys(keys)}
+
+
+def focals_left_to_eq2(imageset: ImageSet, K: np.ndarray, config: ClassicalConfig) -> np.ndarray:
+    """Views whose focal ``intrinsics="auto"`` cannot estimate: (n,) int64.
+
+    Those with no EXIF focal (``K`` is still the size guess) in a camera group of fewer than
+    :data:`~gmsfm_lite.frontends.focal.MIN_SWEEP_VIEWS` views, which the focal sweep needs. Eq. 2 is
+    left to find their focals from their pairs.
+    """
+    guessed = np.isclose(K[:, 0, 0], guess_intrinsics(imageset.image_sizes, config.focal_guess)[:, 0, 0])
+    small = np.zeros(imageset.n_views, bool)
+    for views in camera_groups(imageset, config.camera_mode).values():
+        small[views] = len(views) < MIN_SWEEP_VIEWS
+    return np.flatnonzero(guessed & small)
 
 
 def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: str, feats, matches,
@@ -885,15 +899,17 @@ def run_classical(imageset: ImageSet, config: ClassicalConfig = ClassicalConfig(
     n_feat = np.array([len(f[0]) for f in feats], dtype=np.int64)
 
     t0 = time.perf_counter()
-    pair_graph = config.pairs or default_pair_graph(images.n_views)
+    spec = config.intrinsics if intrinsics is None else intrinsics
+    estimating = isinstance(spec, str) and spec == "auto"
+    pair_graph = config.pairs or default_pair_graph(
+        images.n_views, estimating and 2 * len(focals_left_to_eq2(images, K, config)) > images.n_views)
     retrieval = parse_pair_graph(pair_graph).kind == "retrieval"
     chosen = select_pairs(pair_graph, images.n_views, vlad_descriptors(feats, seed=config.seed) if retrieval else None)
     matches = match_pairs(feats, chosen, config.ratio, config.match_budget, progress)
     timings["matching"] = time.perf_counter() - t0
     view_sources = np.full(images.n_views, intrinsics_source)
     focal_estimates: dict[str, FocalEstimate] = {}
-    spec = config.intrinsics if intrinsics is None else intrinsics
-    if isinstance(spec, str) and spec == "auto":
+    if estimating:
         # the pointmaps are triangulated below, after the estimate: they lie on its rays
         t0 = time.perf_counter()
         K, intrinsics_source, view_sources, focal_estimates = _estimate_intrinsics(

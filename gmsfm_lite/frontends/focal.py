@@ -54,6 +54,8 @@ from ..levenberg_marquardt import LMConfig, levenberg_marquardt
 from ..parallel import map_in_threads
 from ..pointmaps import principal_point_centre
 
+MIN_SWEEP_VIEWS = 3  # a focal shared by fewer views is not estimated: the prior is kept
+
 
 @dataclass(frozen=True)
 class FocalSearchConfig:
@@ -680,7 +682,7 @@ def estimate_focal(kp_xy: list[np.ndarray], matches: dict, image_sizes: np.ndarr
     allowed = set(range(len(kp_xy)) if views is None else (int(v) for v in views))
     counts = {p: len(m[0]) for p, m in matches.items() if p[0] in allowed and p[1] in allowed}
     chosen = select_views(len(kp_xy), counts, config.max_views, config.min_matches)
-    if len(chosen) < 3:
+    if len(chosen) < MIN_SWEEP_VIEWS:
         return FocalEstimate(prior, prior, False, note=f"only {len(chosen)} views are matched well enough")
     track, view, xy = build_tracks(chosen, kp_xy, matches, config)
     if len(track) == 0 or track.max() < 50:
