@@ -11,8 +11,9 @@ the dataset's. The set is written as an ETH3D scene (``DIR/multicam_<name>``, on
 image), so ``gmsfm-lite predict`` / ``compare`` read it like any other. Then, unless ``--no-compare``,
 ``compare`` runs G-MASt3R-SfM with the true K and with the focal from the images (``--intrinsics auto``),
 with either solver of Eq. 1 and Eq. 2 (Adam, the paper's, and LM: ``compare --solver lm``), COLMAP beside
-the Adam runs, and the script prints each view's focal against the truth: the one the front end's pointmaps
-assume, and the one Eq. 2 ends with (it refines a focal per view).
+the Adam runs, and once more with LM and the principal point free in Eq. 2; the script prints each view's
+focal against the truth: the one the front end's pointmaps assume, and the one Eq. 2 ends with (it refines a
+focal per view), and how far the principal point ends from the true one.
 """
 
 from __future__ import annotations
@@ -89,17 +90,25 @@ def main() -> None:
         err = np.abs(100 * (0.5 * (K[:, 0, 0] + K[:, 1, 1]) / f - 1))
         return f"median |error| {np.nanmedian(err):.1f} %, max {np.nanmax(err):.1f} %, {np.sum(err <= 3)} of {len(err)} within 3 %"
 
-    for solver in ("adam", "lm"):
+    def pp_errors(K):
+        err = np.linalg.norm(K[:, :2, 2] - cropped.gt_K[:, :2, 2], axis=1)
+        return f"median {np.nanmedian(err):.1f} px, max {np.nanmax(err):.1f} px"
+
+    runs = [(solver, intrinsics, False) for solver in ("adam", "lm") for intrinsics in ("gt", "auto")]
+    runs.append(("lm", "auto", True))  # Eq. 2 moves the principal point too (MASt3R-SfM's parameters)
+    for solver, intrinsics, free_pp in runs:
         base = PipelineConfig()
-        config = dataclasses.replace(base, ba=dataclasses.replace(base.ba, solver=solver),
+        config = dataclasses.replace(base, ba=dataclasses.replace(base.ba, solver=solver,
+                                                                  optimize_principal_point=free_pp),
                                      alignment=dataclasses.replace(base.alignment, solver=solver))
-        for intrinsics in ("gt", "auto"):
-            rows = compare_imageset(images, methods=("g-mast3r-sfm",), intrinsics=intrinsics, config=config,
-                                    colmap=solver == "adam", workdir=root / "colmap", keep_results=True)
-            ours = rows["g-mast3r-sfm"]
-            print(f"\nsolver {solver}, intrinsics {intrinsics}\n" + table(rows))
-            print(f"focal per view against the truth: the front end's {focal_errors(ours['scene'].intrinsics_K)}; "
-                  f"after Eq. 2 {focal_errors(ours['result'].reconstruction.K)}")
+        rows = compare_imageset(images, methods=("g-mast3r-sfm",), intrinsics=intrinsics, config=config,
+                                colmap=solver == "adam", workdir=root / "colmap", keep_results=True)
+        ours = rows["g-mast3r-sfm"]
+        print(f"\nsolver {solver}, intrinsics {intrinsics}" + (", principal point free" if free_pp else "")
+              + f"\n{table(rows)}")
+        K_end = ours["result"].reconstruction.K
+        print(f"focal per view against the truth: the front end's {focal_errors(ours['scene'].intrinsics_K)}; "
+              f"after Eq. 2 {focal_errors(K_end)}; principal point after Eq. 2 {pp_errors(K_end)}")
 
 
 if __name__ == "__main__":
