@@ -21,6 +21,9 @@ pair confidences (edge where the sum exceeds the threshold), nothing pruned.
 After GVP the optimisers see only the kept views, the pairs that are edges of
 the verified scene graph, and those pairs' verified matches: "rather than using
 MASt3R outputs directly, we filter for geometrically consistent correspondences".
+
+After Eq. 1, :mod:`~gmsfm_lite.folds` checks for views the alignment stacks though few of their
+matches agree (repeated structure folding the scene) and warns; it changes nothing.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
+from .folds import FoldCheckConfig, fold_warning, stacked_pairs
 from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .metrics import evaluate, warn_unusable_ground_truth
@@ -69,6 +73,7 @@ class PipelineConfig:
     alignment: AlignmentConfig = AlignmentConfig()
     ba: BAConfig = BAConfig()
     mso: MSOConfig = MSOConfig()
+    folds: FoldCheckConfig = FoldCheckConfig()
 
 
 @dataclass
@@ -86,6 +91,8 @@ class RunResult:
         metrics: :func:`~gmsfm_lite.metrics.evaluate` when the scene has ground truth, else {}.
         solver: the solver that ran each equation, ``{"global_alignment": ..., "bundle_adjustment": ...}``
             ("adam" or "lm"; for MSO the inner optimiser of its stages), and Eq. 1's ``"scale_gauge"``.
+        stacked: the pairs Eq. 1 put in one place though few of their matches agree (:mod:`~gmsfm_lite.folds`;
+            a fold by repeated structure), most overlapping first; empty when none.
     """
 
     method: str
@@ -96,6 +103,7 @@ class RunResult:
     gvp: GVPResult | None = None
     metrics: dict = field(default_factory=dict)
     solver: dict = field(default_factory=dict)
+    stacked: list = field(default_factory=list)
 
 
 def _view_groups(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, corr, alignment):
@@ -196,6 +204,11 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     alignment = global_alignment(scene, corr, config.alignment, device=device, progress=progress)
     timings["global_alignment"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    stacked = stacked_pairs(scene, alignment.world_from_cam, alignment.scale, alignment.aligned & ~pruned, config.folds)
+    if (note := fold_warning(scene, stacked, config.folds.max_support)) is not None:
+        warnings.warn(note, GmsfmWarning, stacklevel=2)
+    timings["fold_check"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     adjuster, history = refine(scene, spec, config, gvp_result, corr, alignment, device, progress)
     timings["mso" if spec.optimizer == "mso" else "bundle_adjustment"] = time.perf_counter() - t0
     history = {"ga_loss": alignment.loss_history, **history}
@@ -205,7 +218,7 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     return RunResult(method=method, reconstruction=recon, history=history, timings=timings,
                      alignment=alignment, gvp=gvp_result, metrics=evaluate(recon, scene),
                      solver={"global_alignment": alignment.solver, "bundle_adjustment": adjuster.config.solver,
-                             "scale_gauge": alignment.scale_gauge})
+                             "scale_gauge": alignment.scale_gauge}, stacked=stacked)
 
 
 def run_methods(scene: Scene, methods, config: PipelineConfig = PipelineConfig(), device=None,

@@ -1,0 +1,179 @@
+"""Folds: repeated structure that put two views in one place (a check after Eq. 1).
+
+Repeated structure (doppelgängers: two facades that look alike) gives pairs of views that do not
+overlap confident, geometrically consistent matches. GVP's verification keeps them, and Eq. 1 then
+folds one copy onto the other (docs/real-images.md, "Repeated structure"). The fold cannot be seen
+in any one pair, but it leaves a trace in the reconstruction: views that it **stacks** — puts in
+the same place, looking at the same surface from the same direction — while few of their matches
+agree with that. Views that truly see one surface from nearly one viewpoint are the easiest pairs a
+matcher gets; when they have nothing in common, the reconstruction is wrong about where one of them is.
+
+For each matched pair ``(i, j)``, on the poses and pointmap scales of Eq. 1:
+
+* **overlap**: of ``samples`` keypoints of view i (a fixed draw), the share whose pointmap point,
+  moved into camera j, lands inside its image within ``radius`` (a share of the diagonal) of one of
+  j's keypoints, at that keypoint's depth within ``depth_tolerance`` — the smaller of both directions;
+* **viewing angle**: the median, over those points, of the angle between the rays from the two
+  camera centres (the larger of both directions);
+* **support**: the summed confidence of the pair's matches (all of them, verified or not) whose
+  pointmap point in view i, moved into camera j, lands within ``radius`` of its match;
+* the pair is **stacked** when the overlap exceeds ``min_overlap``, the viewing angle is below
+  ``max_angle_deg`` and the support is below ``max_support``: GVP's edge threshold, since two views
+  that see one surface from one viewpoint are the strongest pairs a scene has (on the emulator's clean
+  scenes such pairs have a support of 1,281 or more, on its folded ones down to 0).
+
+Why every match and not GVP's verified ones: two photos taken from one spot (templeRing has such a
+pair, views 1 and 30) have hundreds of matches but no baseline, so verification (relative pose,
+cheirality) keeps none; their matches do agree with the placement, and they are not stacked.
+
+The angle matters: views far apart round an object see the same points with no matches at all,
+as any matcher does past some 30-60° of viewpoint change. Measured on the emulator (docs/real-images.md):
+the stacked pairs of folded courtyards are 1-5° apart, the overlapping unmatched pairs of the orbit
+scenes 50° or more. This is a **check, not a fix**: it names the pairs and warns; which of the
+verified pairs made the fold, it does not say (the fold is the majority of the edge weight there).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from . import two_view
+from .errors import ConfigError
+from .pointmaps import intrinsics_from_scene
+from .scene import Scene
+
+
+@dataclass(frozen=True)
+class FoldCheckConfig:
+    """The thresholds of :func:`stacked_pairs` (module docstring)."""
+
+    min_overlap: float = 0.5
+    max_angle_deg: float = 20.0
+    max_support: float = 1000.0  # GVP's edge threshold: stacked that close, a right pair is always an edge
+    samples: int = 200
+    radius: float = 0.02
+    depth_tolerance: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("min_overlap", "max_angle_deg", "max_support", "radius", "depth_tolerance"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"FoldCheckConfig.{name} must be finite and > 0, got {value}")
+        if self.min_overlap > 1:
+            raise ConfigError(f"FoldCheckConfig.min_overlap is a share, at most 1, got {self.min_overlap}")
+        if self.samples < 1:
+            raise ConfigError(f"FoldCheckConfig.samples must be >= 1, got {self.samples}")
+
+
+class StackedPair(NamedTuple):
+    """Two views a reconstruction stacks: ``overlap`` (share), ``angle_deg`` and ``support`` (module docstring)."""
+
+    view_a: int
+    view_b: int
+    overlap: float
+    angle_deg: float
+    support: float
+
+
+def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, placed: np.ndarray,
+                  config: FoldCheckConfig = FoldCheckConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Overlap and viewing angle of every pair of the scene (``pair_index`` order), as placed.
+
+    Args:
+        scene: pointmaps, keypoints, pairs.
+        world_from_cam: (N, 4, 4) camera poses; scale: (N,) world units per pointmap unit
+            (:class:`~gmsfm_lite.alignment.AlignmentResult`); placed: (N,) bool, views with a pose.
+        config: samples, radius, depth tolerance.
+
+    Returns ``(overlap (P,), angle_deg (P,), support (P,))``; pairs with a view not placed get 0, 180, 0.
+    """
+    from scipy.spatial import cKDTree
+
+    K = intrinsics_from_scene(scene)
+    rng = np.random.default_rng(config.seed)
+    surface, sample = {}, {}
+    for v in np.flatnonzero(placed):
+        rows = np.arange(scene.n_keypoints)[scene.keypoint_rows(v)]
+        rows = rows[scene.kp_pts3d[rows, 2] > 0]
+        if len(rows) == 0:
+            continue
+        surface[v] = (cKDTree(scene.kp_xy[rows]), scale[v] * scene.kp_pts3d[rows, 2])
+        pick = rows if len(rows) <= config.samples else np.sort(rng.choice(rows, config.samples, replace=False))
+        T = world_from_cam[v]
+        sample[v] = (scale[v] * scene.kp_pts3d[pick]) @ T[:3, :3].T + T[:3, 3]
+
+    def one_way(i, j):
+        """(share of i's samples on j's surface, median viewing angle there)."""
+        cam_from_world = np.linalg.inv(world_from_cam[j])
+        X = sample[i]
+        Y = X @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+        uv, inside = two_view.project(K[j], Y, scene.image_sizes[j])
+        if not inside.any():
+            return 0.0, 180.0
+        tree, depth = surface[j]
+        dist, nearest = tree.query(uv[inside], k=1)
+        z = depth[nearest]
+        on = (dist < config.radius * float(np.hypot(*scene.image_sizes[j]))) & \
+             (np.abs(Y[inside, 2] - z) < config.depth_tolerance * z)
+        if not on.any():
+            return 0.0, 180.0
+        P = X[inside][on]
+        a, b = world_from_cam[i][:3, 3] - P, world_from_cam[j][:3, 3] - P
+        cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+        return float(on.sum()) / len(X), float(np.degrees(np.arccos(np.clip(np.median(cos), -1.0, 1.0))))
+
+    def support_of(p, i, j):
+        """Summed confidence of pair p's matches that land on their match under the placement."""
+        rows = scene.match_rows(p)
+        ka, kb = scene.match_kp[rows, 0], scene.match_kp[rows, 1]
+        T = np.linalg.inv(world_from_cam[j]) @ world_from_cam[i]  # cam_j_from_cam_i
+        uv, inside = two_view.project(K[j], (scale[i] * scene.kp_pts3d[ka]) @ T[:3, :3].T + T[:3, 3],
+                                      scene.image_sizes[j])
+        with np.errstate(invalid="ignore"):
+            near = inside & (np.linalg.norm(uv - scene.kp_xy[kb], axis=1)
+                             < config.radius * float(np.hypot(*scene.image_sizes[j])))
+        return float(scene.match_conf[rows][near].sum())
+
+    overlap = np.zeros(scene.n_pairs)
+    angle = np.full(scene.n_pairs, 180.0)
+    support = np.zeros(scene.n_pairs)
+    for p, (i, j) in enumerate(scene.pair_index.tolist()):
+        if i in sample and j in sample:
+            (o_ij, a_ij), (o_ji, a_ji) = one_way(i, j), one_way(j, i)
+            overlap[p], angle[p] = min(o_ij, o_ji), max(a_ij, a_ji)
+            if overlap[p] > 0:
+                support[p] = support_of(p, i, j)
+    return overlap, angle, support
+
+
+def stacked_pairs(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, placed: np.ndarray,
+                  config: FoldCheckConfig = FoldCheckConfig()) -> list[StackedPair]:
+    """The pairs a reconstruction stacks without the matches to show for it (module docstring), most
+    overlapping first.
+
+    Arguments as :func:`pair_overlaps`.
+    """
+    overlap, angle, support = pair_overlaps(scene, world_from_cam, scale, placed, config)
+    hit = np.flatnonzero((overlap > config.min_overlap) & (angle < config.max_angle_deg)
+                         & (support < config.max_support))
+    hit = hit[np.argsort(-overlap[hit], kind="stable")]
+    return [StackedPair(int(scene.pair_index[p, 0]), int(scene.pair_index[p, 1]), float(overlap[p]),
+                        float(angle[p]), float(support[p])) for p in hit]
+
+
+def fold_warning(scene: Scene, stacked: list[StackedPair], limit: float = FoldCheckConfig.max_support) -> str | None:
+    """One line for the user when a reconstruction stacks views (None when it does not); ``limit``: the
+    check's ``max_support``."""
+    if not stacked:
+        return None
+    s = stacked[0]
+    more = f" and {len(stacked) - 1} more pair(s)" if len(stacked) > 1 else ""
+    return (f"the reconstruction puts views {scene.view_names[s.view_a]} and {scene.view_names[s.view_b]}{more} "
+            f"in one place, looking at one surface ({100 * s.overlap:.0f} % overlap, {s.angle_deg:.0f} deg apart), "
+            f"yet few of their matches agree with that (support {s.support:.0f}, below {limit:g}): repeated "
+            "structure may have folded the scene (docs/real-images.md, 'Repeated structure')")

@@ -1,0 +1,89 @@
+"""The fold check after Eq. 1 (gmsfm_lite.folds): it names the views a doppelgänger fold stacks, and only those."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from gmsfm_lite.errors import ConfigError, GmsfmWarning
+from gmsfm_lite.folds import FoldCheckConfig, fold_warning, pair_overlaps, stacked_pairs
+from gmsfm_lite.pipeline import run
+from gmsfm_lite.scene import Scene
+from gmsfm_lite.synthetic import preset, synthesize
+
+
+def _run(name, seed, **overrides):
+    scene, truth = synthesize(preset(name, **overrides), seed)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = run(scene, "g-mast3r-sfm")
+    folds = [str(w.message) for w in caught if issubclass(w.category, GmsfmWarning) and "folded" in str(w.message)]
+    return scene, truth, result, folds
+
+
+@pytest.fixture(scope="module")
+def folded():
+    return _run("courtyard-doppelganger", 1)  # share 0.5 (the preset)
+
+
+def test_a_doppelganger_fold_is_named_and_every_pair_it_names_truly_shares_nothing(folded):
+    scene, truth, result, notes = folded
+    assert result.metrics["paper"]["rre_mean"] > 10  # the fold: views of one wall turned half round
+    assert len(result.stacked) >= 3
+    for pair in result.stacked:
+        assert truth.view_covisible[pair.view_a, pair.view_b] == 0  # placed together, in truth apart
+        assert pair.overlap > 0.5 and pair.angle_deg < 20 and pair.support < 1000
+    assert [p.overlap for p in result.stacked] == sorted((p.overlap for p in result.stacked), reverse=True)
+    assert len(notes) == 1 and scene.view_names[result.stacked[0].view_a] in notes[0]
+
+
+def test_the_same_walk_without_the_copy_stacks_nothing():
+    _, _, result, notes = _run("courtyard-doppelganger", 1, repeated_facade=0.0)
+    assert result.metrics["paper"]["rre_mean"] < 10
+    assert result.stacked == [] and notes == []
+
+
+def test_views_far_apart_round_an_object_overlap_unmatched_and_are_not_stacked_for_it():
+    # on the orbit the alignment is right, yet pairs across the circle see one surface with no match
+    # at all (no matcher follows a 40-60 degree change of viewpoint): the viewing angle keeps them out
+    scene, _, result, notes = _run("orbit-clean", 0)
+    assert result.stacked == [] and notes == []
+    ga = result.alignment
+    placed = ga.aligned & ~result.reconstruction.pruned
+    blind = stacked_pairs(scene, ga.world_from_cam, ga.scale, placed, FoldCheckConfig(max_angle_deg=180.0))
+    assert len(blind) > 0 and min(p.angle_deg for p in blind) > 20
+
+
+def _two_views(shuffle: bool, conf: float = 5.0) -> Scene:
+    """Two photos from one spot (same keypoints, same pointmap); matches joined right, or shuffled."""
+    rng = np.random.default_rng(0)
+    k, f, size = 300, 500.0, np.array([640, 480])
+    xy = rng.uniform([0, 0], size - 1, (k, 2))
+    depth = rng.uniform(5, 10, k)
+    pts = np.column_stack([(xy - (size - 1) / 2) / f, np.ones(k)]) * depth[:, None]
+    b = rng.permutation(k) if shuffle else np.arange(k)
+    return Scene(view_names=np.array(["a", "b"]), image_sizes=np.tile(size, (2, 1)),
+                 kp_offsets=np.array([0, k, 2 * k]), kp_xy=np.vstack([xy, xy]), kp_pts3d=np.vstack([pts, pts]),
+                 kp_conf=np.ones(2 * k), pair_index=np.array([[0, 1]]), match_offsets=np.array([0, k]),
+                 match_kp=np.column_stack([np.arange(k), k + b]), match_conf=np.full(k, conf))
+
+
+@pytest.mark.parametrize("shuffle", [False, True], ids=["matched", "matches-elsewhere"])
+def test_two_photos_from_one_spot_are_stacked_only_when_their_matches_disagree(shuffle):
+    # no baseline: GVP's relative pose keeps none of these matches (templeRing's views 1 and 30), so the
+    # support counts every match that lands on its partner under the placement, verified or not
+    scene = _two_views(shuffle)
+    placement = np.tile(np.eye(4), (2, 1, 1))
+    overlap, angle, support = pair_overlaps(scene, placement, np.ones(2), np.ones(2, bool))
+    assert overlap[0] == pytest.approx(1.0) and angle[0] < 1e-3
+    assert support[0] == pytest.approx(0.0 if shuffle else 1500.0, abs=30.0)
+    stacked = stacked_pairs(scene, placement, np.ones(2), np.ones(2, bool))
+    assert len(stacked) == (1 if shuffle else 0)
+    assert (fold_warning(scene, stacked) is None) == (not shuffle)
+
+
+@pytest.mark.parametrize("field, value", [("min_overlap", 0.0), ("min_overlap", 1.5), ("max_angle_deg", float("nan")),
+                                          ("max_support", -1.0), ("samples", 0), ("radius", 0.0)])
+def test_bad_thresholds_are_refused_by_name(field, value):
+    with pytest.raises(ConfigError, match=field):
+        FoldCheckConfig(**{field: value})
