@@ -41,6 +41,7 @@ _HOME = {
     "bundle_adjustment": "BAConfig BAResult BundleAdjuster bundle_adjust start_from_alignment",
     "correspondences": "Correspondences",
     "errors": "ConfigError DatasetError GmsfmError OutputExistsError ReconstructionError SceneFormatError",
+    "folds": "FoldCheckConfig StackedPair pair_overlaps stacked_pairs",
     "metrics": "auc evaluate pair_errors point_cloud_metrics pose_metrics pruning_precision_recall",
     "pairing": "default_pair_graph parse_pair_graph select_pairs",
     "pipeline": "METHODS PipelineConfig RunResult run run_methods",

@@ -8,7 +8,8 @@ from . import __version__
 
 
 def run_report(result, scene) -> dict:
-    """Method, solvers, views registered / pruned / unregistered by name, timings, error history, metrics."""
+    """Method, solvers, views registered / pruned / unregistered by name, timings, error history, metrics,
+    the pairs the fold check found stacked."""
     recon = result.reconstruction
     names = np.asarray(recon.view_names)
     report = {
@@ -23,6 +24,9 @@ def run_report(result, scene) -> dict:
         "timings_s": {k: round(float(v), 4) for k, v in result.timings.items()},
         "history": result.history,
         "metrics": result.metrics,
+        # views Eq. 1 put in one place without the matches to show for it (gmsfm_lite.folds)
+        "stacked": [{"views": [str(names[p.view_a]), str(names[p.view_b])], "overlap": round(p.overlap, 4),
+                     "angle_deg": round(p.angle_deg, 3), "support": round(p.support, 2)} for p in result.stacked],
     }
     if result.gvp is not None:
         report["gvp"] = gvp_report(result.gvp, names, scene)

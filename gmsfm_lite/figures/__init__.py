@@ -70,6 +70,7 @@ from .gvp import (  # noqa: F401
     separation_scores,
     graph_groups,
     image_matches,
+    stacked_views,
 )
 from .mso import (  # noqa: F401
     STAGE_COLORS,

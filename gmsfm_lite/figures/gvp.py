@@ -547,3 +547,31 @@ def image_matches(image_i: np.ndarray, image_j: np.ndarray, xy_i: np.ndarray, xy
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=min(len(names), 5), fontsize=8, frameon=False)
     ax.set_title(title or f"{len(a_all)} matches ({len(a)} lines drawn)", fontsize=10)
     return fig
+
+
+def stacked_views(gt_cam_from_world: np.ndarray, est_cam_from_world: np.ndarray, stacked: Sequence, *,
+                  labels: Sequence[str] | None = None, est_axes: tuple[int, int] = (0, 2),
+                  figsize: tuple[float, float] = (12.0, 5.5)) -> Figure:
+    """A fold, from above: the true cameras (left) and where Eq. 1 put them (right), the stacked pairs
+    (:func:`gmsfm_lite.folds.stacked_pairs`) joined by a line in both panels (gid ``"stacked"``).
+
+    On the left the lines join views far apart that share nothing; on the right the same views sit
+    on top of each other. ``est_axes``: the estimate's ground plane (Eq. 1's world is the anchor's
+    camera frame, y down, so x-z); the truth is drawn on x-y.
+    """
+    from ..geometry import camera_centers
+    from .base import cameras_from_above, make_figure
+
+    fig, (left, right) = make_figure(figsize, ncols=2)
+    est_cam_from_world = np.asarray(est_cam_from_world, float)
+    for ax, T, axes, title in ((left, gt_cam_from_world, (0, 1), "the truth"),
+                               (right, est_cam_from_world, est_axes, "where Eq. 1 put them")):
+        cameras_from_above(T, labels=labels if labels is not None else True, axes=axes, title=title, ax=ax)
+        ok = np.isfinite(T).reshape(len(T), -1).all(1)
+        centres = np.full((len(T), 3), np.nan)
+        centres[ok] = camera_centers(T[ok])
+        segments = [centres[[s.view_a, s.view_b]][:, list(axes)] for s in stacked]
+        ax.add_collection(LineCollection(segments, colors=COLORS["outlier"], linewidths=1.6, gid="stacked",
+                                         label=f"stacked without matches ({len(segments)})", zorder=4))
+        ax.legend(loc="upper right", fontsize=8)
+    return fig
