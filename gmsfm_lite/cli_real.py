@@ -114,8 +114,9 @@ def add_commands(subparsers) -> None:
                        "run --solver lm, docs/real-images.md)")
     add_pairs(p, "which pairs get matched: 'complete' (every pair), 'swin-W' (each image with the next W in "
                  "name order: ordered captures; 'swin-W-cyclic' closes the loop), 'retrieval-K' (each image with "
-                 "its K most similar by a VLAD descriptor, plus keyframes); default: complete up to 30 images, "
-                 "retrieval-10 above (docs/scaling.md)")
+                 "its K most similar by a VLAD descriptor, plus keyframes); default: complete up to 30 images "
+                 "(60 where most focals are left to Eq. 2: each image its own camera, no EXIF focal), retrieval-10 "
+                 "above (docs/scaling.md)")
     p.add_argument("--max-images", type=number(int, 1), default=50,
                    help="ETH3D protocol: a scene with more images keeps every second one (default 50)")
     p.add_argument("--mix-in", metavar="OTHER_DATASET",

@@ -90,7 +90,8 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
             (:class:`~gmsfm_lite.alignment.AlignmentResult`); placed: (N,) bool, views with a pose.
         config: samples, radius, depth tolerance.
 
-    Returns ``(overlap (P,), angle_deg (P,), support (P,))``; pairs with a view not placed get 0, 180, 0.
+    Returns ``(overlap (P,), angle_deg (P,), support (P,))``; pairs with a view not placed get 0, 180, 0,
+    and the support is computed only where the overlap is above 0 (elsewhere 0).
     """
     from scipy.spatial import cKDTree
 

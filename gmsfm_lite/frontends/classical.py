@@ -10,7 +10,8 @@ confidences were put on MASt3R's scale, is in ``docs/real-images.md``. In short:
    on the image at the working resolution (longest side ``max_side``), RootSIFT
    descriptors quantised to integers.
 2. **Matching**: the pairs of the pair graph (``pairs``, :mod:`gmsfm_lite.pairing`: every
-   pair ``i < j`` up to 30 images, like MASt3R-SfM's complete graph; above, each image with
+   pair ``i < j`` up to 30 images (60 where most focals are left to Eq. 2,
+   :func:`focals_left_to_eq2`), like MASt3R-SfM's complete graph; above, each image with
    its 10 most similar by :func:`vlad_descriptors`, plus keyframes), nearest neighbour
    with Lowe's ratio test and a mutual check. Nothing else filters the matches: pairs
    that share nothing keep their (wrong) matches, as MASt3R's do — removing them is
