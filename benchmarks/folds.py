@@ -6,7 +6,7 @@ Runs G-MASt3R-SfM on the doppelgänger courtyard for each share of the south wal
 north wall (``SynthConfig.repeated_facade``) and on every other preset, each for each seed, and prints
 per scene: RRE (a fold turns views half round: RRE far above 10°), the stacked pairs the check finds,
 and two margins: among the *close* pairs (overlap above ``min_overlap``, viewing angle below
-``max_angle_deg``, 20°) the smallest support (stacked below ``max_support``, 1,000), and among the
+``max_angle_deg``, 20°) the smallest support (stacked below ``max_support``, 250), and among the
 pairs that overlap without that support the smallest viewing angle. A fold is missed when RRE is
 large and nothing is stacked; a false alarm is a stacked pair where RRE is small.
 """

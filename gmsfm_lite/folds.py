@@ -15,12 +15,16 @@ For each matched pair ``(i, j)``, on the poses and pointmap scales of Eq. 1:
   j's keypoints, at that keypoint's depth within ``depth_tolerance`` — the smaller of both directions;
 * **viewing angle**: the median, over those points, of the angle between the rays from the two
   camera centres (the larger of both directions);
-* **support**: the summed confidence of the pair's matches (all of them, verified or not) whose
-  pointmap point in view i, moved into camera j, lands within ``radius`` of its match;
+* **support**: the summed confidence of the pair's matches (all of them, verified or not) that land
+  on their partner under the placement: a pointmap point moved into the other camera (GVP's
+  :func:`~gmsfm_lite.gvp.pointmap_transfer`) within ``radius`` of its match, one way or the other
+  (both ways, a view whose pointmap assumes a focal 60 % off — photos from many cameras, before Eq. 2
+  — loses most of its support, and templeRing's multi-camera set had three right pairs stacked);
 * the pair is **stacked** when the overlap exceeds ``min_overlap``, the viewing angle is below
-  ``max_angle_deg`` and the support is below ``max_support``: GVP's edge threshold, since two views
-  that see one surface from one viewpoint are the strongest pairs a scene has (on the emulator's clean
-  scenes such pairs have a support of 1,281 or more, on its folded ones down to 0).
+  ``max_angle_deg`` and the support is below ``max_support``, a quarter of GVP's edge threshold: no
+  match to speak of. Not the edge threshold itself, though on the emulator's clean scenes every such
+  close pair has a support of 1,204 or more: on real photos of a few hundred pixels the confidence
+  sums are smaller, and templeRing's multi-camera set, reconstructed right, has close pairs of 560 and 956.
 
 Why every match and not GVP's verified ones: two photos taken from one spot (templeRing has such a
 pair, views 1 and 30) have hundreds of matches but no baseline, so verification (relative pose,
@@ -43,6 +47,7 @@ import numpy as np
 
 from . import two_view
 from .errors import ConfigError
+from .gvp import pointmap_transfer
 from .pointmaps import intrinsics_from_scene
 from .scene import Scene
 
@@ -53,7 +58,7 @@ class FoldCheckConfig:
 
     min_overlap: float = 0.5
     max_angle_deg: float = 20.0
-    max_support: float = 1000.0  # GVP's edge threshold: stacked that close, a right pair is always an edge
+    max_support: float = 250.0  # a quarter of GVP's edge threshold: no match to speak of
     samples: int = 200
     radius: float = 0.02
     depth_tolerance: float = 0.1
@@ -129,16 +134,17 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
         return float(on.sum()) / len(X), float(np.degrees(np.arccos(np.clip(np.median(cos), -1.0, 1.0))))
 
     def support_of(p, i, j):
-        """Summed confidence of pair p's matches that land on their match under the placement."""
+        """Summed confidence of pair p's matches that land on their partner under the placement."""
         rows = scene.match_rows(p)
         ka, kb = scene.match_kp[rows, 0], scene.match_kp[rows, 1]
-        T = np.linalg.inv(world_from_cam[j]) @ world_from_cam[i]  # cam_j_from_cam_i
-        uv, inside = two_view.project(K[j], (scale[i] * scene.kp_pts3d[ka]) @ T[:3, :3].T + T[:3, 3],
-                                      scene.image_sizes[j])
-        with np.errstate(invalid="ignore"):
-            near = inside & (np.linalg.norm(uv - scene.kp_xy[kb], axis=1)
-                             < config.radius * float(np.hypot(*scene.image_sizes[j])))
-        return float(scene.match_conf[rows][near].sum())
+        check = pointmap_transfer(scene.kp_pts3d[ka], scene.kp_pts3d[kb], scene.kp_xy[ka], scene.kp_xy[kb],
+                                  np.linalg.inv(world_from_cam[j]) @ world_from_cam[i], scale[i], scale[j], K[i], K[j],
+                                  scene.image_sizes[i], scene.image_sizes[j], None)
+        tol_i, tol_j = (config.radius * float(np.hypot(*scene.image_sizes[v])) for v in (i, j))
+        with np.errstate(invalid="ignore"):  # behind a camera: NaN, not near
+            landed = (np.linalg.norm(check.uv_j - scene.kp_xy[kb], axis=1) < tol_j) | \
+                     (np.linalg.norm(check.uv_i - scene.kp_xy[ka], axis=1) < tol_i)
+        return float(scene.match_conf[rows][landed].sum())
 
     overlap = np.zeros(scene.n_pairs)
     angle = np.full(scene.n_pairs, 180.0)

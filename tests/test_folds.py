@@ -32,7 +32,7 @@ def test_a_doppelganger_fold_is_named_and_every_pair_it_names_truly_shares_nothi
     assert len(result.stacked) >= 3
     for pair in result.stacked:
         assert truth.view_covisible[pair.view_a, pair.view_b] == 0  # placed together, in truth apart
-        assert pair.overlap > 0.5 and pair.angle_deg < 20 and pair.support < 1000
+        assert pair.overlap > 0.5 and pair.angle_deg < 20 and pair.support < 250
     assert [p.overlap for p in result.stacked] == sorted((p.overlap for p in result.stacked), reverse=True)
     assert len(notes) == 1 and scene.view_names[result.stacked[0].view_a] in notes[0]
 
