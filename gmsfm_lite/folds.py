@@ -1,7 +1,7 @@
 """Folds: repeated structure that put two views in one place (a check after Eq. 1).
 
-Repeated structure (doppelgängers: two facades that look alike) gives pairs of views that do not
-overlap confident, geometrically consistent matches. GVP's verification keeps them, and Eq. 1 then
+Under repeated structure (doppelgängers: two facades that look alike), pairs of views that do not
+overlap get confident, geometrically consistent matches. GVP's verification keeps them, and Eq. 1 then
 folds one copy onto the other (docs/real-images.md, "Repeated structure"). The fold cannot be seen
 in any one pair, but it leaves a trace in the reconstruction: views that it **stacks** — puts in
 the same place, looking at the same surface from the same direction — while few of their matches
@@ -17,24 +17,25 @@ For each matched pair ``(i, j)``, on the poses and pointmap scales of Eq. 1:
   camera centres (the larger of both directions);
 * **support**: the summed confidence of the pair's matches (all of them, verified or not) that land
   on their partner under the placement: a pointmap point moved into the other camera (GVP's
-  :func:`~gmsfm_lite.gvp.pointmap_transfer`) within ``radius`` of its match, one way or the other
-  (both ways, a view whose pointmap assumes a focal 60 % off — photos from many cameras, before Eq. 2
-  — loses most of its support, and templeRing's multi-camera set had three right pairs stacked);
+  :func:`~gmsfm_lite.gvp.pointmap_transfer`) within ``radius`` of its match, one way or the other;
 * the pair is **stacked** when the overlap exceeds ``min_overlap``, the viewing angle is below
-  ``max_angle_deg`` and the support is below ``max_support``, a quarter of GVP's edge threshold: no
-  match to speak of. Not the edge threshold itself, though on the emulator's clean scenes every such
-  close pair has a support of 1,204 or more: on real photos of a few hundred pixels the confidence
-  sums are smaller, and templeRing's multi-camera set, reconstructed right, has close pairs of 560 and 956.
+  ``max_angle_deg`` and the support is below ``max_support``.
 
-Why every match and not GVP's verified ones: two photos taken from one spot (templeRing has such a
-pair, views 1 and 30) have hundreds of matches but no baseline, so verification (relative pose,
-cheirality) keeps none; their matches do agree with the placement, and they are not stacked.
+Why each part (measured in docs/real-images.md, "Seeing the fold"):
 
-The angle matters: views far apart round an object see the same points with no matches at all,
-as any matcher does past some 30-60° of viewpoint change. Measured on the emulator (docs/real-images.md):
-the stacked pairs of folded courtyards are 1-5° apart, the overlapping unmatched pairs of the orbit
-scenes 50° or more. This is a **check, not a fix**: it names the pairs and warns; which of the
-verified pairs made the fold, it does not say (the fold is the majority of the edge weight there).
+* the angle: views far apart round an object see one surface with no match at all, as any matcher
+  past a large change of viewpoint (the orbit scenes: 49.5° and more; stacked pairs of folded
+  courtyards: 1.9-15.3°);
+* every match, not GVP's verified ones: two photos from one spot (templeRing's views 1 and 30) have
+  hundreds of matches but no baseline, so verification keeps none, yet they agree with the placement;
+* one way or the other: a view whose pointmap assumes a focal 60 % off (photos from many cameras,
+  before Eq. 2) fails its half of the transfer;
+* a support of 250, a quarter of GVP's edge threshold ("no match to speak of"), not the threshold
+  itself: the emulator's clean close pairs have 1,218 or more, but templeRing's multi-camera set,
+  reconstructed right, has close pairs of 560 and 956 (images a few hundred pixels wide).
+
+This is a **check, not a fix**: it names the pairs and warns; which of the verified pairs made the
+fold, it does not say (the fold is the majority of the edge weight there).
 """
 
 from __future__ import annotations
