@@ -39,8 +39,8 @@ RETRIEVAL_ABOVE = 30
 DEFAULT_RETRIEVAL_K = 10
 #: the same where most views have a camera of their own and no focal (the classical front end cannot
 #: estimate one): Eq. 2 then recovers a focal per view from its pairs, and on templeRing's 47 views,
-#: each cropped and resized (``benchmarks/multi_camera.py``), retrieval-10 and -20 left 5 and 1 of
-#: them 10-18 % and 5-7 % off, AUC@5 39.4 and 76.2 against 85.8 with every pair (LM; docs/real-images.md)
+#: each cropped and resized (``benchmarks/multi_camera.py``), retrieval-10 left five focals 10-18 % off
+#: and retrieval-20 two 5-7 % off: AUC@5 39.4 and 76.2 against 85.8 with every pair (LM; docs/real-images.md)
 RETRIEVAL_ABOVE_UNKNOWN_FOCALS = 60
 
 _SPEC = re.compile(r"^(complete|swin-(?P<w>[0-9]+)(?P<cyc>-cyclic)?|retrieval-(?P<k>[0-9]+))$")
