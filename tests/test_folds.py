@@ -87,3 +87,17 @@ def test_two_photos_from_one_spot_are_stacked_only_when_their_matches_disagree(s
 def test_bad_thresholds_are_refused_by_name(field, value):
     with pytest.raises(ConfigError, match=field):
         FoldCheckConfig(**{field: value})
+
+
+def test_report_json_lists_the_stacked_pairs_by_view_name(folded):
+    import json
+
+    from gmsfm_lite.report import run_report
+
+    scene, _, result, _ = folded
+    report = json.loads(json.dumps(run_report(result, scene)))  # what report.json holds
+    assert len(report["stacked"]) == len(result.stacked)
+    first, pair = report["stacked"][0], result.stacked[0]
+    assert first["views"] == [scene.view_names[pair.view_a], scene.view_names[pair.view_b]]
+    assert first["overlap"] == pytest.approx(pair.overlap, abs=1e-4) and first["support"] < 250
+    assert "fold_check" in report["timings_s"]
