@@ -49,7 +49,8 @@ def main() -> None:
             result = run(scene, "g-mast3r-sfm", config)
             ga = result.alignment
             placed = ga.aligned & ~result.reconstruction.pruned
-            overlap, angle, support = pair_overlaps(scene, ga.world_from_cam, ga.scale, placed, check)
+            overlap, angle, support = pair_overlaps(scene, ga.world_from_cam, ga.scale, placed, check,
+                                                    result.gvp.verification.intrinsics)
             loose = (overlap > check.min_overlap) & (support < check.max_support)
             close = (overlap > check.min_overlap) & (angle < check.max_angle_deg)
             margin = f"{angle[loose].min():.1f}°" if loose.any() else "none"

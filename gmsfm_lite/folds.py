@@ -87,21 +87,24 @@ class StackedPair(NamedTuple):
 
 
 def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, placed: np.ndarray,
-                  config: FoldCheckConfig = FoldCheckConfig()) -> tuple[np.ndarray, np.ndarray]:
-    """Overlap and viewing angle of every pair of the scene (``pair_index`` order), as placed.
+                  config: FoldCheckConfig = FoldCheckConfig(),
+                  intrinsics: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Overlap, viewing angle and support of every pair of the scene (``pair_index`` order), as placed.
 
     Args:
         scene: pointmaps, keypoints, pairs.
         world_from_cam: (N, 4, 4) camera poses; scale: (N,) world units per pointmap unit
             (:class:`~gmsfm_lite.alignment.AlignmentResult`); placed: (N,) bool, views with a pose.
         config: samples, radius, depth tolerance.
+        intrinsics: (N, 3, 3) the pointmaps' intrinsics, where already computed (GVP's verification
+            holds them); None: :func:`~gmsfm_lite.pointmaps.intrinsics_from_scene`.
 
     Returns ``(overlap (P,), angle_deg (P,), support (P,))``; pairs with a view not placed get 0, 180, 0,
     and the support is computed only where the overlap is above 0 (elsewhere 0).
     """
     from scipy.spatial import cKDTree
 
-    K = intrinsics_from_scene(scene)
+    K = intrinsics_from_scene(scene) if intrinsics is None else intrinsics
     rng = np.random.default_rng(config.seed)
     surface, sample = {}, {}
     for v in np.flatnonzero(placed):
@@ -160,13 +163,13 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
 
 
 def stacked_pairs(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, placed: np.ndarray,
-                  config: FoldCheckConfig = FoldCheckConfig()) -> list[StackedPair]:
+                  config: FoldCheckConfig = FoldCheckConfig(), intrinsics: np.ndarray | None = None) -> list[StackedPair]:
     """The pairs a reconstruction stacks without the matches to show for it (module docstring), most
     overlapping first.
 
     Arguments as :func:`pair_overlaps`.
     """
-    overlap, angle, support = pair_overlaps(scene, world_from_cam, scale, placed, config)
+    overlap, angle, support = pair_overlaps(scene, world_from_cam, scale, placed, config, intrinsics)
     hit = np.flatnonzero((overlap > config.min_overlap) & (angle < config.max_angle_deg)
                          & (support < config.max_support))
     hit = hit[np.argsort(-overlap[hit], kind="stable")]

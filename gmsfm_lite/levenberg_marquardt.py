@@ -727,7 +727,7 @@ class _ReprojectionSystem:
         e_w, Jd_w = A[:, 2 * k], A[:, 2 * k + 1]  # √W e, √W J_d
         self.H_dd = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * Jd_w).sum(0)).to(F64)
         self.g_d = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * e_w).sum(0)).to(F64)
-        # the entries (see SchurStructure), with g_d of their keypoint as an 8th row: the products
+        # the entries (see SchurStructure), with g_d of their keypoint as row k: the products
         # that sum H_cd H_dd⁻¹ H_dc's diagonal blocks then also sum the reduced right-hand side
         ent = A.new_empty((k + 1, ku + e.shape[1]))
         torch.addcmul(A[0, k:2 * k] * Jd_w[0], A[1, k:2 * k], Jd_w[1], out=ent[:k, ku:])  # view b's, per row

@@ -204,7 +204,9 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     alignment = global_alignment(scene, corr, config.alignment, device=device, progress=progress)
     timings["global_alignment"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    stacked = stacked_pairs(scene, alignment.world_from_cam, alignment.scale, alignment.aligned & ~pruned, config.folds)
+    known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
+    stacked = stacked_pairs(scene, alignment.world_from_cam, alignment.scale, alignment.aligned & ~pruned, config.folds,
+                            known)
     if (note := fold_warning(scene, stacked, config.folds.max_support)) is not None:
         warnings.warn(note, GmsfmWarning, stacklevel=2)
     timings["fold_check"] = time.perf_counter() - t0

@@ -644,7 +644,6 @@ def synthesize(cfg: SynthConfig, seed: int = 0) -> tuple[Scene, SynthTruth]:
         true_per_pair.append(int(is_true.sum()))
         covis_per_pair.append(n_covisible)
 
-
     names = np.array([f"view_{v:03d}" for v in range(n_all)])
     scene_pts = vis[~is_outlier].sum(0) >= 2
     scene = Scene(

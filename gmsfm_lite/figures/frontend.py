@@ -7,6 +7,7 @@ from typing import Sequence
 
 import numpy as np
 from matplotlib.collections import LineCollection
+from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
@@ -273,7 +274,7 @@ def pair_graphs(chosen: dict, overlap: np.ndarray, *, order: Sequence[int] | Non
     strong = (np.asarray(overlap) >= min_overlap) & ~np.eye(n, dtype=bool)
     fig, axes = make_figure(figsize, ncols=len(chosen))
     axes = np.atleast_1d(axes)
-    rgb = {k: np.array([int(c[i:i + 2], 16) / 255 for i in (1, 3, 5)]) for k, c in
+    rgb = {k: np.array(to_rgb(c)) for k, c in
            (("kept", COLORS["true"]), ("extra", COLORS["hallucinated"]), ("missed", "#DDDDDD"))}
     for ax, (name, pairs) in zip(axes, chosen.items()):
         pick = np.zeros((n, n), bool)
