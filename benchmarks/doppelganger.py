@@ -29,39 +29,17 @@ from __future__ import annotations
 import argparse
 import time
 
-import networkx as nx
 import numpy as np
 from scipy.spatial import cKDTree
 
 from gmsfm_lite import two_view
 
-from gmsfm_lite.geometry import rotation_angle_deg
 from gmsfm_lite.gvp import GVPConfig, verify_pairs
+from gmsfm_lite.loops import edge_rotation_residuals, tree_rotations
 from gmsfm_lite.pipeline import run
 from gmsfm_lite.synthetic import preset, synthesize
 
 AGREE_DEG = 5.0
-
-
-def edge_residuals(R_rel: np.ndarray, pairs: np.ndarray, R_abs: np.ndarray) -> np.ndarray:
-    """Angle (°) between each edge's relative rotation ``R_j R_i^T`` (E, 3, 3) and the one ``R_abs`` implies."""
-    implied = R_abs[pairs[:, 1]] @ np.transpose(R_abs[pairs[:, 0]], (0, 2, 1))
-    return rotation_angle_deg(np.transpose(R_rel, (0, 2, 1)) @ implied)
-
-
-def tree_rotations(n_views: int, pairs: np.ndarray, R_rel: np.ndarray, keys: np.ndarray) -> np.ndarray:
-    """View rotations (N, 3, 3) chained along the maximum spanning tree of the edges under ``keys`` (E,)."""
-    graph = nx.Graph()
-    for e, (i, j) in enumerate(pairs):
-        graph.add_edge(int(i), int(j), weight=float(keys[e]), edge=e)
-    R = np.tile(np.eye(3), (n_views, 1, 1))
-    tree = nx.maximum_spanning_tree(graph)
-    for component in nx.connected_components(tree):
-        root = min(component)
-        for a, b in nx.bfs_edges(tree, root):
-            e = tree[a][b]["edge"]
-            R[b] = R_rel[e] @ R[a] if pairs[e, 0] == a else R_rel[e].T @ R[a]
-    return R
 
 
 def depth_agreement(scene, ver, pair: int, tau: float = 0.1) -> float:
@@ -110,12 +88,12 @@ def main() -> None:
         for name, mask in (("true", ~dop), ("doppelganger", dop)):
             span = f", weights {w[mask].min():.0f}-{w[mask].max():.0f}, total {w[mask].sum():.0f}" if mask.any() else ""
             print(f"  {name:12s} edges: {mask.sum():3d}{span}")
-        agree_truth = edge_residuals(R_rel, pairs, scene.gt_cam_from_world[:, :3, :3]) < AGREE_DEG
+        agree_truth = edge_rotation_residuals(pairs, R_rel, scene.gt_cam_from_world[:, :3, :3]) < AGREE_DEG
         rng = np.random.default_rng(args.seed)
         best = None
         for _ in range(args.trees):
-            agree = edge_residuals(R_rel, pairs, tree_rotations(scene.n_views, pairs, R_rel,
-                                                                 w * rng.uniform(size=len(w)))) < AGREE_DEG
+            agree = edge_rotation_residuals(pairs, R_rel, tree_rotations(scene.n_views, pairs, R_rel,
+                                                                         w * rng.uniform(size=len(w)))) < AGREE_DEG
             if best is None or w[agree].sum() > w[best].sum():
                 best = agree
         for name, agree in (("ground truth", agree_truth), (f"best of {args.trees} trees", best)):

@@ -1,6 +1,7 @@
 """The fold check (``gmsfm_lite.folds``) on the emulator: does it see every fold, and only folds?
 
     python benchmarks/folds.py [--seeds 0 1 2] [--shares 0 0.5 1.0] [--presets ...] [--solver adam|lm]
+    python benchmarks/folds.py --scene-files SCENE.npz ... [--solver adam|lm]
 
 Runs G-MASt3R-SfM on the doppelgänger courtyard for each share of the south wall repeated on the
 north wall (``SynthConfig.repeated_facade``) and on every other preset, each for each seed, and prints
@@ -9,6 +10,15 @@ and two margins: among the *close* pairs (overlap above ``min_overlap``, viewing
 ``max_angle_deg``, 20°) the smallest support (stacked below ``max_support``, 250), and among the
 pairs that overlap without that support the smallest viewing angle. A fold is missed when RRE is
 large and nothing is stacked; a false alarm is a stacked pair where RRE is small.
+
+GVP's loop check (``gmsfm_lite.loops``) marks the edges whose verified rotation is more than
+``GVPConfig.loop_tolerance_deg`` (45°) off the consensus of the graph's loops; the fold check then
+examines Eq. 1 without them (``RunResult.fold_placement``, where the margins above are measured). Per
+scene: how many edges break the loops, the smallest of their residuals, and the largest residual of
+the others (the margin on the other side). The totals at the end count folds named and false alarms.
+
+``--scene-files A.npz ...`` runs the same on scene files instead (real photos after ``gmsfm-lite
+predict``); RRE and the totals only where a file holds the true cameras.
 """
 
 from __future__ import annotations
@@ -16,11 +26,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 
 from gmsfm_lite.folds import FoldCheckConfig, pair_overlaps
 from gmsfm_lite.pipeline import PipelineConfig, run
+from gmsfm_lite.scene import read_scene
 from gmsfm_lite.synthetic import PRESETS, preset, synthesize
 
 
@@ -30,36 +42,58 @@ def main() -> None:
     parser.add_argument("--shares", type=float, nargs="+", default=[0.0, 0.5, 1.0])
     parser.add_argument("--presets", nargs="*", default=None,
                         help="other presets (default: every preset but the doppelgänger one)")
+    parser.add_argument("--scene-files", nargs="*", default=[], metavar="NPZ",
+                        help="only these scene files (e.g. real photos after gmsfm-lite predict), no presets")
     parser.add_argument("--solver", choices=("adam", "lm"), default="adam")
     args = parser.parse_args()
     base = PipelineConfig()
     config = dataclasses.replace(base, ba=dataclasses.replace(base.ba, solver=args.solver),
                                  alignment=dataclasses.replace(base.alignment, solver=args.solver))
-    check = FoldCheckConfig()
-    jobs = [(f"courtyard-doppelganger, share {s:g}", preset("courtyard-doppelganger", repeated_facade=s))
-            for s in args.shares]
-    others = args.presets if args.presets is not None else [p for p in PRESETS if p != "courtyard-doppelganger"]
-    jobs += [(name, preset(name)) for name in others]
-    print("| scene | seed | RRE ° | stacked pairs | top pair: overlap / angle / support | smallest support of a "
-          "close pair | smallest angle of an unsupported overlap |\n|---|---|---|---|---|---|---|")
+    if args.scene_files:
+        jobs = [(Path(f).name, [(None, read_scene(f))]) for f in args.scene_files]
+    else:
+        jobs = [(f"courtyard-doppelganger, share {s:g}", preset("courtyard-doppelganger", repeated_facade=s))
+                for s in args.shares]
+        others = args.presets if args.presets is not None else [p for p in PRESETS if p != "courtyard-doppelganger"]
+        jobs += [(name, preset(name)) for name in others]
+        jobs = [(label, [(seed, cfg) for seed in args.seeds]) for label, cfg in jobs]
+    print("| scene | seed | RRE ° | edges breaking the loops (smallest residual) | largest residual of the others | "
+          "stacked pairs | top pair: overlap / angle / support | smallest support of a close pair | smallest angle "
+          "of an unsupported overlap |\n|---|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
-    for label, cfg in jobs:
-        for seed in args.seeds:
-            scene, _ = synthesize(cfg, seed)
+    folds = named = clean = alarms = 0
+    for label, runs in jobs:
+        for seed, source in runs:
+            scene = synthesize(source, seed)[0] if seed is not None else source
             result = run(scene, "g-mast3r-sfm", config)
-            ga = result.alignment
-            placed = ga.aligned & ~result.reconstruction.pruned
-            overlap, angle, support = pair_overlaps(scene, ga.world_from_cam, ga.scale, placed, check,
-                                                    result.gvp.verification.intrinsics)
-            loose = (overlap > check.min_overlap) & (support < check.max_support)
-            close = (overlap > check.min_overlap) & (angle < check.max_angle_deg)
-            margin = f"{angle[loose].min():.1f}°" if loose.any() else "none"
-            weakest = f"{support[close].min():.0f}" if close.any() else "none"
-            top = result.stacked[0] if result.stacked else None
-            top_text = f"{top.overlap:.2f} / {top.angle_deg:.1f}° / {top.support:.0f}" if top else ""
-            print(f"| {label} | {seed} | {result.metrics['paper']['rre_mean']:.2f} | {len(result.stacked)} | "
-                  f"{top_text} | {weakest} | {margin} |", flush=True)
-    print(f"\n{time.perf_counter() - t0:.0f} s")
+            row, rre = table_row(scene, result, FoldCheckConfig())
+            if rre is not None:
+                folds, named = folds + (rre > 10), named + (rre > 10 and bool(result.stacked))
+                clean, alarms = clean + (rre <= 10), alarms + (rre <= 10 and bool(result.stacked))
+            print(f"| {label} | {'' if seed is None else seed} | {row} |", flush=True)
+    print(f"\nfolds (RRE > 10°) named: {named} of {folds}; false alarms (RRE ≤ 10°, a pair stacked): {alarms} of "
+          f"{clean}\n{time.perf_counter() - t0:.0f} s")
+
+
+def table_row(scene, result, check: FoldCheckConfig) -> tuple[str, float | None]:
+    """One scene's columns after the seed, and its RRE (None without ground truth)."""
+    ga = result.fold_placement  # the Eq. 1 the check examined
+    placed = ga.aligned & ~result.reconstruction.pruned
+    overlap, angle, support = pair_overlaps(scene, ga.world_from_cam, ga.scale, placed, check,
+                                            result.gvp.verification.intrinsics)
+    loose = (overlap > check.min_overlap) & (support < check.max_support)
+    close = (overlap > check.min_overlap) & (angle < check.max_angle_deg)
+    margin = f"{angle[loose].min():.1f}°" if loose.any() else "none"
+    weakest = f"{support[close].min():.0f}" if close.any() else "none"
+    top = result.stacked[0] if result.stacked else None
+    top_text = f"{top.overlap:.2f} / {top.angle_deg:.1f}° / {top.support:.0f}" if top else ""
+    g = result.gvp
+    breaking = g.loop_residual_deg[g.loop_breaking]
+    others = g.loop_residual_deg[~g.loop_breaking & np.isfinite(g.loop_residual_deg)]
+    breaking_text = f"{len(breaking)} ({breaking.min():.0f}°)" if len(breaking) else "0"
+    rre = result.metrics["paper"]["rre_mean"] if result.metrics else None
+    return (f"{'—' if rre is None else f'{rre:.2f}'} | {breaking_text} | {others.max(initial=0.0):.1f}° | "
+            f"{len(result.stacked)} | {top_text} | {weakest} | {margin}"), rre
 
 
 if __name__ == "__main__":

@@ -11,8 +11,9 @@ matcher gets; when they have nothing in common, the reconstruction is wrong abou
 For each matched pair ``(i, j)``, on the poses and pointmap scales of Eq. 1:
 
 * **overlap**: of ``samples`` keypoints of view i (a fixed draw), the share whose pointmap point,
-  moved into camera j, lands inside its image within ``radius`` (a share of the diagonal) of one of
-  j's keypoints, at that keypoint's depth within ``depth_tolerance`` — the smaller of both directions;
+  moved into camera j, lands on the surface j sees (:func:`~gmsfm_lite.two_view.on_surface`: inside
+  its image within ``radius``, a share of the diagonal, of one of j's keypoints at that keypoint's
+  depth, ``|log|`` of the depth ratio below ``depth_tolerance``) — the smaller of both directions;
 * **viewing angle**: the median, over those points, of the angle between the rays from the two
   camera centres (the larger of both directions);
 * **support**: the summed confidence of the pair's matches (all of them, verified or not) that land
@@ -34,6 +35,12 @@ Why each part (measured in docs/real-images.md, "Seeing the fold"):
   itself: the emulator's clean close pairs have 1,218 or more, but templeRing's multi-camera set,
   reconstructed right, has close pairs of 560 and 956 (images a few hundred pixels wide).
 
+**Which placement** (:func:`fold_check`): where GVP's loop check found edges that break the graph's
+loops (:mod:`gmsfm_lite.loops`), Eq. 1 is run once more without them and the check examines that
+placement. Under a fold those edges are its hinges: with them, Eq. 1 strikes a compromise in which
+the fold may stack no pair cleanly (the emulator's doppelgänger courtyards: 4 of 6 folds named
+on the run's own Eq. 1, 6 of 6 without the hinges). The run itself keeps every edge.
+
 This is a **check, not a fix**: it names the pairs and warns; which of the verified pairs made the
 fold, it does not say (the fold is the majority of the edge weight there).
 """
@@ -47,8 +54,9 @@ from typing import NamedTuple
 import numpy as np
 
 from . import two_view
+from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .errors import ConfigError
-from .gvp import pointmap_transfer
+from .gvp import GVPResult, pointmap_transfer
 from .pointmaps import intrinsics_from_scene
 from .scene import Scene
 
@@ -112,7 +120,7 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
         rows = rows[scene.kp_pts3d[rows, 2] > 0]
         if len(rows) == 0:
             continue
-        surface[v] = (cKDTree(scene.kp_xy[rows]), scale[v] * scene.kp_pts3d[rows, 2])
+        surface[v] = (scene.kp_xy[rows], scale[v] * scene.kp_pts3d[rows, 2], cKDTree(scene.kp_xy[rows]))
         pick = rows if len(rows) <= config.samples else np.sort(rng.choice(rows, config.samples, replace=False))
         T = world_from_cam[v]
         sample[v] = (scale[v] * scene.kp_pts3d[pick]) @ T[:3, :3].T + T[:3, 3]
@@ -121,18 +129,13 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
         """(share of i's samples on j's surface, median viewing angle there)."""
         cam_from_world = np.linalg.inv(world_from_cam[j])
         X = sample[i]
-        Y = X @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
-        uv, inside = two_view.project(K[j], Y, scene.image_sizes[j])
-        if not inside.any():
-            return 0.0, 180.0
-        tree, depth = surface[j]
-        dist, nearest = tree.query(uv[inside], k=1)
-        z = depth[nearest]
-        on = (dist < config.radius * float(np.hypot(*scene.image_sizes[j]))) & \
-             (np.abs(Y[inside, 2] - z) < config.depth_tolerance * z)
+        xy, depth, tree = surface[j]
+        on = two_view.on_surface(X @ cam_from_world[:3, :3].T + cam_from_world[:3, 3], K[j], scene.image_sizes[j], xy,
+                                 depth, config.radius * float(np.hypot(*scene.image_sizes[j])),
+                                 config.depth_tolerance, tree)
         if not on.any():
             return 0.0, 180.0
-        P = X[inside][on]
+        P = X[on]
         a, b = world_from_cam[i][:3, 3] - P, world_from_cam[j][:3, 3] - P
         cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
         return float(on.sum()) / len(X), float(np.degrees(np.arccos(np.clip(np.median(cos), -1.0, 1.0))))
@@ -177,14 +180,36 @@ def stacked_pairs(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
                         float(angle[p]), float(support[p])) for p in hit]
 
 
-def fold_warning(scene: Scene, stacked: list[StackedPair], limit: float = FoldCheckConfig.max_support) -> str | None:
+def fold_check(scene: Scene, alignment: AlignmentResult, gvp_result: GVPResult | None,
+               alignment_config: AlignmentConfig = AlignmentConfig(), config: FoldCheckConfig = FoldCheckConfig(),
+               device=None) -> tuple[list[StackedPair], AlignmentResult]:
+    """The check after Eq. 1 as a run does it: ``(stacked pairs, the placement examined)``.
+
+    The placement is ``alignment`` (the run's Eq. 1), unless GVP's loop check found edges that break
+    the graph's loops: then Eq. 1 again, with ``alignment_config``, on GVP's edges without them (module
+    docstring). Without GVP (MASt3R-SfM) there are no verified rotations, so no loop check.
+    """
+    placement = alignment
+    if gvp_result is not None and gvp_result.loop_breaking.any():
+        placement = global_alignment(scene, gvp_result.correspondences(scene, loop_consistent=True),
+                                     alignment_config, device=device)
+    pruned = gvp_result.pruned if gvp_result is not None else np.zeros(scene.n_views, bool)
+    known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
+    return stacked_pairs(scene, placement.world_from_cam, placement.scale, placement.aligned & ~pruned, config,
+                         known), placement
+
+
+def fold_warning(scene: Scene, stacked: list[StackedPair], limit: float = FoldCheckConfig.max_support,
+                 n_left_out: int = 0) -> str | None:
     """One line for the user when a reconstruction stacks views (None when it does not); ``limit``: the
-    check's ``max_support``."""
+    check's ``max_support``; ``n_left_out``: the edges the examined Eq. 1 left out (:func:`fold_check`)."""
     if not stacked:
         return None
     s = stacked[0]
     more = f" and {len(stacked) - 1} more pair(s)" if len(stacked) > 1 else ""
-    return (f"the reconstruction puts views {scene.view_names[s.view_a]} and {scene.view_names[s.view_b]}{more} "
+    which = (f"Eq. 1 without the {n_left_out} edge(s) that break the graph's loops" if n_left_out
+             else "the reconstruction")
+    return (f"{which} puts views {scene.view_names[s.view_a]} and {scene.view_names[s.view_b]}{more} "
             f"in one place, looking at one surface ({100 * s.overlap:.0f} % overlap, {s.angle_deg:.0f} deg apart), "
             f"yet few of their matches agree with that (support {s.support:.0f}, below {limit:g}): repeated "
             "structure may have folded the scene (docs/real-images.md, 'Repeated structure')")

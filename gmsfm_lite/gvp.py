@@ -13,6 +13,12 @@
 
        s_i = min_{u ∈ C_i, v ∉ C_i} dist(u, v) / Scale · 1 / log(1 + |C_i|)
 
+6. **Loop check** (not in the paper): each edge between kept views, how far its verified rotation
+   is off the consensus of the graph's loops (:mod:`gmsfm_lite.loops`); those more than
+   ``loop_tolerance_deg`` (45°) off *break* the loops. They stay in the graph and in the
+   optimisation (the paper's method); the fold check after Eq. 1 aligns without them
+   (:func:`gmsfm_lite.folds.fold_check`).
+
 Decisions the paper leaves open (each is a parameter; docs/gvp.md has the measurements):
 
 * **Which points are reprojected.** Triangulated RANSAC inliers always land near
@@ -64,6 +70,7 @@ from tqdm.auto import tqdm
 from . import two_view
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
+from .loops import loop_consensus
 from .parallel import map_in_threads
 from .pointmaps import intrinsics_from_scene
 from .scene import Scene, sum_per_pair
@@ -85,7 +92,9 @@ class GVPConfig:
     transfer_threshold: float | None = 0.05  # fraction of the image diagonal; None: in-image check only
     min_matches: int = 15  # fewer matches: the pair is not verified at all
     score_scale: str = "edge"  # "edge" (median edge length) or "diagonal" (literal Eq. 3)
-    seed: int = 0  # Louvain, spring layout and RANSAC
+    loop_tolerance_deg: float | None = 45.0  # this far off the loops' consensus, an edge breaks them (not in the paper)
+    loop_trees: int = 300  # random spanning trees for that consensus (gmsfm_lite.loops)
+    seed: int = 0  # Louvain, spring layout, RANSAC and the spanning trees
 
     def __post_init__(self):
         if self.score_scale not in SCORE_SCALES:
@@ -95,6 +104,11 @@ class GVPConfig:
                 raise ConfigError(f"{name} must be finite and > 0, got {getattr(self, name)}")
         if self.transfer_threshold is not None and self.transfer_threshold <= 0:
             raise ConfigError(f"transfer_threshold must be > 0 or None, got {self.transfer_threshold}")
+        if self.loop_tolerance_deg is not None and not (math.isfinite(self.loop_tolerance_deg)
+                                                         and 0 < self.loop_tolerance_deg < 180):
+            raise ConfigError(f"loop_tolerance_deg must be in (0, 180) degrees or None, got {self.loop_tolerance_deg}")
+        if self.loop_trees < 1:
+            raise ConfigError(f"loop_trees must be >= 1, got {self.loop_trees}")
         if self.min_matches < 8:
             raise ConfigError(f"min_matches must be >= 8 (the eight-point minimum), got {self.min_matches}")
 
@@ -405,6 +419,10 @@ class GVPResult:
         verification: per-pair verification.
         graph: the scene graph (all views as nodes; edges with ``weight`` and ``pair``).
         edge_pairs: (P,) bool, pair is an edge of the graph.
+        loop_residual_deg: (P,) each edge between kept views: how far its verified rotation is off
+            the consensus of the graph's loops (:func:`~gmsfm_lite.loops.loop_consensus`); NaN elsewhere.
+        loop_breaking: (P,) bool, edges off it by more than ``config.loop_tolerance_deg``: the fold
+            check after Eq. 1 aligns without them (:func:`gmsfm_lite.folds.fold_check`).
         communities: Louvain communities (sorted lists of views).
         community_of: (N,) community index of every view.
         positions: (N, 2) spring-layout positions.
@@ -427,12 +445,16 @@ class GVPResult:
     pruned_communities: list[int]
     kept: np.ndarray
     pruned: np.ndarray
+    loop_residual_deg: np.ndarray
+    loop_breaking: np.ndarray
     seconds: dict = field(default_factory=dict)
     fallback: str | None = None
 
-    def correspondences(self, scene: Scene) -> Correspondences:
-        """The matches the optimisers use after GVP: inliers of graph edges between kept views."""
-        return Correspondences.from_scene(scene, pair_mask=self.edge_pairs, match_mask=self.verification.inlier,
+    def correspondences(self, scene: Scene, loop_consistent: bool = False) -> Correspondences:
+        """The matches the optimisers use after GVP: inliers of graph edges between kept views
+        (``loop_consistent``: without the edges that break the graph's loops, as the fold check aligns)."""
+        edges = self.edge_pairs & ~self.loop_breaking if loop_consistent else self.edge_pairs
+        return Correspondences.from_scene(scene, pair_mask=edges, match_mask=self.verification.inlier,
                                           views=np.flatnonzero(self.kept))
 
     def kept_communities(self) -> list[list[int]]:
@@ -513,10 +535,32 @@ def gvp_from_verification(scene: Scene, verification: Verification, config: GVPC
         pruned[communities[c]] = True
     edge_pairs = np.zeros(scene.n_pairs, bool)
     edge_pairs[[d["pair"] for _, _, d in graph.edges(data=True)]] = True
+    t_graph = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    residual, breaking = loop_check(scene, verification, edge_pairs & ~pruned[scene.pair_index].any(1), config)
     return GVPResult(config=config, verification=verification, graph=graph, edge_pairs=edge_pairs,
                      communities=communities, community_of=community_of, positions=positions, scale=scale,
                      scores=scores, pruned_communities=pruned_c, kept=~pruned, pruned=pruned,
-                     seconds={"verification": verification.seconds, "graph": time.perf_counter() - t0})
+                     loop_residual_deg=residual, loop_breaking=breaking,
+                     seconds={"verification": verification.seconds, "graph": t_graph,
+                              "loops": time.perf_counter() - t0})
+
+
+def loop_check(scene: Scene, verification: Verification, edges: np.ndarray,
+               config: GVPConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The loop consistency of the ``edges`` (P,) bool (:mod:`gmsfm_lite.loops`): ``(residual_deg (P,),
+    breaking (P,) bool)``, NaN and False off the edges; nothing breaks when ``config.loop_tolerance_deg``
+    is None."""
+    residual = np.full(scene.n_pairs, np.nan)
+    breaking = np.zeros(scene.n_pairs, bool)
+    if config.loop_tolerance_deg is None or not edges.any():
+        return residual, breaking
+    e = np.flatnonzero(edges)
+    _, residual[e] = loop_consensus(scene.n_views, scene.pair_index[e], verification.cam_j_from_cam_i[e, :3, :3],
+                                    verification.inlier_conf[e], config.loop_tolerance_deg, config.loop_trees,
+                                    config.seed)
+    breaking[e] = residual[e] > config.loop_tolerance_deg
+    return residual, breaking
 
 
 def fallback_threshold(pair_sums: np.ndarray, threshold: float) -> float:

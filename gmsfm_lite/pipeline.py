@@ -38,7 +38,7 @@ from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
-from .folds import FoldCheckConfig, fold_warning, stacked_pairs
+from .folds import FoldCheckConfig, fold_check, fold_warning
 from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .metrics import evaluate, warn_unusable_ground_truth
@@ -93,6 +93,8 @@ class RunResult:
             ("adam" or "lm"; for MSO the inner optimiser of its stages), and Eq. 1's ``"scale_gauge"``.
         stacked: the pairs Eq. 1 put in one place though few of their matches agree (:mod:`~gmsfm_lite.folds`;
             a fold by repeated structure), most overlapping first; empty when none.
+        fold_placement: the Eq. 1 placement that check examined: ``alignment``, or Eq. 1 without the
+            edges GVP's loop check found breaking the graph's loops (:func:`~gmsfm_lite.folds.fold_check`).
     """
 
     method: str
@@ -104,6 +106,7 @@ class RunResult:
     metrics: dict = field(default_factory=dict)
     solver: dict = field(default_factory=dict)
     stacked: list = field(default_factory=list)
+    fold_placement: AlignmentResult | None = None
 
 
 def _view_groups(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, corr, alignment):
@@ -204,10 +207,9 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     alignment = global_alignment(scene, corr, config.alignment, device=device, progress=progress)
     timings["global_alignment"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
-    stacked = stacked_pairs(scene, alignment.world_from_cam, alignment.scale, alignment.aligned & ~pruned, config.folds,
-                            known)
-    if (note := fold_warning(scene, stacked, config.folds.max_support)) is not None:
+    stacked, placement = fold_check(scene, alignment, gvp_result, config.alignment, config.folds, device)
+    n_left_out = int(gvp_result.loop_breaking.sum()) if gvp_result is not None else 0
+    if (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out)) is not None:
         warnings.warn(note, GmsfmWarning, stacklevel=2)
     timings["fold_check"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -220,7 +222,7 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     return RunResult(method=method, reconstruction=recon, history=history, timings=timings,
                      alignment=alignment, gvp=gvp_result, metrics=evaluate(recon, scene),
                      solver={"global_alignment": alignment.solver, "bundle_adjustment": adjuster.config.solver,
-                             "scale_gauge": alignment.scale_gauge}, stacked=stacked)
+                             "scale_gauge": alignment.scale_gauge}, stacked=stacked, fold_placement=placement)
 
 
 def run_methods(scene: Scene, methods, config: PipelineConfig = PipelineConfig(), device=None,

@@ -62,8 +62,10 @@ def intrinsics_report(scene, refined_K: np.ndarray | None = None) -> dict:
 
 
 def gvp_report(g, names, scene) -> dict:
-    """Communities (by view name), their Eq. 3 scores, what was pruned and why, the graph's size."""
+    """Communities (by view name), their Eq. 3 scores, what was pruned and why, the graph's size, the edges
+    the loop check left out."""
     why = [{**w, "views": [str(names[v]) for v in w["views"]]} for w in g.why_pruned(scene)]
+    broken = np.flatnonzero(g.loop_breaking)
     return {
         "config": {k: v for k, v in vars(g.config).items()},
         "n_edges": int(g.graph.number_of_edges()),
@@ -74,4 +76,8 @@ def gvp_report(g, names, scene) -> dict:
         "why_pruned": why,
         "verification_s": round(float(g.verification.seconds), 4),
         "fallback": g.fallback,
+        # edges whose verified rotation the graph's loops contradict (gmsfm_lite.loops), not optimised
+        "loop_breaking": [{"views": [str(names[i]), str(names[j])],
+                           "residual_deg": round(float(g.loop_residual_deg[p]), 3)}
+                          for p, (i, j) in zip(broken, scene.pair_index[broken].tolist())],
     }

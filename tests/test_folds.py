@@ -37,6 +37,21 @@ def test_a_doppelganger_fold_is_named_and_every_pair_it_names_truly_shares_nothi
     assert len(notes) == 1 and scene.view_names[result.stacked[0].view_a] in notes[0]
 
 
+def test_a_fold_the_run_s_own_eq1_hides_is_named_on_eq1_without_the_edges_that_break_the_loops():
+    # seed 2: with the fold's hinges, Eq. 1 strikes a compromise in which no pair is stacked cleanly
+    scene, truth, result, notes = _run("courtyard-doppelganger", 2)
+    assert result.metrics["paper"]["rre_mean"] > 10 and result.gvp.loop_breaking.any()
+    ga = result.alignment
+    hidden = stacked_pairs(scene, ga.world_from_cam, ga.scale, ga.aligned & ~result.gvp.pruned,
+                           intrinsics=result.gvp.verification.intrinsics)
+    assert hidden == []
+    assert result.fold_placement is not ga and len(result.stacked) >= 3
+    assert all(truth.view_covisible[p.view_a, p.view_b] == 0 for p in result.stacked)
+    assert len(notes) == 1 and f"without the {int(result.gvp.loop_breaking.sum())} edge(s)" in notes[0]
+    # the run itself optimised every edge, hinges included
+    assert np.isin(np.flatnonzero(result.gvp.loop_breaking), result.gvp.correspondences(scene).pair).all()
+
+
 def test_the_same_walk_without_the_copy_stacks_nothing():
     _, _, result, notes = _run("courtyard-doppelganger", 1, repeated_facade=0.0)
     assert result.metrics["paper"]["rre_mean"] < 10

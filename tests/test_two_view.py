@@ -70,3 +70,19 @@ def test_the_users_of_two_view_geometry_call_no_opencv_pose_function_of_their_ow
     source = inspect.getsource(importlib.import_module(module))
     for call in ("findFundamentalMat", "recoverPose", "triangulatePoints", "undistortPoints"):
         assert f"cv2.{call}" not in source, f"{module} calls cv2.{call} itself instead of gmsfm_lite.two_view"
+
+
+def test_on_surface_keeps_points_where_a_keypoint_sees_their_depth_and_nothing_else():
+    K = np.array([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]])
+    xy = np.array([[50.0, 50.0], [20.0, 20.0]])
+    depth = np.array([4.0, 8.0])
+    Y = np.array([[0.0, 0, 4.0],             # on the first keypoint's surface
+                  [0.0, 0, 6.0],             # behind it
+                  [-0.3 * 8, -0.3 * 8, 8.0],   # on the second
+                  [0.0, 0, -4.0],            # behind the camera
+                  [10.0, 0, 4.0]])           # outside the image
+    on = two_view.on_surface(Y, K, (100, 100), xy, depth, radius_px=2.0, depth_tol=0.1)
+    assert on.tolist() == [True, False, True, False, False]
+    far = two_view.on_surface(Y + [0.1, 0, 0], K, (100, 100), xy, depth, radius_px=2.0, depth_tol=0.1)
+    assert not far[0]                        # 2.5 px from the keypoint: off its surface
+    assert not two_view.on_surface(Y, K, (100, 100), xy[:0], depth[:0], 2.0, 0.1).any()

@@ -749,10 +749,9 @@ def view_overlap(pts_a: np.ndarray, pts_b: np.ndarray, xy_b: np.ndarray, b_from_
     """Share of view a's points that view b sees at the same depth.
 
     A point of a (its camera frame) counts when, moved into b's frame by the
-    similarity ``X_b = s R X_a + t``, it lies in front of b, projects inside b's image
-    and within ``radius_px`` of a keypoint of b whose own point has the same depth
-    (``|log(z / z_b)| < depth_tol``): the point is on the surface b sees there, not
-    behind it.
+    similarity ``X_b = s R X_a + t``, it is on the surface b sees there, not behind it
+    (:func:`~gmsfm_lite.two_view.on_surface`: in front of b, inside its image, within
+    ``radius_px`` of a keypoint of b whose own point has its depth, ``|log(z / z_b)| < depth_tol``).
 
     Args:
         pts_a: (n_a, 3) points of view a, camera a's frame.
@@ -763,21 +762,12 @@ def view_overlap(pts_a: np.ndarray, pts_b: np.ndarray, xy_b: np.ndarray, b_from_
     Returns:
         The share in [0, 1] (0 for an empty ``pts_a``).
     """
-    from scipy.spatial import cKDTree
-
-    if not len(pts_a) or not len(pts_b):
+    if not len(pts_a):
         return 0.0
     scale, R, t = b_from_a
     X = scale * pts_a @ np.asarray(R).T + np.asarray(t).reshape(1, 3)
-    uv, inside = two_view.project(np.asarray(K_b), X, size_b)
-    if not inside.any():
-        return 0.0
-    z_b = np.append(pts_b[:, 2], np.nan)  # index n_b: no keypoint near
-    _, idx = cKDTree(xy_b).query(uv[inside], k=min(8, len(xy_b)), distance_upper_bound=radius_px)
-    near = z_b[np.minimum(idx.reshape(inside.sum(), -1), len(pts_b))]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        agree = np.abs(np.log(near / X[inside, 2:3])) < depth_tol
-    return float(agree.any(1).sum() / len(X))
+    on = two_view.on_surface(X, K_b, size_b, xy_b, pts_b[:, 2], radius_px, depth_tol)
+    return float(on.sum() / len(X))
 
 
 def pair_overlap(pts_i: np.ndarray, pts_j: np.ndarray, xy_i: np.ndarray, xy_j: np.ndarray,

@@ -1,0 +1,156 @@
+"""Loop consistency: the verified edges whose relative rotation the graph's loops contradict.
+
+Round any cycle of the scene graph the verified relative rotations ``R_j R_i^T`` must compose
+to the identity. A **consensus** gives every view one rotation so that as much edge weight as
+possible agrees with it: each of ``trees`` random maximum spanning trees (each edge's weight times
+a uniform draw) fixes the view rotations by chaining its edges, the tree whose rotations explain
+the largest summed weight (edges within ``tolerance_deg``) wins, and robust rotation averaging
+from it spreads each loop's drift over its edges (:func:`robust_rotation_averaging`). An edge off that
+consensus by more than ``tolerance_deg`` **breaks its loops** (GVP's step 6,
+:func:`gmsfm_lite.gvp.loop_check`).
+
+Why 45°: verification gets some rotations wrong by tens of degrees (near-planar pairs: the 88-view
+street has an edge 32° off the truth, the consensus puts it at 30°), while repeated structure
+turns views by the turn between the copies: the emulator's doppelgänger edges, and the true
+edges a fold contradicts, are half a turn off; four alike walls of a courtyard would be a
+quarter turn off, and 45° is half of that (docs/real-images.md, "Seeing the fold").
+
+Why it only informs a check, and never removes an edge from the optimisation:
+
+* where wrong edges outnumber the true ones they contradict, the consensus is the wrong one.
+  Repeated structure is that case: a fold contradicts only the few true edges at its hinges, the
+  truth every doppelgänger edge, so the edges that break the loops are the hinges. Eq. 1 without
+  them folds cleanly, and that is what the fold check after Eq. 1 examines
+  (:func:`gmsfm_lite.folds.fold_check`): in the compromise Eq. 1 strikes with them, a fold may
+  stack no pair cleanly;
+* where every rotation is wrong the same way, the loops add the errors up. On templeRing's
+  multi-camera set the pointmaps' focals, before Eq. 2, bias the verified rotations alike; round
+  the ring that adds up to one true edge 163° off the consensus (19° off the truth). Leaving it
+  out of the optimisation cost AUC@5 85.8 → 68.4 (docs/real-images.md, "Seeing the fold").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+from scipy.sparse.linalg import spsolve
+
+from .errors import ConfigError
+from .geometry import rotation_angle_deg
+
+
+def edge_rotation_residuals(pairs: np.ndarray, R_j_from_i: np.ndarray, R_cam_from_world: np.ndarray) -> np.ndarray:
+    """Angle (°) between each edge's relative rotation and the one the view rotations imply.
+
+    Args:
+        pairs: (E, 2) view indices ``(i, j)``; R_j_from_i: (E, 3, 3) the edges' ``R_j R_i^T``;
+        R_cam_from_world: (N, 3, 3) view rotations.
+
+    Returns (E,) degrees in [0, 180].
+    """
+    implied = R_cam_from_world[pairs[:, 1]] @ np.transpose(R_cam_from_world[pairs[:, 0]], (0, 2, 1))
+    return rotation_angle_deg(np.transpose(R_j_from_i, (0, 2, 1)) @ implied)
+
+
+def tree_rotations(n_views: int, pairs: np.ndarray, R_j_from_i: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """View rotations (N, 3, 3) chained along the maximum spanning tree of the edges under ``keys`` (E,) > 0.
+
+    Each connected component starts from the identity at its lowest view; views on no edge keep it.
+    """
+    R = np.tile(np.eye(3), (n_views, 1, 1))
+    # a spanning tree depends only on the order of the weights: the minimum of 1/key is the maximum of key
+    graph = coo_matrix((1.0 / keys, (pairs[:, 0], pairs[:, 1])), shape=(n_views, n_views)).tocsr()
+    tree = minimum_spanning_tree(graph)
+    tree = (tree + tree.T).tocsr()
+    edge_of = {(int(i), int(j)): e for e, (i, j) in enumerate(pairs.tolist())}
+    _, component = connected_components(tree, directed=False)
+    for c in np.unique(component):
+        root = int(np.flatnonzero(component == c)[0])
+        order, parent = breadth_first_order(tree, root, directed=False)
+        for b in order[1:]:
+            a = int(parent[b])
+            e = edge_of.get((a, int(b)))
+            R[b] = R_j_from_i[e] @ R[a] if e is not None else R_j_from_i[edge_of[(int(b), a)]].T @ R[a]
+    return R
+
+
+def loop_consensus(n_views: int, pairs: np.ndarray, R_j_from_i: np.ndarray, weights: np.ndarray,
+                   tolerance_deg: float = 45.0, trees: int = 300, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The view rotations that most edge weight agrees with, and each edge's residual against them.
+
+    Args:
+        n_views: N; pairs: (E, 2) the edges; R_j_from_i: (E, 3, 3) their verified relative rotations;
+        weights: (E,) > 0 (GVP's summed inlier confidences); tolerance_deg: an edge agrees within it;
+        trees: random spanning trees tried; seed: their draw.
+
+    Returns ``(R_cam_from_world (N, 3, 3), residual_deg (E,))``. Deterministic in ``seed``.
+    """
+    if not (np.isfinite(tolerance_deg) and 0 < tolerance_deg < 180):
+        raise ConfigError(f"the loop tolerance must be in (0, 180) degrees, got {tolerance_deg}")
+    if trees < 1:
+        raise ConfigError(f"the loop consensus needs at least 1 spanning tree, got {trees}")
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    weights = np.asarray(weights, np.float64)
+    if len(pairs) == 0:
+        return np.tile(np.eye(3), (n_views, 1, 1)), np.zeros(0)
+    n_components = connected_components(
+        coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n_views, n_views)), directed=False)[0]
+    if len(pairs) == n_views - n_components:  # a forest: no loop, every edge is a tree edge
+        R = tree_rotations(n_views, pairs, R_j_from_i, weights)
+        return R, edge_rotation_residuals(pairs, R_j_from_i, R)
+    rng = np.random.default_rng(seed)
+    best, best_score = None, -1.0
+    for _ in range(trees):
+        R = tree_rotations(n_views, pairs, R_j_from_i, weights * rng.uniform(0.05, 1.0, len(weights)))
+        score = float(weights[edge_rotation_residuals(pairs, R_j_from_i, R) < tolerance_deg].sum())
+        if score > best_score:
+            best, best_score = R, score
+    R = robust_rotation_averaging(n_views, pairs, R_j_from_i, weights, best, scale_deg=tolerance_deg / 2)
+    return R, edge_rotation_residuals(pairs, R_j_from_i, R)
+
+
+def robust_rotation_averaging(n_views: int, pairs: np.ndarray, R_j_from_i: np.ndarray, weights: np.ndarray,
+                              R_start: np.ndarray, scale_deg: float = 15.0, rounds: int = 10) -> np.ndarray:
+    """View rotations (N, 3, 3) that spread each loop's drift over its edges, from ``R_start``.
+
+    A tree leaves all of a long loop's drift on the one edge that closes it. Here every edge
+    pulls: chordal averaging (least squares on ``||R_j - R_ji R_i||_F``, the lowest view of each
+    connected component held at its start) re-weighted ``rounds`` times by the Cauchy weight
+    ``1 / (1 + (r / scale_deg)^2)`` of each edge's residual ``r``, so that an edge half a turn off
+    pulls with a hundredth of its weight. Each solution is projected onto the rotations by SVD.
+    """
+    n_edges = len(pairs)
+    _, component = connected_components(
+        coo_matrix((np.ones(n_edges), (pairs[:, 0], pairs[:, 1])), shape=(n_views, n_views)), directed=False)
+    fixed = np.zeros(n_views, bool)
+    fixed[[int(np.flatnonzero(component == c)[0]) for c in np.unique(component)]] = True
+    free = np.flatnonzero(~fixed)
+    column = np.full(n_views, -1)
+    column[free] = np.arange(len(free))
+    eye = np.eye(3)
+    R = np.array(R_start, float)
+    for _ in range(rounds):
+        residual = edge_rotation_residuals(pairs, R_j_from_i, R)
+        sw = np.sqrt(weights / (1.0 + (residual / scale_deg) ** 2))
+        # one 3-row block per edge: sqrt(w) (X_j - M X_i) = 0, X the stacked 3x3 view blocks
+        rows, cols, vals = [], [], []
+        rhs = np.zeros((3 * n_edges, 3))
+        for side, block in ((1, np.broadcast_to(eye, R_j_from_i.shape)), (0, -R_j_from_i)):
+            v = pairs[:, side]
+            scaled = block * sw[:, None, None]
+            on = ~fixed[v]
+            e_idx, a, b = np.nonzero(np.broadcast_to(on[:, None, None], scaled.shape))
+            rows.append(3 * e_idx + a)
+            cols.append(3 * column[v[e_idx]] + b)
+            vals.append(scaled[e_idx, a, b])
+            held = np.flatnonzero(~on)
+            rhs[(3 * held[:, None] + np.arange(3)).ravel()] -= (scaled[held] @ R[v[held]]).reshape(-1, 3)
+        A = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(3 * n_edges, 3 * len(free))).tocsr()
+        X = spsolve((A.T @ A).tocsc(), A.T @ rhs).reshape(len(free), 3, 3)
+        U, _, Vt = np.linalg.svd(X)
+        D = np.ones((len(free), 3))
+        D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+        R[free] = (U * D[:, None, :]) @ Vt
+    return R
