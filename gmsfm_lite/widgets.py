@@ -415,7 +415,7 @@ def bundle_adjustment_panel(scene, alignment: AlignmentResult, iterations: int =
 
 def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0, louvain_resolution: float = 1.0,
               spring_k: float = 0.8, separation_threshold: float = 1.5, score_scale: str = "edge",
-              seed: int = 0) -> PanelResult:
+              loop_tolerance_deg: float = 45.0, seed: int = 0) -> PanelResult:
     """Notebook 04: re-run the graph half of GVP with these knobs on a fixed verification.
 
     Draws the scene graph (``figures.scene_graph``: communities, layout, Eq. 3 scores,
@@ -424,9 +424,10 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
     Louvain resolution 1.0, spring repulsion 0.8, separation threshold 1.5;
     ``score_scale`` is this library's "edge" (Scale = median edge length in the layout)
     or the literal "diagonal" (Scale = the layout's diagonal; scores then never exceed
-    1/ln 2).
+    1/ln 2). ``loop_tolerance_deg``: the loop check's (this library's 45°), which marks
+    the edges whose rotation the graph's loops contradict by more.
 
-    Numbers: ``n_edges``, ``n_communities``, ``n_pruned_communities``, ``n_pruned_views``,
+    Numbers: ``n_edges``, ``n_loop_breaking``, ``max_loop_residual_deg`` (of any edge; 0 without edges), ``n_communities``, ``n_pruned_communities``, ``n_pruned_views``,
     ``scale``, ``max_score``, ``max_scene_score`` (highest score of a community without a
     planted view), ``min_planted_score`` (lowest score of a community holding one; NaN
     when none does), ``precision``, ``recall`` (pruned views against the planted ones;
@@ -437,7 +438,7 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
     t0 = time.perf_counter()
     config = GVPConfig(conf_threshold=float(conf_threshold), louvain_resolution=float(louvain_resolution),
                        spring_k=float(spring_k), separation_threshold=float(separation_threshold),
-                       score_scale=str(score_scale), seed=int(seed))
+                       score_scale=str(score_scale), loop_tolerance_deg=float(loop_tolerance_deg), seed=int(seed))
     result = gvp_from_verification(scene, verification, config)
     seconds = time.perf_counter() - t0
     planted = scene.gt_outlier
@@ -448,6 +449,8 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
                          else (float("nan"), float("nan")))
     numbers = {
         "n_edges": int(result.graph.number_of_edges()),
+        "n_loop_breaking": int(result.loop_breaking.sum()),
+        "max_loop_residual_deg": float(np.nanmax(result.loop_residual_deg, initial=0.0)),
         "n_communities": len(result.communities),
         "n_pruned_communities": len(result.pruned_communities),
         "n_pruned_views": int(result.pruned.sum()),
@@ -474,6 +477,8 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
                else f"precision - (nothing pruned), recall {recall:.2f}")
     lines = [f"edges {numbers['n_edges']} (inlier confidence > {conf_threshold:g}), "
              f"{numbers['n_communities']} communities, Scale = {result.scale:.4g} ({score_scale})",
+             f"loop check: {numbers['n_loop_breaking']} edge(s) more than {loop_tolerance_deg:g} deg off the loops' "
+             f"consensus (largest residual {numbers['max_loop_residual_deg']:.1f} deg)",
              f"pruned: {numbers['n_pruned_views']} views in {numbers['n_pruned_communities']} communities; "
              f"{quality}  ({seconds:.2f} s)", "",
              "community  size  score    pruned  planted  views"]

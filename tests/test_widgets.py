@@ -243,6 +243,11 @@ def test_gvp_panel_numbers_follow_the_knobs(small_outliers, capsys):
     broken = gw.gvp_panel(scene, result.verification, conf_threshold=3000)
     assert broken["n_spared_communities"] == 1 and broken["n_pruned_communities"] == broken["n_communities"] - 1
     assert "kept*" in broken.table and "never prunes them all" in broken.table
+    # the loop check: nothing breaks the arc's loops at 45 degrees; a tolerance below the largest residual marks edges
+    assert default["n_loop_breaking"] == 0 and 0 < default["max_loop_residual_deg"] < 45
+    tight = gw.gvp_panel(scene, result.verification, loop_tolerance_deg=default["max_loop_residual_deg"] / 2)
+    assert tight["n_loop_breaking"] >= 1 and tight["n_edges"] == default["n_edges"]
+    assert "loop check: 0 edge(s)" in default.table
     finer = gw.gvp_panel(scene, result.verification, louvain_resolution=3.0)
     assert finer["n_communities"] >= default["n_communities"]
     assert gw.gvp_panel(scene, result.verification).numbers.keys() == default.numbers.keys()
