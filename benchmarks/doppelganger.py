@@ -89,6 +89,8 @@ def main() -> None:
             span = f", weights {w[mask].min():.0f}-{w[mask].max():.0f}, total {w[mask].sum():.0f}" if mask.any() else ""
             print(f"  {name:12s} edges: {mask.sum():3d}{span}")
         agree_truth = edge_rotation_residuals(pairs, R_rel, scene.gt_cam_from_world[:, :3, :3]) < AGREE_DEG
+        # the trees' own rotations at 5°, as measured on 2026-12-23 (docs/real-images.md), not
+        # loops.loop_consensus, which averages the best tree's rotations before it judges an edge
         rng = np.random.default_rng(args.seed)
         best = None
         for _ in range(args.trees):

@@ -120,7 +120,7 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
         rows = rows[scene.kp_pts3d[rows, 2] > 0]
         if len(rows) == 0:
             continue
-        surface[v] = (scene.kp_xy[rows], scale[v] * scene.kp_pts3d[rows, 2], cKDTree(scene.kp_xy[rows]))
+        surface[v] = (cKDTree(scene.kp_xy[rows]), scale[v] * scene.kp_pts3d[rows, 2])
         pick = rows if len(rows) <= config.samples else np.sort(rng.choice(rows, config.samples, replace=False))
         T = world_from_cam[v]
         sample[v] = (scale[v] * scene.kp_pts3d[pick]) @ T[:3, :3].T + T[:3, 3]
@@ -129,10 +129,10 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
         """(share of i's samples on j's surface, median viewing angle there)."""
         cam_from_world = np.linalg.inv(world_from_cam[j])
         X = sample[i]
-        xy, depth, tree = surface[j]
-        on = two_view.on_surface(X @ cam_from_world[:3, :3].T + cam_from_world[:3, 3], K[j], scene.image_sizes[j], xy,
-                                 depth, config.radius * float(np.hypot(*scene.image_sizes[j])),
-                                 config.depth_tolerance, tree)
+        keypoints, depth = surface[j]
+        on = two_view.on_surface(X @ cam_from_world[:3, :3].T + cam_from_world[:3, 3], K[j], scene.image_sizes[j],
+                                 keypoints, depth, config.radius * float(np.hypot(*scene.image_sizes[j])),
+                                 config.depth_tolerance)
         if not on.any():
             return 0.0, 180.0
         P = X[on]
@@ -187,7 +187,9 @@ def fold_check(scene: Scene, alignment: AlignmentResult, gvp_result: GVPResult |
 
     The placement is ``alignment`` (the run's Eq. 1), unless GVP's loop check found edges that break
     the graph's loops: then Eq. 1 again, with ``alignment_config``, on GVP's edges without them (module
-    docstring). Without GVP (MASt3R-SfM) there are no verified rotations, so no loop check.
+    docstring). Where leaving them out cuts the graph, that Eq. 1 places only its anchor's part, and
+    the check examines those views (:func:`fold_warning` says how many it could not). Without GVP
+    (MASt3R-SfM) there are no verified rotations, so no loop check.
     """
     placement = alignment
     if gvp_result is not None and gvp_result.loop_breaking.any():
@@ -200,15 +202,18 @@ def fold_check(scene: Scene, alignment: AlignmentResult, gvp_result: GVPResult |
 
 
 def fold_warning(scene: Scene, stacked: list[StackedPair], limit: float = FoldCheckConfig.max_support,
-                 n_left_out: int = 0) -> str | None:
+                 n_left_out: int = 0, n_unplaced: int = 0) -> str | None:
     """One line for the user when a reconstruction stacks views (None when it does not); ``limit``: the
-    check's ``max_support``; ``n_left_out``: the edges the examined Eq. 1 left out (:func:`fold_check`)."""
+    check's ``max_support``; ``n_left_out``: the edges the examined Eq. 1 left out, ``n_unplaced``: the
+    views it could not place that the run's Eq. 1 did (:func:`fold_check`)."""
     if not stacked:
         return None
     s = stacked[0]
     more = f" and {len(stacked) - 1} more pair(s)" if len(stacked) > 1 else ""
     which = (f"Eq. 1 without the {n_left_out} edge(s) that break the graph's loops" if n_left_out
              else "the reconstruction")
+    if n_unplaced:
+        which += f" (which places {n_unplaced} view(s) fewer)"
     return (f"{which} puts views {scene.view_names[s.view_a]} and {scene.view_names[s.view_b]}{more} "
             f"in one place, looking at one surface ({100 * s.overlap:.0f} % overlap, {s.angle_deg:.0f} deg apart), "
             f"yet few of their matches agree with that (support {s.support:.0f}, below {limit:g}): repeated "

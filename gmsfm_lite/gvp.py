@@ -521,7 +521,7 @@ def graph_analysis(n_views: int, pair_index: np.ndarray, weights: np.ndarray, co
 
 
 def gvp_from_verification(scene: Scene, verification: Verification, config: GVPConfig = GVPConfig()) -> GVPResult:
-    """GVP's steps 2-5 (graph, Louvain, layout, Eq. 3, pruning) on an existing pair verification.
+    """GVP's steps 2-6 (graph, Louvain, layout, Eq. 3, pruning, loop check) on an existing pair verification.
 
     The verification does not depend on the graph's knobs, so a notebook can move
     the thresholds and re-run this in milliseconds. A threshold that leaves no edge
@@ -553,9 +553,9 @@ def loop_check(scene: Scene, verification: Verification, edges: np.ndarray,
     is None."""
     residual = np.full(scene.n_pairs, np.nan)
     breaking = np.zeros(scene.n_pairs, bool)
-    if config.loop_tolerance_deg is None or not edges.any():
+    e = np.flatnonzero(edges & np.isfinite(verification.cam_j_from_cam_i).all((1, 2)))  # an edge has a pose; be sure
+    if config.loop_tolerance_deg is None or len(e) == 0:
         return residual, breaking
-    e = np.flatnonzero(edges)
     _, residual[e] = loop_consensus(scene.n_views, scene.pair_index[e], verification.cam_j_from_cam_i[e, :3, :3],
                                     verification.inlier_conf[e], config.loop_tolerance_deg, config.loop_trees,
                                     config.seed)
@@ -604,7 +604,7 @@ def no_edge_reason(verification: Verification, config: GVPConfig) -> str:
 
 
 def gvp(scene: Scene, config: GVPConfig = GVPConfig(), progress: bool = False) -> GVPResult:
-    """Graph-based View Pruning of a scene (verification, graph, Louvain, layout, Eq. 3).
+    """Graph-based View Pruning of a scene (verification, graph, Louvain, layout, Eq. 3, loop check).
 
     No dead end: when no pair's verified sum exceeds ``conf_threshold``, the threshold
     is lowered (:func:`fallback_threshold`), a :class:`GmsfmWarning` says so, and the

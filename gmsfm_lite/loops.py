@@ -10,10 +10,10 @@ consensus by more than ``tolerance_deg`` **breaks its loops** (GVP's step 6,
 :func:`gmsfm_lite.gvp.loop_check`).
 
 Why 45°: verification gets some rotations wrong by tens of degrees (near-planar pairs: the 88-view
-street has an edge 32° off the truth, the consensus puts it at 30°), while repeated structure
+street has an edge 32° off the truth, the consensus puts it at 28.2°), while repeated structure
 turns views by the turn between the copies: the emulator's doppelgänger edges, and the true
 edges a fold contradicts, are half a turn off; four alike walls of a courtyard would be a
-quarter turn off, and 45° is half of that (docs/real-images.md, "Seeing the fold").
+quarter turn off, and 45° is half of that (docs/real-images.md, "Which placement the check examines").
 
 Why it only informs a check, and never removes an edge from the optimisation:
 
@@ -26,7 +26,8 @@ Why it only informs a check, and never removes an edge from the optimisation:
 * where every rotation is wrong the same way, the loops add the errors up. On templeRing's
   multi-camera set the pointmaps' focals, before Eq. 2, bias the verified rotations alike; round
   the ring that adds up to one true edge 163° off the consensus (19° off the truth). Leaving it
-  out of the optimisation cost AUC@5 85.8 → 68.4 (docs/real-images.md, "Seeing the fold").
+  out of the optimisation cost AUC@5 85.8 → 68.4 (docs/real-images.md, "Which placement the check
+  examines").
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components, mini
 from scipy.sparse.linalg import spsolve
 
 from .errors import ConfigError
-from .geometry import rotation_angle_deg
+from .geometry import nearest_rotation, rotation_angle_deg
 
 
 def edge_rotation_residuals(pairs: np.ndarray, R_j_from_i: np.ndarray, R_cam_from_world: np.ndarray) -> np.ndarray:
@@ -92,6 +93,12 @@ def loop_consensus(n_views: int, pairs: np.ndarray, R_j_from_i: np.ndarray, weig
         raise ConfigError(f"the loop consensus needs at least 1 spanning tree, got {trees}")
     pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
     weights = np.asarray(weights, np.float64)
+    R_j_from_i = np.asarray(R_j_from_i, np.float64)
+    if R_j_from_i.shape != (len(pairs), 3, 3) or weights.shape != (len(pairs),):
+        raise ConfigError(f"the loop consensus needs one 3x3 rotation and one weight per edge: {len(pairs)} edges, "
+                          f"rotations {R_j_from_i.shape}, weights {weights.shape}")
+    if not (np.isfinite(R_j_from_i).all() and np.isfinite(weights).all() and (weights > 0).all()):
+        raise ConfigError("the loop consensus needs finite rotations and finite weights > 0 on every edge")
     if len(pairs) == 0:
         return np.tile(np.eye(3), (n_views, 1, 1)), np.zeros(0)
     n_components = connected_components(
@@ -118,7 +125,8 @@ def robust_rotation_averaging(n_views: int, pairs: np.ndarray, R_j_from_i: np.nd
     pulls: chordal averaging (least squares on ``||R_j - R_ji R_i||_F``, the lowest view of each
     connected component held at its start) re-weighted ``rounds`` times by the Cauchy weight
     ``1 / (1 + (r / scale_deg)^2)`` of each edge's residual ``r``, so that an edge half a turn off
-    pulls with a hundredth of its weight. Each solution is projected onto the rotations by SVD.
+    pulls with 1/65 of its weight at the 22.5° :func:`loop_consensus` uses. Each solution is projected
+    onto the rotations (:func:`~gmsfm_lite.geometry.nearest_rotation`).
     """
     n_edges = len(pairs)
     _, component = connected_components(
@@ -148,9 +156,5 @@ def robust_rotation_averaging(n_views: int, pairs: np.ndarray, R_j_from_i: np.nd
             rhs[(3 * held[:, None] + np.arange(3)).ravel()] -= (scaled[held] @ R[v[held]]).reshape(-1, 3)
         A = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                        shape=(3 * n_edges, 3 * len(free))).tocsr()
-        X = spsolve((A.T @ A).tocsc(), A.T @ rhs).reshape(len(free), 3, 3)
-        U, _, Vt = np.linalg.svd(X)
-        D = np.ones((len(free), 3))
-        D[:, 2] = np.sign(np.linalg.det(U @ Vt))
-        R[free] = (U * D[:, None, :]) @ Vt
+        R[free] = nearest_rotation(spsolve((A.T @ A).tocsc(), A.T @ rhs).reshape(len(free), 3, 3))
     return R

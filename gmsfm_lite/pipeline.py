@@ -91,8 +91,8 @@ class RunResult:
         metrics: :func:`~gmsfm_lite.metrics.evaluate` when the scene has ground truth, else {}.
         solver: the solver that ran each equation, ``{"global_alignment": ..., "bundle_adjustment": ...}``
             ("adam" or "lm"; for MSO the inner optimiser of its stages), and Eq. 1's ``"scale_gauge"``.
-        stacked: the pairs Eq. 1 put in one place though few of their matches agree (:mod:`~gmsfm_lite.folds`;
-            a fold by repeated structure), most overlapping first; empty when none.
+        stacked: the pairs ``fold_placement`` puts in one place though few of their matches agree
+            (:mod:`~gmsfm_lite.folds`; a fold by repeated structure), most overlapping first; empty when none.
         fold_placement: the Eq. 1 placement that check examined: ``alignment``, or Eq. 1 without the
             edges GVP's loop check found breaking the graph's loops (:func:`~gmsfm_lite.folds.fold_check`).
     """
@@ -209,7 +209,8 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     t0 = time.perf_counter()
     stacked, placement = fold_check(scene, alignment, gvp_result, config.alignment, config.folds, device)
     n_left_out = int(gvp_result.loop_breaking.sum()) if gvp_result is not None else 0
-    if (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out)) is not None:
+    n_unplaced = int((alignment.aligned & ~placement.aligned).sum())
+    if (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out, n_unplaced)) is not None:
         warnings.warn(note, GmsfmWarning, stacklevel=2)
     timings["fold_check"] = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -76,7 +76,8 @@ def gvp_report(g, names, scene) -> dict:
         "why_pruned": why,
         "verification_s": round(float(g.verification.seconds), 4),
         "fallback": g.fallback,
-        # edges whose verified rotation the graph's loops contradict (gmsfm_lite.loops), not optimised
+        # edges whose verified rotation the graph's loops contradict (gmsfm_lite.loops); optimised like the others,
+        # left out only of the fold check's Eq. 1
         "loop_breaking": [{"views": [str(names[i]), str(names[j])],
                            "residual_deg": round(float(g.loop_residual_deg[p]), 3)}
                           for p, (i, j) in zip(broken, scene.pair_index[broken].tolist())],

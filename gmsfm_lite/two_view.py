@@ -41,28 +41,27 @@ def project(K: np.ndarray, Y: np.ndarray, size) -> tuple[np.ndarray, np.ndarray]
     return uv, front & inside_image(uv, size)
 
 
-def on_surface(Y: np.ndarray, K: np.ndarray, size, xy: np.ndarray, depth: np.ndarray, radius_px: float,
-               depth_tol: float, tree=None) -> np.ndarray:
+def on_surface(Y: np.ndarray, K: np.ndarray, size, keypoints, depth: np.ndarray, radius_px: float,
+               depth_tol: float) -> np.ndarray:
     """Which points lie on the surface a camera sees: (M,) bool.
 
     A point ``Y`` (M, 3), in the camera's frame, counts when it is in front of the camera, projects
     inside the image and one of the (up to 8) keypoints nearest its pixel within ``radius_px`` has
-    its depth: ``|log(z / depth)| < depth_tol``, with ``xy`` (K, 2) the keypoints and ``depth`` (K,)
-    their own depths. The classical front end measures a pair's overlap with it, the fold check the
-    views a reconstruction stacks. ``tree``: ``scipy.spatial.cKDTree(xy)``, where one is at hand.
+    its depth: ``|log(z / depth)| < depth_tol``, with ``keypoints`` a ``scipy.spatial.cKDTree`` of the
+    camera's keypoint pixels (K, 2) and ``depth`` (K,) their own depths, in the tree's order. The
+    classical front end measures a pair's overlap with it, the fold check the views a reconstruction
+    stacks.
     """
-    from scipy.spatial import cKDTree
-
     on = np.zeros(len(Y), bool)
-    if not len(Y) or not len(xy):
+    n_kp = keypoints.n
+    if not len(Y) or n_kp == 0:
         return on
     uv, inside = project(np.asarray(K, float), Y, size)
     if not inside.any():
         return on
-    tree = cKDTree(xy) if tree is None else tree
     z = np.append(np.asarray(depth, float), np.nan)  # index K: no keypoint near
-    _, idx = tree.query(uv[inside], k=min(8, len(xy)), distance_upper_bound=radius_px)
-    near = z[np.minimum(idx.reshape(int(inside.sum()), -1), len(xy))]
+    _, idx = keypoints.query(uv[inside], k=min(8, n_kp), distance_upper_bound=radius_px)
+    near = z[np.minimum(idx.reshape(int(inside.sum()), -1), n_kp)]
     with np.errstate(divide="ignore", invalid="ignore"):
         on[inside] = (np.abs(np.log(near / Y[inside, 2:3])) < depth_tol).any(1)
     return on

@@ -427,8 +427,8 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
     1/ln 2). ``loop_tolerance_deg``: the loop check's (this library's 45°), which marks
     the edges whose rotation the graph's loops contradict by more.
 
-    Numbers: ``n_edges``, ``n_loop_breaking``, ``max_loop_residual_deg`` (of any edge; 0 without edges), ``n_communities``, ``n_pruned_communities``, ``n_pruned_views``,
-    ``scale``, ``max_score``, ``max_scene_score`` (highest score of a community without a
+    Numbers: ``n_edges``, ``n_loop_breaking``, ``max_loop_residual_deg`` (of any edge between kept
+    views; 0 without one), ``n_communities``, ``n_pruned_communities``, ``n_pruned_views``, ``scale``, ``max_score``, ``max_scene_score`` (highest score of a community without a
     planted view), ``min_planted_score`` (lowest score of a community holding one; NaN
     when none does), ``precision``, ``recall`` (pruned views against the planted ones;
     NaN without ground truth; precision is 1 by convention when nothing is pruned, which

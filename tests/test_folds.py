@@ -7,7 +7,7 @@ import pytest
 
 from gmsfm_lite.errors import ConfigError, GmsfmWarning
 from gmsfm_lite.folds import FoldCheckConfig, fold_warning, pair_overlaps, stacked_pairs
-from gmsfm_lite.pipeline import run
+from gmsfm_lite.pipeline import optimiser_inputs, run
 from gmsfm_lite.scene import Scene
 from gmsfm_lite.synthetic import preset, synthesize
 
@@ -49,7 +49,8 @@ def test_a_fold_the_run_s_own_eq1_hides_is_named_on_eq1_without_the_edges_that_b
     assert all(truth.view_covisible[p.view_a, p.view_b] == 0 for p in result.stacked)
     assert len(notes) == 1 and f"without the {int(result.gvp.loop_breaking.sum())} edge(s)" in notes[0]
     # the run itself optimised every edge, hinges included
-    assert np.isin(np.flatnonzero(result.gvp.loop_breaking), result.gvp.correspondences(scene).pair).all()
+    optimised = optimiser_inputs(scene, result.gvp)[0]
+    assert np.isin(np.flatnonzero(result.gvp.loop_breaking), optimised.pair).all()
 
 
 def test_the_same_walk_without_the_copy_stacks_nothing():
@@ -116,3 +117,11 @@ def test_report_json_lists_the_stacked_pairs_by_view_name(folded):
     assert first["views"] == [scene.view_names[pair.view_a], scene.view_names[pair.view_b]]
     assert first["overlap"] == pytest.approx(pair.overlap, abs=1e-4) and first["support"] < 250
     assert "fold_check" in report["timings_s"]
+
+
+def test_the_warning_says_which_eq1_it_examined_and_how_many_views_that_one_could_not_place():
+    scene = _two_views(shuffle=True)
+    stacked = stacked_pairs(scene, np.tile(np.eye(4), (2, 1, 1)), np.ones(2), np.ones(2, bool))
+    assert fold_warning(scene, stacked).startswith("the reconstruction puts views a and b")
+    note = fold_warning(scene, stacked, n_left_out=2, n_unplaced=3)
+    assert note.startswith("Eq. 1 without the 2 edge(s) that break the graph's loops (which places 3 view(s) fewer)")

@@ -7,6 +7,7 @@ import pytest
 from gmsfm_lite.errors import ConfigError
 from gmsfm_lite.geometry import rotation_angle_deg
 from gmsfm_lite.gvp import GVPConfig, gvp, gvp_from_verification
+from gmsfm_lite.pipeline import optimiser_inputs
 from gmsfm_lite.loops import edge_rotation_residuals, loop_consensus, robust_rotation_averaging, tree_rotations
 from gmsfm_lite.report import gvp_report
 from gmsfm_lite.synthetic import preset, synthesize
@@ -72,6 +73,26 @@ def test_a_tree_has_no_loop_to_break():
     assert residual.max() < 1e-6
 
 
+def test_each_connected_part_gets_its_own_consensus_and_a_view_on_no_edge_keeps_the_identity():
+    R_a, pairs_a, rel_a = _ring(8, noise_deg=1.0, seed=1)
+    R_b, pairs_b, rel_b = _ring(7, noise_deg=1.0, seed=2)
+    rel_b[3] = _rotation([0, 0, 1], 120) @ rel_b[3]      # one wrong edge in the second part
+    pairs = np.vstack([pairs_a, pairs_b + 8])             # views 0-7, 8-14; view 15 on no edge
+    R, residual = loop_consensus(16, pairs, np.concatenate([rel_a, rel_b]), np.ones(len(pairs)))
+    assert residual[len(pairs_a) + 3] > 100 and np.delete(residual, len(pairs_a) + 3).max() < 5
+    np.testing.assert_allclose(R[15], np.eye(3))
+
+
+def test_bad_edges_are_refused_by_name():
+    R_true, pairs, R_rel = _ring(5)
+    with pytest.raises(ConfigError, match="finite"):
+        loop_consensus(5, pairs, np.where(np.arange(len(pairs))[:, None, None] == 0, np.nan, R_rel), np.ones(len(pairs)))
+    with pytest.raises(ConfigError, match="finite"):
+        loop_consensus(5, pairs, R_rel, np.zeros(len(pairs)))
+    with pytest.raises(ConfigError, match="one 3x3 rotation"):
+        loop_consensus(5, pairs, R_rel[:-1], np.ones(len(pairs)))
+
+
 def test_the_consensus_is_the_same_for_the_same_seed():
     R_true, pairs, R_rel = _ring(20, chords=[(0, 10)], noise_deg=3.0)
     a = loop_consensus(20, pairs, R_rel, np.ones(len(pairs)), seed=4)
@@ -108,7 +129,7 @@ def test_the_doppelganger_walk_breaks_loops_and_the_breaking_edges_are_named(dop
     kept = result.edge_pairs & ~result.loop_breaking
     assert np.nanmax(result.loop_residual_deg[kept]) < 45
     assert np.isnan(result.loop_residual_deg[~result.edge_pairs]).all()
-    assert np.isin(broken, result.correspondences(scene).pair).all()       # the run optimises them, as the paper
+    assert np.isin(broken, optimiser_inputs(scene, result)[0].pair).all()   # the run optimises them, as the paper
     assert not np.isin(broken, result.correspondences(scene, loop_consistent=True).pair).any()  # the fold check not
     listed = gvp_report(result, np.asarray(scene.view_names), scene)["loop_breaking"]
     assert len(listed) == len(broken) and all(item["residual_deg"] > 150 for item in listed)

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from scipy.spatial import cKDTree
+
 from gmsfm_lite import two_view
 from gmsfm_lite.geometry import axis_angle_to_rotmat_np, intrinsics_matrix
 
@@ -81,8 +83,12 @@ def test_on_surface_keeps_points_where_a_keypoint_sees_their_depth_and_nothing_e
                   [-0.3 * 8, -0.3 * 8, 8.0],   # on the second
                   [0.0, 0, -4.0],            # behind the camera
                   [10.0, 0, 4.0]])           # outside the image
-    on = two_view.on_surface(Y, K, (100, 100), xy, depth, radius_px=2.0, depth_tol=0.1)
+    on = two_view.on_surface(Y, K, (100, 100), cKDTree(xy), depth, radius_px=2.0, depth_tol=0.1)
     assert on.tolist() == [True, False, True, False, False]
-    far = two_view.on_surface(Y + [0.1, 0, 0], K, (100, 100), xy, depth, radius_px=2.0, depth_tol=0.1)
+    far = two_view.on_surface(Y + [0.1, 0, 0], K, (100, 100), cKDTree(xy), depth, radius_px=2.0, depth_tol=0.1)
     assert not far[0]                        # 2.5 px from the keypoint: off its surface
-    assert not two_view.on_surface(Y, K, (100, 100), xy[:0], depth[:0], 2.0, 0.1).any()
+    assert not two_view.on_surface(Y, K, (100, 100), cKDTree(xy[:0]), depth[:0], 2.0, 0.1).any()
+    # not only the nearest keypoint: a second one within the radius at the point's depth counts too
+    crowded = np.array([[50.0, 50.0], [51.0, 50.0]])
+    assert two_view.on_surface(Y[:1], K, (100, 100), cKDTree(crowded), np.array([9.0, 4.0]), 2.0, 0.1)[0]
+    assert not two_view.on_surface(Y[:1], K, (100, 100), cKDTree(crowded), np.array([9.0, 9.0]), 2.0, 0.1)[0]

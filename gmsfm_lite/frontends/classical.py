@@ -762,11 +762,13 @@ def view_overlap(pts_a: np.ndarray, pts_b: np.ndarray, xy_b: np.ndarray, b_from_
     Returns:
         The share in [0, 1] (0 for an empty ``pts_a``).
     """
-    if not len(pts_a):
+    from scipy.spatial import cKDTree
+
+    if not len(pts_a) or not len(pts_b):
         return 0.0
     scale, R, t = b_from_a
     X = scale * pts_a @ np.asarray(R).T + np.asarray(t).reshape(1, 3)
-    on = two_view.on_surface(X, K_b, size_b, xy_b, pts_b[:, 2], radius_px, depth_tol)
+    on = two_view.on_surface(X, K_b, size_b, cKDTree(xy_b), pts_b[:, 2], radius_px, depth_tol)
     return float(on.sum() / len(X))
 
 
