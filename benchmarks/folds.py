@@ -12,10 +12,11 @@ pairs that overlap without that support the smallest viewing angle. A fold is mi
 large and nothing is stacked; a false alarm is a stacked pair where RRE is small.
 
 GVP's loop check (``gmsfm_lite.loops``) marks the edges whose verified rotation is more than
-``GVPConfig.loop_tolerance_deg`` (45°) off the consensus of the graph's loops; the fold check then
-examines Eq. 1 without them (``RunResult.fold_placement``, where the margins above are measured). Per
-scene: how many edges break the loops, the smallest of their residuals, and the largest residual of
-the others (the margin on the other side). The totals at the end count folds named and false alarms.
+``GVPConfig.loop_tolerance_deg`` (45°) off the consensus of the graph's loops, and the run leaves out
+those that Eq. 1 without them refutes (``gmsfm_lite.folds.refuted_edges``). Per scene: how many edges
+break the loops (how many of them the run left out), the smallest of their residuals, and the largest
+residual of the others (the margin on the other side). The totals at the end count folds named and
+false alarms.
 
 ``--scene-files A.npz ...`` runs the same on scene files instead (real photos after ``gmsfm-lite
 predict``); RRE and the totals only where a file holds the true cameras.
@@ -57,7 +58,7 @@ def main() -> None:
         others = args.presets if args.presets is not None else [p for p in PRESETS if p != "courtyard-doppelganger"]
         jobs += [(name, preset(name)) for name in others]
         jobs = [(label, [(seed, cfg) for seed in args.seeds]) for label, cfg in jobs]
-    print("| scene | seed | RRE ° | edges breaking the loops (smallest residual) | largest residual of the others | "
+    print("| scene | seed | RRE ° | edges breaking the loops, left out (smallest residual) | largest residual of the others | "
           "stacked pairs | top pair: overlap / angle / support | smallest support of a close pair | smallest angle "
           "of an unsupported overlap |\n|---|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
@@ -77,7 +78,7 @@ def main() -> None:
 
 def table_row(scene, result, check: FoldCheckConfig) -> tuple[str, float | None]:
     """One scene's columns after the seed, and its RRE (None without ground truth)."""
-    ga = result.fold_placement  # the Eq. 1 the check examined
+    ga = result.alignment
     placed = ga.aligned & ~result.reconstruction.pruned
     overlap, angle, support = pair_overlaps(scene, ga.world_from_cam, ga.scale, placed, check,
                                             result.gvp.verification.intrinsics)
@@ -90,7 +91,8 @@ def table_row(scene, result, check: FoldCheckConfig) -> tuple[str, float | None]
     g = result.gvp
     breaking = g.loop_residual_deg[g.loop_breaking]
     others = g.loop_residual_deg[~g.loop_breaking & np.isfinite(g.loop_residual_deg)]
-    breaking_text = f"{len(breaking)} ({breaking.min():.0f}°)" if len(breaking) else "0"
+    left_out = int(g.loop_refuted.sum())
+    breaking_text = f"{len(breaking)}, left out {left_out} ({breaking.min():.0f}°)" if len(breaking) else "0"
     rre = result.metrics["paper"]["rre_mean"] if result.metrics else None
     return (f"{'—' if rre is None else f'{rre:.2f}'} | {breaking_text} | {others.max(initial=0.0):.1f}° | "
             f"{len(result.stacked)} | {top_text} | {weakest} | {margin}"), rre

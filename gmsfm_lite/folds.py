@@ -35,14 +35,19 @@ Why each part (measured in docs/real-images.md, "Seeing the fold"):
   itself: the emulator's clean close pairs have 1,218 or more, but templeRing's multi-camera set,
   reconstructed right, has close pairs of 560 and 956 (images a few hundred pixels wide).
 
-**Which placement** (:func:`fold_check`): where GVP's loop check found edges that break the graph's
-loops (:mod:`gmsfm_lite.loops`), Eq. 1 is run once more without them and the check examines that
-placement. Under a fold those edges are its hinges: with them, Eq. 1 strikes a compromise in which
-the fold may stack no pair cleanly (the emulator's doppelgänger courtyards: 4 of 6 folds named
-on the run's own Eq. 1, 6 of 6 without the hinges). The run itself keeps every edge.
+**Edges the loops and Eq. 1 refute** (:func:`refuted_edges`, before the run's Eq. 1): where GVP's
+loop check found edges that break the graph's loops (:mod:`gmsfm_lite.loops`), Eq. 1 is run without
+them, and an edge whose two views that placement puts so that they share almost no surface (overlap
+below ``min_shared``) is refuted twice, by the rotations round its loops and by the 3D, and left out
+of the run. A single doppelgänger edge among true ones is such an edge (the consensus is the truth:
+the run recovers); under a fold the refuted edges are its hinges (the consensus is the fold: the
+run folds cleanly, and this check sees it: the emulator's doppelgänger courtyards, 4 of 6 folds
+named with the hinges, 6 of 6 without). An edge whose views still overlap there is kept: on photos
+from many cameras the pointmaps' focals bias every rotation alike, and the loops contradict a true
+edge that the 3D confirms (docs/real-images.md, "Which edges the run leaves out").
 
-This is a **check, not a fix**: it names the pairs and warns; which of the verified pairs made the
-fold, it does not say (the fold is the majority of the edge weight there).
+The stacked pairs are a **check, not a fix**: they are named and warned of; which of the verified
+pairs made the fold, they do not say (the fold is the majority of the edge weight there).
 """
 
 from __future__ import annotations
@@ -54,7 +59,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import two_view
-from .alignment import AlignmentConfig, AlignmentResult, global_alignment
+from .alignment import AlignmentConfig, global_alignment
 from .errors import ConfigError
 from .gvp import GVPResult, pointmap_transfer
 from .pointmaps import intrinsics_from_scene
@@ -71,10 +76,11 @@ class FoldCheckConfig:
     samples: int = 200
     radius: float = 0.02
     depth_tolerance: float = 0.1
+    min_shared: float = 0.1  # a loop-breaking edge whose views share less, placed without it, is refuted
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("min_overlap", "max_angle_deg", "max_support", "radius", "depth_tolerance"):
+        for name in ("min_overlap", "max_angle_deg", "max_support", "radius", "depth_tolerance", "min_shared"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"FoldCheckConfig.{name} must be finite and > 0, got {value}")
@@ -180,40 +186,36 @@ def stacked_pairs(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
                         float(angle[p]), float(support[p])) for p in hit]
 
 
-def fold_check(scene: Scene, alignment: AlignmentResult, gvp_result: GVPResult | None,
-               alignment_config: AlignmentConfig = AlignmentConfig(), config: FoldCheckConfig = FoldCheckConfig(),
-               device=None) -> tuple[list[StackedPair], AlignmentResult]:
-    """The check after Eq. 1 as a run does it: ``(stacked pairs, the placement examined)``.
+def refuted_edges(scene: Scene, gvp_result: GVPResult, alignment_config: AlignmentConfig = AlignmentConfig(),
+                  config: FoldCheckConfig = FoldCheckConfig(), device=None) -> np.ndarray:
+    """(P,) bool: the edges that break the graph's loops and that Eq. 1 without them refutes (module docstring).
 
-    The placement is ``alignment`` (the run's Eq. 1), unless GVP's loop check found edges that break
-    the graph's loops: then Eq. 1 again, with ``alignment_config``, on GVP's edges without them (module
-    docstring). Where leaving them out cuts the graph, that Eq. 1 places only its anchor's part, and
-    the check examines those views (:func:`fold_warning` says how many it could not). Without GVP
-    (MASt3R-SfM) there are no verified rotations, so no loop check.
+    Eq. 1 (``alignment_config``) on GVP's edges without the loop-breaking ones; an edge is refuted where
+    both its views are placed and their overlap (:func:`pair_overlaps`) is below ``config.min_shared``.
+    All False, and no Eq. 1, where no edge breaks the loops.
     """
-    placement = alignment
-    if gvp_result is not None and gvp_result.loop_breaking.any():
-        placement = global_alignment(scene, gvp_result.correspondences(scene, loop_consistent=True),
-                                     alignment_config, device=device)
-    pruned = gvp_result.pruned if gvp_result is not None else np.zeros(scene.n_views, bool)
-    known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
-    return stacked_pairs(scene, placement.world_from_cam, placement.scale, placement.aligned & ~pruned, config,
-                         known), placement
+    refuted = np.zeros(scene.n_pairs, bool)
+    if not gvp_result.loop_breaking.any():
+        return refuted
+    placement = global_alignment(scene, gvp_result.correspondences(scene, without_loop_breaking=True),
+                                 alignment_config, device=device)
+    placed = placement.aligned & gvp_result.kept
+    overlap, _, _ = pair_overlaps(scene, placement.world_from_cam, placement.scale, placed, config,
+                                  gvp_result.verification.intrinsics)
+    both = placed[scene.pair_index].all(1)  # a view it could not place says nothing about its edges
+    return gvp_result.loop_breaking & both & (overlap < config.min_shared)
 
 
 def fold_warning(scene: Scene, stacked: list[StackedPair], limit: float = FoldCheckConfig.max_support,
-                 n_left_out: int = 0, n_unplaced: int = 0) -> str | None:
+                 n_left_out: int = 0) -> str | None:
     """One line for the user when a reconstruction stacks views (None when it does not); ``limit``: the
-    check's ``max_support``; ``n_left_out``: the edges the examined Eq. 1 left out, ``n_unplaced``: the
-    views it could not place that the run's Eq. 1 did (:func:`fold_check`)."""
+    check's ``max_support``; ``n_left_out``: the edges the run left out (:func:`refuted_edges`)."""
     if not stacked:
         return None
     s = stacked[0]
     more = f" and {len(stacked) - 1} more pair(s)" if len(stacked) > 1 else ""
-    which = (f"Eq. 1 without the {n_left_out} edge(s) that break the graph's loops" if n_left_out
-             else "the reconstruction")
-    if n_unplaced:
-        which += f" (which places {n_unplaced} view(s) fewer)"
+    which = "the reconstruction" + (f" (without the {n_left_out} edge(s) that the graph's loops and Eq. 1 refute)"
+                                    if n_left_out else "")
     return (f"{which} puts views {scene.view_names[s.view_a]} and {scene.view_names[s.view_b]}{more} "
             f"in one place, looking at one surface ({100 * s.overlap:.0f} % overlap, {s.angle_deg:.0f} deg apart), "
             f"yet few of their matches agree with that (support {s.support:.0f}, below {limit:g}): repeated "

@@ -15,9 +15,9 @@
 
 6. **Loop check** (not in the paper): each edge between kept views, how far its verified rotation
    is off the consensus of the graph's loops (:mod:`gmsfm_lite.loops`); those more than
-   ``loop_tolerance_deg`` (45°) off *break* the loops. They stay in the graph and in the
-   optimisation (the paper's method); the fold check after Eq. 1 aligns without them
-   (:func:`gmsfm_lite.folds.fold_check`).
+   ``loop_tolerance_deg`` (45°) off *break* the loops. They stay in the graph. Which of them the
+   optimisers leave out, Eq. 1 decides (:func:`gmsfm_lite.folds.refuted_edges`, run by the pipeline
+   and stored in ``GVPResult.loop_refuted``).
 
 Decisions the paper leaves open (each is a parameter; docs/gvp.md has the measurements):
 
@@ -421,8 +421,10 @@ class GVPResult:
         edge_pairs: (P,) bool, pair is an edge of the graph.
         loop_residual_deg: (P,) each edge between kept views: how far its verified rotation is off
             the consensus of the graph's loops (:func:`~gmsfm_lite.loops.loop_consensus`); NaN elsewhere.
-        loop_breaking: (P,) bool, edges off it by more than ``config.loop_tolerance_deg``: the fold
-            check after Eq. 1 aligns without them (:func:`gmsfm_lite.folds.fold_check`).
+        loop_breaking: (P,) bool, edges off it by more than ``config.loop_tolerance_deg``.
+        loop_refuted: (P,) bool, the loop-breaking edges that Eq. 1 without them refutes in 3D
+            (:func:`gmsfm_lite.folds.refuted_edges`; set by the pipeline, None until then): left out
+            of :meth:`correspondences`.
         communities: Louvain communities (sorted lists of views).
         community_of: (N,) community index of every view.
         positions: (N, 2) spring-layout positions.
@@ -449,11 +451,15 @@ class GVPResult:
     loop_breaking: np.ndarray
     seconds: dict = field(default_factory=dict)
     fallback: str | None = None
+    loop_refuted: np.ndarray | None = None
 
-    def correspondences(self, scene: Scene, loop_consistent: bool = False) -> Correspondences:
-        """The matches the optimisers use after GVP: inliers of graph edges between kept views
-        (``loop_consistent``: without the edges that break the graph's loops, as the fold check aligns)."""
-        edges = self.edge_pairs & ~self.loop_breaking if loop_consistent else self.edge_pairs
+    def correspondences(self, scene: Scene, without_loop_breaking: bool = False) -> Correspondences:
+        """The matches the optimisers use after GVP: inliers of graph edges between kept views, without
+        the ``loop_refuted`` edges (``without_loop_breaking``: without every edge that breaks the loops,
+        as :func:`~gmsfm_lite.folds.refuted_edges` aligns to test them)."""
+        edges = self.edge_pairs & ~(self.loop_breaking if without_loop_breaking
+                                    else self.loop_refuted if self.loop_refuted is not None
+                                    else np.zeros_like(self.edge_pairs))
         return Correspondences.from_scene(scene, pair_mask=edges, match_mask=self.verification.inlier,
                                           views=np.flatnonzero(self.kept))
 

@@ -13,21 +13,19 @@ Why 45°: verification gets some rotations wrong by tens of degrees (near-planar
 street has an edge 32° off the truth, the consensus puts it at 28.2°), while repeated structure
 turns views by the turn between the copies: the emulator's doppelgänger edges, and the true
 edges a fold contradicts, are half a turn off; four alike walls of a courtyard would be a
-quarter turn off, and 45° is half of that (docs/real-images.md, "Which placement the check examines").
+quarter turn off, and 45° is half of that (docs/real-images.md, "Which edges the run leaves out").
 
-Why it only informs a check, and never removes an edge from the optimisation:
+Why the loops alone never remove an edge (Eq. 1 must refute it too, :func:`gmsfm_lite.folds.refuted_edges`):
 
-* where wrong edges outnumber the true ones they contradict, the consensus is the wrong one.
-  Repeated structure is that case: a fold contradicts only the few true edges at its hinges, the
-  truth every doppelgänger edge, so the edges that break the loops are the hinges. Eq. 1 without
-  them folds cleanly, and that is what the fold check after Eq. 1 examines
-  (:func:`gmsfm_lite.folds.fold_check`): in the compromise Eq. 1 strikes with them, a fold may
-  stack no pair cleanly;
 * where every rotation is wrong the same way, the loops add the errors up. On templeRing's
   multi-camera set the pointmaps' focals, before Eq. 2, bias the verified rotations alike; round
   the ring that adds up to one true edge 163° off the consensus (19° off the truth). Leaving it
-  out of the optimisation cost AUC@5 85.8 → 68.4 (docs/real-images.md, "Which placement the check
-  examines").
+  out of the optimisation cost AUC@5 85.8 → 68.4; Eq. 1 without it still places its two views on
+  one surface, so it stays (docs/real-images.md, "Which edges the run leaves out");
+* where wrong edges outnumber the true ones they contradict, the consensus is the wrong one.
+  Repeated structure is that case: a fold contradicts only the few true edges at its hinges, the
+  truth every doppelgänger edge, so the edges that break the loops are the hinges. Leaving them out
+  does not undo the fold, but makes it clean, and the fold check after Eq. 1 sees it.
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,7 +38,7 @@ from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
-from .folds import FoldCheckConfig, fold_check, fold_warning
+from .folds import FoldCheckConfig, fold_warning, refuted_edges, stacked_pairs
 from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .metrics import evaluate, warn_unusable_ground_truth
@@ -91,10 +91,8 @@ class RunResult:
         metrics: :func:`~gmsfm_lite.metrics.evaluate` when the scene has ground truth, else {}.
         solver: the solver that ran each equation, ``{"global_alignment": ..., "bundle_adjustment": ...}``
             ("adam" or "lm"; for MSO the inner optimiser of its stages), and Eq. 1's ``"scale_gauge"``.
-        stacked: the pairs ``fold_placement`` puts in one place though few of their matches agree
-            (:mod:`~gmsfm_lite.folds`; a fold by repeated structure), most overlapping first; empty when none.
-        fold_placement: the Eq. 1 placement that check examined: ``alignment``, or Eq. 1 without the
-            edges GVP's loop check found breaking the graph's loops (:func:`~gmsfm_lite.folds.fold_check`).
+        stacked: the pairs Eq. 1 put in one place though few of their matches agree (:mod:`~gmsfm_lite.folds`;
+            a fold by repeated structure), most overlapping first; empty when none.
     """
 
     method: str
@@ -106,7 +104,6 @@ class RunResult:
     metrics: dict = field(default_factory=dict)
     solver: dict = field(default_factory=dict)
     stacked: list = field(default_factory=list)
-    fold_placement: AlignmentResult | None = None
 
 
 def _view_groups(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, corr, alignment):
@@ -131,15 +128,38 @@ def _view_groups(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_res
     return groups, graph
 
 
-def prepare(scene: Scene, spec: MethodSpec, config: PipelineConfig, progress: bool = False):
+def prepare(scene: Scene, spec: MethodSpec, config: PipelineConfig, progress: bool = False, device=None):
     """Step 1: GVP (if the method has it) and the correspondences the optimisers will use.
+
+    With GVP, where edges break the graph's loops, Eq. 1 without them decides which the optimisers
+    leave out (:func:`~gmsfm_lite.folds.refuted_edges`; ``gvp_result.loop_refuted``, and a warning).
 
     Returns ``(gvp_result or None, correspondences, pruned (N,) bool, seconds)``.
     """
     t0 = time.perf_counter()
     gvp_result = gvp(scene, config.gvp, progress=progress) if spec.gvp else None
+    if gvp_result is not None:
+        gvp_result = replace(gvp_result, loop_refuted=refuted_edges(scene, gvp_result, config.alignment, config.folds,
+                                                                    device))
+        if (note := left_out_warning(scene, gvp_result)) is not None:
+            warnings.warn(note, GmsfmWarning, stacklevel=3)
     seconds = time.perf_counter() - t0 if spec.gvp else 0.0
     return (gvp_result, *optimiser_inputs(scene, gvp_result), seconds)
+
+
+def left_out_warning(scene: Scene, gvp_result: GVPResult) -> str | None:
+    """One line naming the edges the run leaves out (:func:`~gmsfm_lite.folds.refuted_edges`); None if none."""
+    out = np.flatnonzero(gvp_result.loop_refuted)
+    if len(out) == 0:
+        return None
+    out = out[np.argsort(-gvp_result.loop_residual_deg[out], kind="stable")]
+    names = ", ".join(f"{scene.view_names[i]}-{scene.view_names[j]} ({gvp_result.loop_residual_deg[p]:.0f} deg)"
+                      for p, (i, j) in zip(out[:3], scene.pair_index[out[:3]]))
+    more = f" and {len(out) - 3} more" if len(out) > 3 else ""
+    return (f"GVP: {len(out)} verified edge(s) left out of the optimisation: {names}{more}. Each turns its views "
+            f"against the rest of the graph's loops by more than {gvp_result.config.loop_tolerance_deg:g} deg, and "
+            "Eq. 1 without them places the two views so that they share no surface (repeated structure or a wrong "
+            "pair: docs/real-images.md, 'Repeated structure')")
 
 
 def optimiser_inputs(scene: Scene, gvp_result: GVPResult | None) -> tuple[Correspondences, np.ndarray]:
@@ -201,16 +221,17 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
                                   "matches): the optimisers weigh matches by confidence, so nothing can be aligned")
     warn_unusable_ground_truth(scene)  # before the work: the run goes ahead, without metrics
     t_start = time.perf_counter()
-    gvp_result, corr, pruned, gvp_seconds = prepare(scene, spec, config, progress)
+    gvp_result, corr, pruned, gvp_seconds = prepare(scene, spec, config, progress, device)
     timings = {"gvp": gvp_seconds} if spec.gvp else {}
     t0 = time.perf_counter()
     alignment = global_alignment(scene, corr, config.alignment, device=device, progress=progress)
     timings["global_alignment"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    stacked, placement = fold_check(scene, alignment, gvp_result, config.alignment, config.folds, device)
-    n_left_out = int(gvp_result.loop_breaking.sum()) if gvp_result is not None else 0
-    n_unplaced = int((alignment.aligned & ~placement.aligned).sum())
-    if (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out, n_unplaced)) is not None:
+    known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
+    stacked = stacked_pairs(scene, alignment.world_from_cam, alignment.scale, alignment.aligned & ~pruned, config.folds,
+                            known)
+    n_left_out = int(gvp_result.loop_refuted.sum()) if gvp_result is not None else 0
+    if (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out)) is not None:
         warnings.warn(note, GmsfmWarning, stacklevel=2)
     timings["fold_check"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -223,7 +244,7 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     return RunResult(method=method, reconstruction=recon, history=history, timings=timings,
                      alignment=alignment, gvp=gvp_result, metrics=evaluate(recon, scene),
                      solver={"global_alignment": alignment.solver, "bundle_adjustment": adjuster.config.solver,
-                             "scale_gauge": alignment.scale_gauge}, stacked=stacked, fold_placement=placement)
+                             "scale_gauge": alignment.scale_gauge}, stacked=stacked)
 
 
 def run_methods(scene: Scene, methods, config: PipelineConfig = PipelineConfig(), device=None,

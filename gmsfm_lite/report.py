@@ -76,9 +76,10 @@ def gvp_report(g, names, scene) -> dict:
         "why_pruned": why,
         "verification_s": round(float(g.verification.seconds), 4),
         "fallback": g.fallback,
-        # edges whose verified rotation the graph's loops contradict (gmsfm_lite.loops); optimised like the others,
-        # left out only of the fold check's Eq. 1
+        # edges whose verified rotation the graph's loops contradict (gmsfm_lite.loops); "left_out": also
+        # refuted by Eq. 1 without them, so not optimised (gmsfm_lite.folds.refuted_edges)
         "loop_breaking": [{"views": [str(names[i]), str(names[j])],
-                           "residual_deg": round(float(g.loop_residual_deg[p]), 3)}
+                           "residual_deg": round(float(g.loop_residual_deg[p]), 3),
+                           "left_out": bool(g.loop_refuted is not None and g.loop_refuted[p])}
                           for p, (i, j) in zip(broken, scene.pair_index[broken].tolist())],
     }

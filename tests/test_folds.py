@@ -7,16 +7,17 @@ import pytest
 
 from gmsfm_lite.errors import ConfigError, GmsfmWarning
 from gmsfm_lite.folds import FoldCheckConfig, fold_warning, pair_overlaps, stacked_pairs
-from gmsfm_lite.pipeline import optimiser_inputs, run
+from gmsfm_lite.gvp import GVPConfig
+from gmsfm_lite.pipeline import PipelineConfig, optimiser_inputs, run
 from gmsfm_lite.scene import Scene
 from gmsfm_lite.synthetic import preset, synthesize
 
 
-def _run(name, seed, **overrides):
+def _run(name, seed, config=PipelineConfig(), **overrides):
     scene, truth = synthesize(preset(name, **overrides), seed)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = run(scene, "g-mast3r-sfm")
+        result = run(scene, "g-mast3r-sfm", config)
     folds = [str(w.message) for w in caught if issubclass(w.category, GmsfmWarning) and "folded" in str(w.message)]
     return scene, truth, result, folds
 
@@ -37,20 +38,35 @@ def test_a_doppelganger_fold_is_named_and_every_pair_it_names_truly_shares_nothi
     assert len(notes) == 1 and scene.view_names[result.stacked[0].view_a] in notes[0]
 
 
-def test_a_fold_the_run_s_own_eq1_hides_is_named_on_eq1_without_the_edges_that_break_the_loops():
-    # seed 2: with the fold's hinges, Eq. 1 strikes a compromise in which no pair is stacked cleanly
-    scene, truth, result, notes = _run("courtyard-doppelganger", 2)
-    assert result.metrics["paper"]["rre_mean"] > 10 and result.gvp.loop_breaking.any()
-    ga = result.alignment
-    hidden = stacked_pairs(scene, ga.world_from_cam, ga.scale, ga.aligned & ~result.gvp.pruned,
-                           intrinsics=result.gvp.verification.intrinsics)
-    assert hidden == []
-    assert result.fold_placement is not ga and len(result.stacked) >= 3
+def test_a_fold_its_hinges_hide_is_named_once_the_loops_and_eq1_refute_them():
+    # seed 2: with the fold's hinges Eq. 1 strikes a compromise in which no pair is stacked cleanly
+    off = PipelineConfig(gvp=GVPConfig(loop_tolerance_deg=None))
+    scene, truth, hidden, hidden_notes = _run("courtyard-doppelganger", 2, config=off)
+    assert hidden.metrics["paper"]["rre_mean"] > 10 and hidden.stacked == [] and hidden_notes == []
+    _, _, result, notes = _run("courtyard-doppelganger", 2)
+    refuted = np.flatnonzero(result.gvp.loop_refuted)
+    assert len(refuted) >= 1 and result.gvp.loop_breaking[refuted].all()
+    assert not np.isin(refuted, optimiser_inputs(scene, result.gvp)[0].pair).any()   # the run left them out
+    assert result.metrics["paper"]["rre_mean"] > 10 and len(result.stacked) >= 3     # a clean fold, and it is seen
     assert all(truth.view_covisible[p.view_a, p.view_b] == 0 for p in result.stacked)
-    assert len(notes) == 1 and f"without the {int(result.gvp.loop_breaking.sum())} edge(s)" in notes[0]
-    # the run itself optimised every edge, hinges included
-    optimised = optimiser_inputs(scene, result.gvp)[0]
-    assert np.isin(np.flatnonzero(result.gvp.loop_breaking), optimised.pair).all()
+    assert len(notes) == 1 and f"without the {len(refuted)} edge(s)" in notes[0]
+
+
+def test_one_doppelganger_edge_among_true_ones_is_refuted_and_the_walk_recovers():
+    # a tenth of the wall repeated: one doppelganger edge, which the loops and Eq. 1 refute
+    off = PipelineConfig(gvp=GVPConfig(loop_tolerance_deg=None))
+    scene, truth, before, _ = _run("courtyard-doppelganger", 0, config=off, repeated_facade=0.1)
+    _, _, after, _ = _run("courtyard-doppelganger", 0, repeated_facade=0.1)
+    assert before.metrics["paper"]["rre_mean"] > 20   # one wrong edge folds the walk
+    assert after.metrics["paper"]["rre_mean"] < 10 and after.stacked == []
+    pair_of, inlier = scene.match_pair(), after.gvp.verification.inlier
+    n_copy = np.bincount(pair_of, truth.match_is_doppelganger & inlier, scene.n_pairs)
+    n_real = np.bincount(pair_of, truth.match_is_true & inlier, scene.n_pairs)
+    refuted = np.flatnonzero(after.gvp.loop_refuted)
+    assert len(refuted) == 1 and n_copy[refuted[0]] > 0 == n_real[refuted[0]]   # the doppelganger edge, only it
+    from gmsfm_lite.report import run_report
+    listed = run_report(after, scene)["gvp"]["loop_breaking"]
+    assert [item["left_out"] for item in listed] == [True]
 
 
 def test_the_same_walk_without_the_copy_stacks_nothing():
@@ -119,9 +135,9 @@ def test_report_json_lists_the_stacked_pairs_by_view_name(folded):
     assert "fold_check" in report["timings_s"]
 
 
-def test_the_warning_says_which_eq1_it_examined_and_how_many_views_that_one_could_not_place():
+def test_the_warning_says_when_the_run_left_edges_out():
     scene = _two_views(shuffle=True)
     stacked = stacked_pairs(scene, np.tile(np.eye(4), (2, 1, 1)), np.ones(2), np.ones(2, bool))
     assert fold_warning(scene, stacked).startswith("the reconstruction puts views a and b")
-    note = fold_warning(scene, stacked, n_left_out=2, n_unplaced=3)
-    assert note.startswith("Eq. 1 without the 2 edge(s) that break the graph's loops (which places 3 view(s) fewer)")
+    note = fold_warning(scene, stacked, n_left_out=2)
+    assert note.startswith("the reconstruction (without the 2 edge(s) that the graph's loops and Eq. 1 refute) puts")

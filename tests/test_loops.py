@@ -1,5 +1,5 @@
 """Loop consistency (gmsfm_lite.loops) and GVP's loop check: an edge its loops contradict is named; drift
-along a long loop and clean scenes break nothing; the run keeps every edge, the fold check aligns without them."""
+along a long loop and clean scenes break nothing."""
 
 import numpy as np
 import pytest
@@ -129,8 +129,9 @@ def test_the_doppelganger_walk_breaks_loops_and_the_breaking_edges_are_named(dop
     kept = result.edge_pairs & ~result.loop_breaking
     assert np.nanmax(result.loop_residual_deg[kept]) < 45
     assert np.isnan(result.loop_residual_deg[~result.edge_pairs]).all()
-    assert np.isin(broken, optimiser_inputs(scene, result)[0].pair).all()   # the run optimises them, as the paper
-    assert not np.isin(broken, result.correspondences(scene, loop_consistent=True).pair).any()  # the fold check not
+    assert result.loop_refuted is None   # GVP marks them; whether the run leaves them out, Eq. 1 decides (test_folds)
+    assert np.isin(broken, optimiser_inputs(scene, result)[0].pair).all()
+    assert not np.isin(broken, result.correspondences(scene, without_loop_breaking=True).pair).any()
     listed = gvp_report(result, np.asarray(scene.view_names), scene)["loop_breaking"]
     assert len(listed) == len(broken) and all(item["residual_deg"] > 150 for item in listed)
 
