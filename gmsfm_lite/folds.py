@@ -187,7 +187,7 @@ def stacked_pairs(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
 
 
 def refuted_edges(scene: Scene, gvp_result: GVPResult, alignment_config: AlignmentConfig = AlignmentConfig(),
-                  config: FoldCheckConfig = FoldCheckConfig(), device=None) -> np.ndarray:
+                  config: FoldCheckConfig = FoldCheckConfig(), device=None, progress: bool = False) -> np.ndarray:
     """(P,) bool: the edges that break the graph's loops and that Eq. 1 without them refutes (module docstring).
 
     Eq. 1 (``alignment_config``) on GVP's edges without the loop-breaking ones; an edge is refuted where
@@ -198,7 +198,7 @@ def refuted_edges(scene: Scene, gvp_result: GVPResult, alignment_config: Alignme
     if not gvp_result.loop_breaking.any():
         return refuted
     placement = global_alignment(scene, gvp_result.correspondences(scene, without_loop_breaking=True),
-                                 alignment_config, device=device)
+                                 alignment_config, device=device, progress=progress)
     placed = placement.aligned & gvp_result.kept
     overlap, _, _ = pair_overlaps(scene, placement.world_from_cam, placement.scale, placed, config,
                                   gvp_result.verification.intrinsics)

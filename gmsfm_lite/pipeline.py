@@ -140,7 +140,7 @@ def prepare(scene: Scene, spec: MethodSpec, config: PipelineConfig, progress: bo
     gvp_result = gvp(scene, config.gvp, progress=progress) if spec.gvp else None
     if gvp_result is not None:
         gvp_result = replace(gvp_result, loop_refuted=refuted_edges(scene, gvp_result, config.alignment, config.folds,
-                                                                    device))
+                                                                    device, progress))
         if (note := left_out_warning(scene, gvp_result)) is not None:
             warnings.warn(note, GmsfmWarning, stacklevel=3)
     seconds = time.perf_counter() - t0 if spec.gvp else 0.0
