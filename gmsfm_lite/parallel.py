@@ -216,14 +216,17 @@ def map_in_workers(fn, calls: list[tuple], workers: int) -> list:
             "a worker process died before it finished: killed for memory, or started by a script whose "
             "top level does the work (spawned workers import the script again: put its work under "
             "`if __name__ == \"__main__\":`), or run with workers=1") from None
-    except BaseException as exc:  # e.g. Ctrl-C in a notebook: drop what has not started
-        for f in futures:
-            f.cancel()
+    except BaseException as exc:
         if isinstance(exc, KeyboardInterrupt):  # Ctrl-C or SIGTERM: stop the running calls too, not in minutes
             _pools.pop(key, None)
+            # no future cancelled first: the pool's thread, finding its workers gone, sets an error on every
+            # pending one, and on a cancelled one Python 3.11 raises there (a traceback on stderr)
             for process in list((getattr(pool, "_processes", None) or {}).values()):
                 process.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)  # quick now; frees the queues (no "leaked semaphore")
+            pool.shutdown(wait=True)  # quick now; frees the queues (no "leaked semaphore")
+        else:  # e.g. an error in a call: drop what has not started
+            for f in futures:
+                f.cancel()
         raise
 
 
