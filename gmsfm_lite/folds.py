@@ -101,8 +101,8 @@ class StackedPair(NamedTuple):
 
 
 def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, placed: np.ndarray,
-                  config: FoldCheckConfig = FoldCheckConfig(),
-                  intrinsics: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  config: FoldCheckConfig = FoldCheckConfig(), intrinsics: np.ndarray | None = None,
+                  pairs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Overlap, viewing angle and support of every pair of the scene (``pair_index`` order), as placed.
 
     Args:
@@ -112,8 +112,10 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
         config: samples, radius, depth tolerance.
         intrinsics: (N, 3, 3) the pointmaps' intrinsics, where already computed (GVP's verification
             holds them); None: :func:`~gmsfm_lite.pointmaps.intrinsics_from_scene`.
+        pairs: (P,) bool, the pairs to measure; None: every pair.
 
-    Returns ``(overlap (P,), angle_deg (P,), support (P,))``; pairs with a view not placed get 0, 180, 0,
+    Returns ``(overlap (P,), angle_deg (P,), support (P,))``; pairs not measured or with a view not placed
+    get 0, 180, 0,
     and the support is computed only where the overlap is above 0 (elsewhere 0).
     """
     from scipy.spatial import cKDTree
@@ -163,7 +165,7 @@ def pair_overlaps(scene: Scene, world_from_cam: np.ndarray, scale: np.ndarray, p
     angle = np.full(scene.n_pairs, 180.0)
     support = np.zeros(scene.n_pairs)
     for p, (i, j) in enumerate(scene.pair_index.tolist()):
-        if i in sample and j in sample:
+        if i in sample and j in sample and (pairs is None or pairs[p]):
             (o_ij, a_ij), (o_ji, a_ji) = one_way(i, j), one_way(j, i)
             overlap[p], angle[p] = min(o_ij, o_ji), max(a_ij, a_ji)
             if overlap[p] > 0:
@@ -201,9 +203,25 @@ def refuted_edges(scene: Scene, gvp_result: GVPResult, alignment_config: Alignme
                                  alignment_config, device=device, progress=progress)
     placed = placement.aligned & gvp_result.kept
     overlap, _, _ = pair_overlaps(scene, placement.world_from_cam, placement.scale, placed, config,
-                                  gvp_result.verification.intrinsics)
+                                  gvp_result.verification.intrinsics, pairs=gvp_result.loop_breaking)
     both = placed[scene.pair_index].all(1)  # a view it could not place says nothing about its edges
     return gvp_result.loop_breaking & both & (overlap < config.min_shared)
+
+
+def left_out_warning(scene: Scene, gvp_result: GVPResult) -> str | None:
+    """One line naming the edges the run leaves out (:func:`refuted_edges`, ``gvp_result.loop_refuted``);
+    None if none."""
+    out = np.flatnonzero(gvp_result.loop_refuted)
+    if len(out) == 0:
+        return None
+    out = out[np.argsort(-gvp_result.loop_residual_deg[out], kind="stable")]
+    names = ", ".join(f"{scene.view_names[i]}-{scene.view_names[j]} ({gvp_result.loop_residual_deg[p]:.0f} deg)"
+                      for p, (i, j) in zip(out[:3], scene.pair_index[out[:3]]))
+    more = f" and {len(out) - 3} more" if len(out) > 3 else ""
+    return (f"GVP: {len(out)} verified edge(s) left out of the optimisation: {names}{more}. Each turns its views "
+            f"against the rest of the graph's loops by more than {gvp_result.config.loop_tolerance_deg:g} deg, and "
+            "Eq. 1 without them places the two views so that they share no surface (repeated structure or a wrong "
+            "pair: docs/real-images.md, 'Repeated structure')")
 
 
 def fold_warning(scene: Scene, stacked: list[StackedPair], limit: float = FoldCheckConfig.max_support,

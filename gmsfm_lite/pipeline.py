@@ -38,7 +38,7 @@ from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
-from .folds import FoldCheckConfig, fold_warning, refuted_edges, stacked_pairs
+from .folds import FoldCheckConfig, fold_warning, left_out_warning, refuted_edges, stacked_pairs
 from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .metrics import evaluate, warn_unusable_ground_truth
@@ -145,21 +145,6 @@ def prepare(scene: Scene, spec: MethodSpec, config: PipelineConfig, progress: bo
             warnings.warn(note, GmsfmWarning, stacklevel=3)
     seconds = time.perf_counter() - t0 if spec.gvp else 0.0
     return (gvp_result, *optimiser_inputs(scene, gvp_result), seconds)
-
-
-def left_out_warning(scene: Scene, gvp_result: GVPResult) -> str | None:
-    """One line naming the edges the run leaves out (:func:`~gmsfm_lite.folds.refuted_edges`); None if none."""
-    out = np.flatnonzero(gvp_result.loop_refuted)
-    if len(out) == 0:
-        return None
-    out = out[np.argsort(-gvp_result.loop_residual_deg[out], kind="stable")]
-    names = ", ".join(f"{scene.view_names[i]}-{scene.view_names[j]} ({gvp_result.loop_residual_deg[p]:.0f} deg)"
-                      for p, (i, j) in zip(out[:3], scene.pair_index[out[:3]]))
-    more = f" and {len(out) - 3} more" if len(out) > 3 else ""
-    return (f"GVP: {len(out)} verified edge(s) left out of the optimisation: {names}{more}. Each turns its views "
-            f"against the rest of the graph's loops by more than {gvp_result.config.loop_tolerance_deg:g} deg, and "
-            "Eq. 1 without them places the two views so that they share no surface (repeated structure or a wrong "
-            "pair: docs/real-images.md, 'Repeated structure')")
 
 
 def optimiser_inputs(scene: Scene, gvp_result: GVPResult | None) -> tuple[Correspondences, np.ndarray]:

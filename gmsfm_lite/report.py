@@ -63,7 +63,7 @@ def intrinsics_report(scene, refined_K: np.ndarray | None = None) -> dict:
 
 def gvp_report(g, names, scene) -> dict:
     """Communities (by view name), their Eq. 3 scores, what was pruned and why, the graph's size, the edges
-    the loop check left out."""
+    that break the graph's loops and whether the run left each out."""
     why = [{**w, "views": [str(names[v]) for v in w["views"]]} for w in g.why_pruned(scene)]
     broken = np.flatnonzero(g.loop_breaking)
     return {

@@ -428,12 +428,13 @@ def gvp_panel(scene, verification: Verification, conf_threshold: float = 1000.0,
     the edges whose rotation the graph's loops contradict by more.
 
     Numbers: ``n_edges``, ``n_loop_breaking``, ``max_loop_residual_deg`` (of any edge between kept
-    views; 0 without one), ``n_communities``, ``n_pruned_communities``, ``n_pruned_views``, ``scale``, ``max_score``, ``max_scene_score`` (highest score of a community without a
-    planted view), ``min_planted_score`` (lowest score of a community holding one; NaN
-    when none does), ``precision``, ``recall`` (pruned views against the planted ones;
-    NaN without ground truth; precision is 1 by convention when nothing is pruned, which
-    the table says instead), ``n_spared_communities`` (scored above the threshold but
-    kept, because GVP never prunes every community), ``seconds``.
+    views; 0 without one), ``n_communities``, ``n_pruned_communities``, ``n_pruned_views``, ``scale``,
+    ``max_score``, ``max_scene_score`` (highest score of a community without a planted view),
+    ``min_planted_score`` (lowest score of a community holding one; NaN when none does),
+    ``precision``, ``recall`` (pruned views against the planted ones; NaN without ground truth;
+    precision is 1 by convention when nothing is pruned, which the table says instead),
+    ``n_spared_communities`` (scored above the threshold but kept, because GVP never prunes every
+    community), ``seconds``.
     """
     t0 = time.perf_counter()
     config = GVPConfig(conf_threshold=float(conf_threshold), louvain_resolution=float(louvain_resolution),
