@@ -40,7 +40,8 @@ from .geometry import axis_angle_to_rotmat, intrinsics_matrix, nearest_rotation,
 from .levenberg_marquardt import (JACOBIAN_PRECISIONS, LMConfig, ReprojectionCameras, ReprojectionProblem,
                                   ReprojectionRows, SchurStructure, PP_RANGE, check_solver, jacobian_pattern,
                                   levenberg_marquardt, reduced_camera_pattern)
-from .optim import LazyAdam, ViewChunks, check_robust_exponent, cosine_lr, resolve_device, robust_kernel, robust_offset
+from .optim import (LazyAdam, ViewChunks, check_robust_exponent, cosine_lr, reported_residuals, resolve_device,
+                    robust_kernel, robust_offset)
 from .pointmaps import intrinsics_from_scene, principal_point_centre
 from .scene import Scene
 
@@ -171,6 +172,8 @@ class BundleAdjuster:
         self._pp_unit = torch.tensor(scene.image_sizes.max(1)[:, None], dtype=f32, device=dev)
         self._pp = torch.tensor(pp / scene.image_sizes.max(1)[:, None], dtype=f32, device=dev, requires_grad=True)
         self._pp_centre = torch.tensor(centre.T, dtype=torch.float64, device=dev)  # (2, N): LM's box is about it
+        # (N,) what one residual counts at most in e_rep (optim.reported_residuals)
+        self._diagonal = torch.tensor(np.hypot(*scene.image_sizes.T.astype(np.float64)), dtype=f32, device=dev)
         self._logd = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=f32, device=dev, requires_grad=True)
         self._logd_start = torch.tensor(np.log(np.asarray(depth)[self.used_kp]), dtype=torch.float64, device=dev)
         # rows of _rotvec, _t, _logf, _pp are views; rows of _logd are keypoints
@@ -258,7 +261,8 @@ class BundleAdjuster:
                 view_dst=torch.tensor(view_local[order], device=dev),
                 observed=torch.tensor(observed, dtype=torch.float64, device=dev),
                 weight=torch.tensor(conf[order] / max(conf.sum() / 2, 1e-12), dtype=torch.float64, device=dev),
-                pair=torch.tensor(pair_keys[order], device=dev), pair_keys=pair_keys[order])
+                pair=torch.tensor(pair_keys[order], device=dev), pair_keys=pair_keys[order],
+                max_residual=self._diagonal.to(torch.float64)[torch.tensor(view[order], device=dev)])
             # room for the plans of about one whole problem's rows: keeping every sub-problem of an MSO
             # cycle (about 5 times the rows) saved 4 % of the time at 176 views and cost 25 % more memory
             while self._lm_cache and sum(len(c.rows.src) for c in self._lm_cache.values()) + 2 * len(rows) > \
@@ -270,11 +274,13 @@ class BundleAdjuster:
         return self._lm_cache[key]
 
     def _loss_and_residuals(self, plan, params):
-        """Eq. 2 (normalised, robust) and the pixel residual norms (2R,) of both directions, for a ``_plan``."""
+        """Eq. 2 (normalised, robust) and the pixel residual norms (2R,) of both directions, for a ``_plan``,
+        as e_rep counts them (:func:`~gmsfm_lite.optim.reported_residuals`)."""
         R, t, f, pp, _ = params
         src, observed, chunks, weight, row_view = plan
         Y = chunks.rigid(R, t, self._world_points(params).index_select(1, src))  # index_select: backward is index_add
-        return ReprojectionLoss.apply(Y, f, pp, observed, weight, row_view, chunks, self.config.robust_g)
+        loss, r = ReprojectionLoss.apply(Y, f, pp, observed, weight, row_view, chunks, self.config.robust_g)
+        return loss, reported_residuals(r, Y[2].detach(), self._diagonal.index_select(0, row_view))
 
     def _masks(self, free_views, fixed_views):
         free = np.zeros(self.scene.n_views, bool)

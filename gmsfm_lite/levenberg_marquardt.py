@@ -54,7 +54,7 @@ from tqdm.auto import tqdm
 
 from .errors import ConfigError
 from .geometry import axis_angle_to_rotmat
-from .optim import robust_kernel, robust_offset
+from .optim import reported_residuals, robust_kernel, robust_offset
 
 SOLVERS = ("adam", "lm")
 SCALE_GAUGES = ("anchor", "smallest")  # Eq. 1: which pointmap scale is held (alignment.AlignmentConfig)
@@ -437,6 +437,8 @@ class ReprojectionRows(NamedTuple):
         observed: (2, R) the matched pixel in view b.
         weight: (R,) ``c^p / Σ c^p``.
         pair: (R,) int64 ``b N + a`` (sorted); pair_keys: the same in numpy, for the block sums.
+        max_residual: (R,) the diagonal of image b in pixels, what a row counts at most in e_rep
+            (:func:`~gmsfm_lite.optim.reported_residuals`).
     """
 
     src: torch.Tensor
@@ -446,6 +448,7 @@ class ReprojectionRows(NamedTuple):
     weight: torch.Tensor
     pair: torch.Tensor
     pair_keys: np.ndarray
+    max_residual: torch.Tensor
 
 
 class ReprojectionCameras(NamedTuple):
@@ -716,10 +719,11 @@ class _ReprojectionSystem:
 
         if p.rows_buffer is None:
             p.rows_buffer = p.cams.R.new_empty((2, 2 * k + 2, rows.src.shape[0]), dtype=p.jacobian_dtype)
-        e, r, A, _ = reprojection_residuals(p.cams, rows, jacobian=True, row_weight=weight, projection=p.projection,
+        fwd = project_rows(p.cams, rows) if p.projection is None else p.projection
+        e, r, A, _ = reprojection_residuals(p.cams, rows, jacobian=True, row_weight=weight, projection=fwd,
                                             out=p.rows_buffer, principal_point=p.principal_point)
         self.cost = robust_cost(r, rows.weight, p.g)
-        self.error = float(r.mean())
+        self.error = float(reported_residuals(r, fwd.Y[2], rows.max_residual).mean())
         A[:, 2 * k + 1] *= p.depth_free.index_select(0, rows.src)  # a held depth has no column
         H, g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, p.structure.pair_segments, n, k)
         self.H, self.g_cam = H.to(F64), g_cam.to(F64)

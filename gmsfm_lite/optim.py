@@ -57,6 +57,22 @@ def robust_kernel(r: torch.Tensor, g: float) -> torch.Tensor:
     return (r + o) ** g - o**g
 
 
+def reported_residuals(r: torch.Tensor, depth: torch.Tensor, cap: torch.Tensor) -> torch.Tensor:
+    """The residual norms that e_rep averages (R,): ``r`` at most ``cap``, and ``cap`` where the
+    point lies behind the camera it is projected into.
+
+    Args:
+        r: (R,) residual norms in pixels, as the cost sees them.
+        depth: (R,) the point's z in that camera (before the projection's clamp).
+        cap: (R,) that image's diagonal in pixels: no match is more wrong than across the whole image.
+
+    A point behind a camera has no pixel there; the projection clamps its depth, which puts it
+    about 10^7 px away, and a handful of such rows would make e_rep, and MSO's stopping rules
+    that read it, a measure of them alone (``docs/mso.md``). The cost (Eq. 2) is not capped.
+    """
+    return torch.where(depth > 0, torch.minimum(r, cap), cap)
+
+
 def robust_offset(g: float) -> float:
     """The offset ``o = (1/g)^(1/(g-1))`` of :func:`robust_kernel`: where ``rho'`` equals 1 at ``r = 0``."""
     if not g > 0 or g == 1:

@@ -8,7 +8,7 @@ from gmsfm_lite.alignment import global_alignment
 from gmsfm_lite.bundle_adjustment import BAConfig, BundleAdjuster, ReprojectionLoss, bundle_adjust, start_from_alignment
 from gmsfm_lite.correspondences import Correspondences
 from gmsfm_lite.metrics import pose_metrics
-from gmsfm_lite.optim import ViewChunks
+from gmsfm_lite.optim import ViewChunks, reported_residuals
 from gmsfm_lite.synthetic import make_scene
 
 
@@ -97,6 +97,31 @@ def _reprojection_error(scene, ba, rows) -> float:
     into_a = np.linalg.norm(projected(lifted(b), kv[a]) - xy[a], axis=1)
     into_b = np.linalg.norm(projected(lifted(a), kv[b]) - xy[b], axis=1)
     return float(np.concatenate([into_a, into_b]).mean())
+
+
+def test_reported_residuals_cap_at_the_diagonal_and_count_points_behind_as_it():
+    r = torch.tensor([0.5, 900.0, 3.0, 2e7])
+    depth = torch.tensor([1.0, 2.0, -0.1, 1e-9])
+    cap = torch.tensor([800.0, 800.0, 800.0, 500.0])
+    assert reported_residuals(r, depth, cap).tolist() == [0.5, 800.0, 800.0, 500.0]
+
+
+@pytest.mark.parametrize("solver", ["adam", "lm"])
+def test_e_rep_counts_a_point_behind_a_camera_as_the_image_diagonal(orbit_clean, solver):
+    # a view moved along its axis to the middle of the orbit has about half the scene behind it:
+    # the projection's clamp would put each such point 10^6-10^7 px away, e_rep counts each as the
+    # image's diagonal, and the solver's own figure (the error before its first step) is the adjuster's
+    scene, corr, ga = orbit_clean
+    c, f, d = start_from_alignment(scene, ga)
+    c = c.copy()
+    centre_in_view = c[3, :3, :3] @ np.nanmean(ga.world_from_cam[:, :3, 3], 0) + c[3, :3, 3]
+    c[3, 2, 3] -= centre_in_view[2]
+    ba = BundleAdjuster(scene, corr, c, f, d, np.arange(scene.n_views), BAConfig(solver=solver))
+    rows = ba.rows_within([2, 3])
+    before = ba.mean_error(rows)
+    assert 0.1 * np.hypot(*scene.image_sizes[3]) < before < np.hypot(*scene.image_sizes[3])
+    history = ba.optimize(1, rows=rows, free_views=[2, 3], fixed_views=[2])
+    assert history[0] == pytest.approx(before, rel=1e-4)
 
 
 def test_parameters_without_a_term_do_not_drift_on_momentum(orbit_clean):

@@ -34,7 +34,7 @@ def _tiny_problem(seed=0):
     rows = ReprojectionRows(src=src[order], view_src=view_src[order], view_dst=view_dst[order],
                             observed=100 + 40 * torch.randn(2, 8, generator=g, dtype=F64),
                             weight=torch.rand(8, generator=g, dtype=F64), pair=pair[order],
-                            pair_keys=pair[order].numpy())
+                            pair_keys=pair[order].numpy(), max_residual=torch.full((8,), 283.0, dtype=F64))
     return cams, rows
 
 
