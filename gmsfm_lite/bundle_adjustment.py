@@ -15,7 +15,9 @@ positive. The principal point stays at the image centre unless asked otherwise.
 subset of views with the rest held fixed — the engine of MSO (``mso.py``).
 The reported error, e_rep in the figures, is the plain mean of the residual norms
 in pixels over both directions (no weights, no kernel), which is what a reader
-of "reprojection error" expects.
+of "reprojection error" expects; a residual counts at most the image's diagonal, and a
+point behind the camera it is projected into counts as that
+(:func:`~gmsfm_lite.optim.reported_residuals`).
 
 Two solvers minimise the same Eq. 2 over the same unknowns with the same gauge:
 ``BAConfig(solver="adam")``, the paper's first-order choice (the default), and

@@ -41,7 +41,10 @@ converges in 3–5 iterations could never fill windows of 5 + 10. A stage ends w
 an iteration lowers its e_rep by less than δ, or when LM itself stops. The cycle
 Local → Neighbor → Global is repeated until a Global stage ends less than δ below
 the previous cycle's Global stage (another cycle would not pay), or ``i_max`` is
-spent. ``docs/mso.md`` gives the reasons and the measurements.
+spent; that last Global stage then goes on until LM itself stops, so that the run ends
+converged, as Adam's closing Global stage ends on the rest of the budget (e_rep, which
+counts every wrong match, falls by under δ per iteration while the poses still drift).
+``docs/mso.md`` gives the reasons and the measurements.
 
 Learning rate: one Adam state for the whole run (``optim.LazyAdam``): only the
 rows of the active sub-problem step, and each keeps its moments between stages,
@@ -260,11 +263,37 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
     i = 0
     last_global = k + l  # the shortest a Global stage can be
     bar = tqdm(total=config.i_max, desc="MSO (Eq. 2 by stages)", disable=not progress, leave=False)
+
+    def run(sub: SubProblem, rows: np.ndarray, stop, budget: int) -> list[float]:
+        """One run of ``sub`` (at most ``budget`` iterations), recorded in the trace."""
+        nonlocal i
+        start = i
+
+        def lr(step):
+            return cosine_lr(base_lr, start + step, config.i_max)
+
+        record = _AllViewError(adjuster, rows, sub.views) if config.record_global_error else None
+
+        def on_step(_err):
+            trace.stage.append(sub.stage)
+            trace.group.append(sub.group)
+            if record is not None:
+                record.after_step()
+            bar.update(1)
+
+        history = adjuster.optimize(budget, rows=rows, free_views=sub.views, fixed_views=sub.fixed,
+                                    lr=lr, stop=stop, on_step=on_step)
+        trace.stage_error.extend(history)
+        if record is not None:
+            trace.global_error.extend(record.trace(history))
+        trace.runs.append((sub.stage, sub.group, start, len(history)))
+        i += len(history)
+        return history
+
     done = False
     while i < config.i_max and not done:
         spent_this_cycle = 0
         for stage in STAGES:
-            final = False
             for sub in plan[stage]:
                 if i >= config.i_max:
                     break
@@ -273,33 +302,13 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                 rows = sub.rows(adjuster)
                 if len(rows) == 0:
                     continue
-                start = i
                 # the run ends globally consistent: a Global stage that could not be followed by a
                 # whole cycle plus another Global stage takes the rest of the budget
                 final = stage == "global" and config.i_max - i <= 2 * last_global
-
-                def lr(step, start=start):
-                    return cosine_lr(base_lr, start + step, config.i_max)
-
-                record = _AllViewError(adjuster, rows, sub.views) if config.record_global_error else None
-
-                def on_step(_err):
-                    trace.stage.append(sub.stage)
-                    trace.group.append(sub.group)
-                    if record is not None:
-                        record.after_step()
-                    bar.update(1)
-
                 stop = None if final else (lambda h: converged(h, k, l, config.delta))
                 # Local and Neighbor runs leave the closing Global stage its share of the budget
                 budget = config.i_max - i - (0 if stage == "global" else last_global)
-                history = adjuster.optimize(budget, rows=rows, free_views=sub.views, fixed_views=sub.fixed,
-                                            lr=lr, stop=stop, on_step=on_step)
-                trace.stage_error.extend(history)
-                if record is not None:
-                    trace.global_error.extend(record.trace(history))
-                trace.runs.append((sub.stage, sub.group, start, len(history)))
-                i += len(history)
+                history = run(sub, rows, stop, budget)
                 spent_this_cycle += len(history)
                 if stage == "global" and not final:
                     last_global = max(len(history), k + l)
@@ -307,6 +316,11 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                     end = adjuster.mean_error(rows)
                     done = 1.0 - end / previous_global < config.delta
                     previous_global = end
+                    if done and not final and i < config.i_max:
+                        # and end as Adam's closing Global does, converged: LM goes on to its own stop.
+                        # e_rep falling by under δ per iteration is blind to a slow drift of the poses
+                        # (docs/mso.md: on a 176-view street RRE 1.0° there, 0.43° converged)
+                        run(sub, rows, None, config.i_max - i)
         if spent_this_cycle == 0:
             break  # nothing left to optimise
     bar.close()

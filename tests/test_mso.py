@@ -162,8 +162,9 @@ def test_all_view_trace_equals_a_full_evaluation_after_every_step(monkeypatch):
 
 
 def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
-    # docs/mso.md: one LM iteration = one iteration of i_max, k = l = 1, and the cycles end once a
-    # Global stage ends less than δ below the previous cycle's Global stage
+    # docs/mso.md: one LM iteration = one iteration of i_max, k = l = 1, the cycles end once a
+    # Global stage ends less than δ below the previous cycle's Global stage, and that Global stage
+    # then goes on to LM's own stop (the run ends converged, as Adam's closing Global does)
     from gmsfm_lite.bundle_adjustment import BAConfig
 
     from gmsfm_lite.report import run_report
@@ -174,10 +175,13 @@ def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
     runs = trace["runs"]
     assert run_report(result, scene)["solver"] == {"global_alignment": "adam", "bundle_adjustment": "lm",
                                                   "scale_gauge": "anchor"}
-    assert {"local", "neighbor", "global"} <= set(trace["stage"]) and runs[-1][0] == "global"
-    assert len(errors) == len(trace["stage"]) == sum(r[3] for r in runs) < 100
-    global_ends = [errors[start + length - 1] for stage, _, start, length in runs if stage == "global"]
+    assert {"local", "neighbor", "global"} <= set(trace["stage"]) and runs[-1][0] == runs[-2][0] == "global"
+    assert len(errors) == len(trace["stage"]) == sum(r[3] for r in runs) < MSOConfig().i_max
+    cycles, closing = runs[:-1], runs[-1]
+    global_ends = [errors[start + length - 1] for stage, _, start, length in cycles if stage == "global"]
     assert len(global_ends) >= 2 and 1 - global_ends[-1] / global_ends[-2] < MSOConfig().delta
     assert all(1 - b / a >= MSOConfig().delta for a, b in zip(global_ends[:-2], global_ends[1:-1]))
+    assert closing[2] == cycles[-1][2] + cycles[-1][3] and closing[3] >= 1  # it goes on where the cycles ended
+    assert errors[-1] <= global_ends[-1]
     assert errors[-1] == pytest.approx(result.history["ba_final_error"], rel=1e-5)
     assert result.metrics["scene_views"]["rre_mean"] < 0.5
