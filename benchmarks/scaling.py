@@ -14,7 +14,8 @@ each other graph runs a second time on the complete scene's own matches of its p
 (``Scene.keep_pairs``; rows marked ``*``): the emulator draws a sparse graph's matches pair by pair,
 so the direct rows are another draw of the matches, and only the starred ones isolate the graph.
 
-The default layout ``street`` keeps each view's overlap the same at every N; ``orbit``
+The default layout ``street`` keeps each view's overlap the same at every N from 47 views on
+(below, it is the courtyard, whose walk does not close); ``orbit``
 puts every view round the same boxes, so more views overlap more and each pair has more
 matches: both are worth a look (docs/scaling.md).
 """

@@ -17,7 +17,9 @@ rectangle. From what each camera sees the emulator writes what MASt3R would give
 Layouts: ``orbit`` (cameras on a circle round boxes), ``courtyard`` (a walk round the
 inside of four walls, facing them) and ``street`` (the courtyard drawn out so that its
 loop is ``n_views`` times ``walk_spacing`` long: a view sees about as much, and overlaps
-as many others, whatever the number of views — the scene for measuring how costs grow).
+as many others, whatever the number of views — the scene for measuring how costs grow —
+from 47 views on; below, it is the courtyard, whose walk does not close and whose corners
+weigh more: GVP's graph has 2.2 edges per view at 40 + 4, 3.4 at 160 + 16, ``docs/scaling.md``).
 
 Pairs: ``pairs`` picks the pair graph (:mod:`gmsfm_lite.pairing`); only its pairs get
 matches. Retrieval compares a bag of visual words per view: each feature carries a
