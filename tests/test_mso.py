@@ -185,3 +185,19 @@ def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
     assert errors[-1] <= global_ends[-1]
     assert errors[-1] == pytest.approx(result.history["ba_final_error"], rel=1e-5)
     assert result.metrics["scene_views"]["rre_mean"] < 0.5
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mso_with_lm_ends_as_close_to_the_truth_as_single_stage_ba(seed):
+    # docs/mso.md: ending where one Global iteration lowered e_rep by under 1 %, MSO with LM left
+    # the poses drifting (RRE 1.85x and 2.29x single-stage BA's on these scenes); the closing Global
+    # stage, run to LM's own stop, brings it to 1.11x and 1.02x
+    from gmsfm_lite.alignment import AlignmentConfig
+    from gmsfm_lite.bundle_adjustment import BAConfig
+    from gmsfm_lite.synthetic import preset, synthesize
+
+    scene, _ = synthesize(preset("courtyard-outliers"), seed)
+    config = PipelineConfig(ba=BAConfig(solver="lm"), alignment=AlignmentConfig(solver="lm"))
+    staged, single = (run(scene, method, config).metrics["scene_views"]["rre_mean"]
+                      for method in ("g-mast3r-sfm", "mast3r-sfm+gvp"))
+    assert staged < 1.4 * single, (staged, single)
