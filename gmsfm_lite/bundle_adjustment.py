@@ -207,7 +207,8 @@ class BundleAdjuster:
 
         Row r of the list projects the world point of keypoint ``src[r]`` into view
         ``chunks`` assigns it to and compares with pixel ``observed[r]``; ``weight[r]``
-        is its ``c^p / Σ c^p``. Sorting by view makes the projection one dense product
+        is its ``c^p / Σ c^p``, ``max_residual[r]`` the diagonal of that view's image (what the
+        row counts at most in e_rep). Sorting by view makes the projection one dense product
         per view. Cached for the last few row sets (MSO switches sets per stage, and its
         trace evaluates another set after every step).
         """
@@ -218,12 +219,14 @@ class BundleAdjuster:
             dev = self.dev
             chunks = ViewChunks(view[order])
             _make_room(self._row_cache)
+            row_view = chunks.row_view(dev)
             self._row_cache[key] = (
                 torch.tensor(src[order], device=dev),
                 self._xy.index_select(1, torch.tensor(dst[order], device=dev)),
                 chunks,
                 torch.tensor(conf[order] / max(conf.sum() / 2, 1e-12), dtype=torch.float32, device=dev),
-                chunks.row_view(dev),
+                row_view,
+                self._diagonal.index_select(0, row_view),
             )
         return self._row_cache[key]
 
@@ -279,10 +282,10 @@ class BundleAdjuster:
         """Eq. 2 (normalised, robust) and the pixel residual norms (2R,) of both directions, for a ``_plan``,
         as e_rep counts them (:func:`~gmsfm_lite.optim.reported_residuals`)."""
         R, t, f, pp, _ = params
-        src, observed, chunks, weight, row_view = plan
+        src, observed, chunks, weight, row_view, max_residual = plan
         Y = chunks.rigid(R, t, self._world_points(params).index_select(1, src))  # index_select: backward is index_add
         loss, r = ReprojectionLoss.apply(Y, f, pp, observed, weight, row_view, chunks, self.config.robust_g)
-        return loss, reported_residuals(r, Y[2].detach(), self._diagonal.index_select(0, row_view))
+        return loss, reported_residuals(r, Y[2].detach(), max_residual)
 
     def _masks(self, free_views, fixed_views):
         free = np.zeros(self.scene.n_views, bool)
