@@ -40,7 +40,11 @@ in float64, so the Jacobian's 7 significant digits need not cost accuracy, while
 halve the traffic. ``LMConfig(jacobian_precision="float64")`` runs it all in float64;
 ``benchmarks/bench_pipeline.py`` runs both (docs/benchmarks.md).
 The 7 x 7 blocks are summed per (view, view) pair with a matrix product per pair,
-never a loop over matches.
+never a loop over matches, and stored only for the pairs that occur (N² blocks would make
+an iteration cost the square of the views). The rows pass through in chunks of
+:data:`ROW_CHUNK`, so that what is computed for them is summed while still in the cache:
+per row, a Global iteration on 417k matches (160 views) then costs what one on 73k does
+(``docs/scaling.md``).
 """
 
 from __future__ import annotations
@@ -72,6 +76,9 @@ BOUND_TOL = 1e-6  # Eq. 1, scale gauge "smallest": a log scale this close to 0 i
 MAX_RAY_SLOPE = 10.0
 LOG_DEPTH_RANGE = float(np.log(1e3))  # Eq. 2's depths stay within 1000x of their start, see ReprojectionProblem
 F64 = torch.float64
+# rows (or gathered columns) handled at a time where a pass over all of them would stream arrays larger than
+# the cache: 32k rows of Eq. 2's Jacobian (16 float32 per component) are 4 MB, and their forward pass about as much
+ROW_CHUNK = 1 << 15
 JACOBIAN_PRECISIONS = {"float32": torch.float32, "float64": torch.float64}  # LMConfig.jacobian_precision
 
 
@@ -225,33 +232,96 @@ def take_columns(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return torch.gather(x, 1, index.expand(x.shape[0], -1))
 
 
-def _segments(keys: np.ndarray) -> tuple[list[int], list[int], list[int]]:
-    """(keys, starts, ends) of the runs of equal values of ``keys``, for :func:`_block_sums`
-    (computed once per set of rows: the keys do not change between iterations)."""
+class Segments(NamedTuple):
+    """The runs of equal values of a sorted key array, for :func:`_block_sums` (built once per
+    set of rows: the keys do not change between iterations).
+
+    keys: (K,) int64 numpy, the distinct keys in order; slots, starts, ends: per run, the index
+    of its key in ``keys`` and its row range.
+    """
+
+    keys: np.ndarray
+    slots: list[int]
+    starts: list[int]
+    ends: list[int]
+
+
+def _segments(keys: np.ndarray) -> Segments:
+    """:class:`Segments` of ``keys`` (R,): a key may come in more than one run."""
     if len(keys) == 0:
-        return [], [], []
+        return Segments(np.zeros(0, np.int64), [], [], [])
     cut = np.flatnonzero(np.diff(keys)) + 1
     starts = np.concatenate([[0], cut])
     ends = np.concatenate([cut, [len(keys)]])
-    return keys[starts].tolist(), starts.tolist(), ends.tolist()
+    distinct, slots = np.unique(keys[starts], return_inverse=True)
+    return Segments(distinct.astype(np.int64), slots.tolist(), starts.tolist(), ends.tolist())
 
 
-def _block_sums(segments, A: torch.Tensor, B: torch.Tensor, n_keys: int) -> torch.Tensor:
-    """``Σ_r A_r B_r^T`` per run of equal keys (``segments``, from :func:`_segments`): ([c,] p, R), ([c,] q, R) -> (n_keys, p, q).
+def _add_runs(out: torch.Tensor, segments: Segments, j: int, c0: int, c1: int, A: torch.Tensor,
+              B: torch.Tensor) -> int:
+    """Add ``Σ_r A_r B_r^T`` of the rows ``[c0, c1)`` into ``out`` (K, p, q), run by run of ``segments``.
+
+    A, B: (c, p, c1 − c0), (c, q, c1 − c0), those rows (c summed). j: the first run not yet
+    finished; returns the first one still unfinished after these rows (a run may span windows).
+    """
+    Bt = B.transpose(1, 2)
+    while j < len(segments.slots) and segments.starts[j] < c1:
+        s, e = max(segments.starts[j], c0) - c0, min(segments.ends[j], c1) - c0
+        block = out[segments.slots[j]]
+        for c in range(A.shape[0]):  # in place: no temporaries, which cost more than the products of short runs
+            block.addmm_(A[c, :, s:e], Bt[c, s:e])
+        if segments.ends[j] > c1:
+            break
+        j += 1
+    return j
+
+
+def _block_sums(segments: Segments, A: torch.Tensor, B: torch.Tensor, a_columns: torch.Tensor | None = None,
+                b_columns: torch.Tensor | None = None) -> torch.Tensor:
+    """``Σ_r A_r B_r^T`` per key of ``segments``: ([c,] p, R), ([c,] q, R) -> (K, p, q), K distinct keys.
 
     The leading dimension c is summed too; A and B may be strided views (row slices of a
-    larger array). One batched matrix product per run (per view pair), never a loop over
-    rows; a key may come in more than one run.
+    larger array). One matrix product per run (per view pair) and component, never a loop
+    over rows. Only the keys that occur are stored: at N views the (view, view) keys number N²,
+    and a dense (N², p, q) array would cost the square of the views to fill and read.
+
+    With ``a_columns`` and ``b_columns`` ((R,) int64; A and B then (p, M) and (q, M')), the
+    products are of ``A[:, a_columns]`` and ``B[:, b_columns]``, gathered :data:`ROW_CHUNK`
+    columns at a time and summed while they are still in the cache: at 2M columns that is 4x as
+    fast as gathering them all first, which writes and then reads back arrays larger than the cache.
     """
-    if A.dim() == 2:
-        A, B = A[None], B[None]
-    out = A.new_zeros((n_keys, A.shape[-2], B.shape[-2]))
-    for key, s, e in zip(*segments):
-        out[key] += torch.matmul(A[:, :, s:e], B[:, :, s:e].transpose(1, 2)).sum(0)
+    out = A.new_zeros((len(segments.keys), A.shape[-2], B.shape[-2]))
+    if a_columns is None:
+        if A.dim() == 2:
+            A, B = A[None], B[None]
+        _add_runs(out, segments, 0, 0, A.shape[-1], A, B)
+        return out
+    j = 0
+    for c0 in range(0, len(a_columns), ROW_CHUNK):
+        c1 = min(c0 + ROW_CHUNK, len(a_columns))
+        j = _add_runs(out, segments, j, c0, c1, take_columns(A, a_columns[c0:c1])[None],
+                      take_columns(B, b_columns[c0:c1])[None])
     return out
 
 
-def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch.Tensor, pair_segments,
+def _block_index(rows: torch.Tensor, cols: torch.Tensor, size: int) -> torch.Tensor:
+    """Flat indices into a (size, size) matrix of the blocks ``rows x cols``: (K, p), (K, q) -> (K, p, q)."""
+    return rows[:, :, None] * size + cols[:, None, :]
+
+
+def _parameters(views: torch.Tensor, k: int) -> torch.Tensor:
+    """(K,) views -> (K, k) their parameter indices, view-major (``k v + j``)."""
+    return views[:, None] * k + torch.arange(k, device=views.device)
+
+
+def add_blocks(S: torch.Tensor, views_a: torch.Tensor, views_b: torch.Tensor, blocks: torch.Tensor) -> None:
+    """``S[block (a, b)] += block`` for each (K, k, k) block, in place; S (kN, kN), views (K,) int64."""
+    k, size = blocks.shape[-1], S.shape[0]
+    index = _block_index(_parameters(views_a, k), _parameters(views_b, k), size)
+    S.view(-1).index_add_(0, index.reshape(-1), blocks.reshape(-1).to(S.dtype))
+
+
+def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch.Tensor, pair_segments: Segments,
                             n: int, k: int = CAMERA_DOF) -> tuple[torch.Tensor, torch.Tensor]:
     """``J^T W J`` and ``J^T W e`` of residuals that each touch two views' k camera parameters.
 
@@ -261,31 +331,26 @@ def camera_normal_equations(A: torch.Tensor, view_a: torch.Tensor, view_b: torch
         view_a, view_b: (R,) int64; pair_segments: :func:`_segments` of the sorted keys ``view_b N + view_a``.
         k: camera parameters per view (7, or 9 with the principal point).
 
-    Returns ``H`` (N², k, k), the block (v, w) at ``v N + w``, and the gradient (kN,) view-major.
-    The gradient comes out of the same per-pair products as H (row 2k times rows 0 to 2k − 1),
-    so the rows are read once.
+    Returns ``H`` (kN, kN) and the gradient (kN,), view-major, float64 (:func:`camera_system`).
     """
-    blocks = _block_sums(pair_segments, A[:, :2 * k + 1], A[:, :2 * k], n * n)  # (N², 2k + 1, 2k) at key b N + a
-    key = torch.arange(n * n, device=A.device)
-    a, b = key % n, key // n
-    H = A.new_zeros((n * n, k, k))
-    H.index_add_(0, a * n + a, blocks[:, :k, :k])
-    H.index_add_(0, a * n + b, blocks[:, :k, k:2 * k])
-    H.index_add_(0, b * n + a, blocks[:, k:2 * k, :k])
-    H.index_add_(0, b * n + b, blocks[:, k:2 * k, k:2 * k])
-    grad = A.new_zeros((n, k)).index_add_(0, a, blocks[:, 2 * k, :k]).index_add_(0, b, blocks[:, 2 * k, k:])
-    return H, grad.reshape(-1)
+    return camera_system(_block_sums(pair_segments, A[:, :2 * k + 1], A[:, :2 * k]), pair_segments.keys, n, k)
 
 
-def block_diagonal(H: torch.Tensor, n: int) -> torch.Tensor:
-    """The diagonal (kN,) of a camera system stored as (N², k, k) blocks."""
-    return torch.diagonal(H[torch.arange(n, device=H.device) * (n + 1)], dim1=1, dim2=2).reshape(-1)
+def camera_system(blocks: torch.Tensor, pair_keys: np.ndarray, n: int, k: int = CAMERA_DOF
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``H`` (kN, kN) and the gradient (kN,), float64, from the per-pair sums ``[√W J, √W e]^T √W J``.
 
-
-def dense_camera_system(H: torch.Tensor, n: int) -> torch.Tensor:
-    """(N², k, k) blocks -> the (kN, kN) matrix, view-major."""
-    k = H.shape[-1]
-    return H.view(n, n, k, k).permute(0, 2, 1, 3).reshape(n * k, n * k)
+    blocks: (P, 2k + 1, 2k), one per key ``b N + a`` of ``pair_keys`` (P,): the first k columns
+    are view a's parameters, the next k view b's; row 2k holds the gradient. The gradient comes
+    out of the same per-pair products as H, so the rows are read once.
+    """
+    blocks = blocks.to(F64)
+    key = torch.as_tensor(pair_keys, device=blocks.device)
+    both = torch.cat([_parameters(key % n, k), _parameters(key // n, k)], 1)  # (P, 2k): view a's, then b's
+    H = torch.zeros((k * n, k * n), dtype=F64, device=blocks.device)
+    H.view(-1).index_add_(0, _block_index(both, both, k * n).reshape(-1), blocks[:, :2 * k].reshape(-1))
+    grad = torch.zeros(k * n, dtype=F64, device=blocks.device).index_add_(0, both.reshape(-1), blocks[:, 2 * k].reshape(-1))
+    return H, grad
 
 
 def _solve_free(H: torch.Tensor, rhs: torch.Tensor, D: torch.Tensor, mu: float, free_index: torch.Tensor):
@@ -412,9 +477,8 @@ class _AlignmentSystem:
                 A[i, c0 + 3 + i] = sign * w  # ∂X/∂c = I
                 A[i, c0 + 6] = sU[i]  # ∂X/∂log s = U
         A[:, 2 * CAMERA_DOF] = w * e
-        H, self.grad = camera_normal_equations(A, p.rows.view_a, p.rows.view_b, p.pair_segments, p.n)
-        self.H = dense_camera_system(H, p.n)
-        self.D = marquardt_diagonal(block_diagonal(H, p.n))
+        self.H, self.grad = camera_normal_equations(A, p.rows.view_a, p.rows.view_b, p.pair_segments, p.n)
+        self.D = marquardt_diagonal(torch.diagonal(self.H))
         self.free_index = p.free_index(self.grad)
 
     def solve(self, mu: float):
@@ -484,19 +548,49 @@ class _Projection(NamedTuple):
     p_xy: tuple
 
 
-def project_rows(cams: ReprojectionCameras, rows: ReprojectionRows) -> _Projection:
-    """The forward pass of :func:`reprojection_residuals`, with what its Jacobian reuses."""
+class _Shared(NamedTuple):
+    """What every chunk of rows reads, computed once per parameter state (:func:`shared_terms`).
+
+    f: (N,) focals; q_kp: (2, Ku) the keypoints' rays' x, y (z = 1); depth: (Ku,);
+    tT: (3, N) translations; M_pairs: (9, N²), column ``b N + a`` holds ``R_b R_a^T`` row by row.
+    """
+
+    f: torch.Tensor
+    q_kp: torch.Tensor
+    depth: torch.Tensor
+    tT: torch.Tensor
+    M_pairs: torch.Tensor
+
+
+def shared_terms(cams: ReprojectionCameras) -> _Shared:
+    """:class:`_Shared` at ``cams``."""
     R, t, logf, pp, logd, xy, kv = cams
-    a, b, src = rows.view_src, rows.view_dst, rows.src
     n = R.shape[0]
     f = torch.exp(logf)
-    q_kp = (xy - take_columns(pp, kv)) / f.index_select(0, kv)  # (2, Ku) the rays' x, y (z = 1)
+    q_kp = (xy - take_columns(pp, kv)) / f.index_select(0, kv)
+    M_pairs = (R[:, None] @ R.transpose(1, 2)[None]).permute(2, 3, 0, 1).reshape(9, n * n)
+    return _Shared(f, q_kp, torch.exp(logd), t.T.contiguous(), M_pairs)
+
+
+def row_chunks(rows: ReprojectionRows):
+    """``(start, end, rows[start:end])`` over the rows, :data:`ROW_CHUNK` at a time."""
+    total = rows.src.shape[0]
+    for start in range(0, total, ROW_CHUNK):
+        end = min(start + ROW_CHUNK, total)
+        yield start, end, ReprojectionRows(*(x[..., start:end] for x in rows))
+
+
+def project_rows(cams: ReprojectionCameras, rows: ReprojectionRows, shared: _Shared | None = None) -> _Projection:
+    """The forward pass of :func:`reprojection_residuals`, with what its Jacobian reuses.
+
+    ``shared``: :func:`shared_terms` of ``cams``, if already computed (once for all chunks of rows).
+    """
+    a, b, src, pp = rows.view_src, rows.view_dst, rows.src, cams.pp
+    f, q_kp, depth, tT, M_pairs = shared_terms(cams) if shared is None else shared
     q = take_columns(q_kp, src)  # (2, R)
-    dr = torch.exp(logd).index_select(0, src)
-    tT = t.T.contiguous()
+    dr = depth.index_select(0, src)
     ta = take_columns(tT, a)
     Z = [dr * q[0] - ta[0], dr * q[1] - ta[1], dr - ta[2]]  # the point in view a, minus t_a
-    M_pairs = (R[:, None] @ R.transpose(1, 2)[None]).permute(2, 3, 0, 1).reshape(9, n * n)  # at b N + a
     M = take_columns(M_pairs, rows.pair)  # (9, R): M[3 i + j] = (R_b R_a^T)_ij
     V = [torch.addcmul(torch.addcmul(M[3 * i] * Z[0], M[3 * i + 1], Z[1]), M[3 * i + 2], Z[2])
          for i in range(3)]  # R_b X_a
@@ -537,9 +631,8 @@ def reprojection_residuals(cams: ReprojectionCameras, rows: ReprojectionRows, ja
     those factors, not in a pass over A. ``tests/test_levenberg_marquardt.py`` checks A
     against autograd. ``projection``: :func:`project_rows` at ``cams``, if already computed;
     ``out``: a (2, 2k + 2, R) array to write A into, of the cameras' dtype or a lower one (LM keeps
-    one per problem, in ``LMConfig.jacobian_precision``: a fresh
-    array of that size — 51 MB at 200k rows and k = 7 — is mapped page by page, which costs about as
-    much as filling it).
+    one chunk's per problem, in ``LMConfig.jacobian_precision``, and runs the rows through it
+    :data:`ROW_CHUNK` at a time).
     """
     fwd = project_rows(cams, rows) if projection is None else projection
     e, r, q, dr, Z, M, V, Y, z, fb, p_xy = fwd
@@ -670,10 +763,12 @@ class ReprojectionProblem:
         self.camera_free = camera_free.reshape(-1)
         self.free_index = torch.nonzero(self.camera_free).squeeze(1)
         self.depth_free = depth_free.to(F64)
-        self.projection: _Projection | None = None  # project_rows at self.cams, where known
         self._trial = None
         self.jacobian_dtype = jacobian_dtype
-        self.rows_buffer: torch.Tensor | None = None  # A of each linearisation, see reprojection_residuals
+        # the arrays each linearisation fills, kept: a fresh array of that size is mapped page by page,
+        # which costs about as much as filling it
+        self.rows_buffer: torch.Tensor | None = None  # A of one chunk of rows, see reprojection_residuals
+        self.entries_buffer: torch.Tensor | None = None  # the Schur entries, see _ReprojectionSystem
 
     def _moved(self, step: torch.Tensor) -> ReprojectionCameras:
         n, k, c = self.n, self.k, self.cams
@@ -689,15 +784,13 @@ class ReprojectionProblem:
 
     def cost_at(self, step: torch.Tensor) -> float:
         moved = self._moved(step)
-        projection = project_rows(moved, self.rows)
-        self._trial = (step, moved, projection)  # an accepted step is linearised next: keep its forward pass
-        return robust_cost(projection.r, self.rows.weight, self.g)
+        self._trial = (step, moved)
+        shared = shared_terms(moved)
+        return sum(robust_cost(project_rows(moved, chunk, shared).r, chunk.weight, self.g)
+                   for _, _, chunk in row_chunks(self.rows))
 
     def accept(self, step: torch.Tensor) -> None:
-        if self._trial is not None and self._trial[0] is step:
-            _, self.cams, self.projection = self._trial
-        else:
-            self.cams, self.projection = self._moved(step), None
+        self.cams = self._trial[1] if self._trial is not None and self._trial[0] is step else self._moved(step)
         self._trial = None
 
     def linearise(self) -> "_ReprojectionSystem":
@@ -713,32 +806,45 @@ class _ReprojectionSystem:
     def __init__(self, problem: ReprojectionProblem):
         p, rows = problem, problem.rows
         n, ku, k = p.n, p.cams.logd.shape[0], p.k
-
-        def weight(r, usable):
-            return irls_weight(r, rows.weight, p.g, MIN_RESIDUAL_PX) * usable
-
+        total = rows.src.shape[0]
         if p.rows_buffer is None:
-            p.rows_buffer = p.cams.R.new_empty((2, 2 * k + 2, rows.src.shape[0]), dtype=p.jacobian_dtype)
-        fwd = project_rows(p.cams, rows) if p.projection is None else p.projection
-        e, r, A, _ = reprojection_residuals(p.cams, rows, jacobian=True, row_weight=weight, projection=fwd,
-                                            out=p.rows_buffer, principal_point=p.principal_point)
-        self.cost = robust_cost(r, rows.weight, p.g)
-        self.error = float(reported_residuals(r, fwd.Y[2], rows.max_residual).mean())
-        A[:, 2 * k + 1] *= p.depth_free.index_select(0, rows.src)  # a held depth has no column
-        H, g_cam = camera_normal_equations(A, rows.view_src, rows.view_dst, p.structure.pair_segments, n, k)
-        self.H, self.g_cam = H.to(F64), g_cam.to(F64)
-        # the depth block (diagonal) and the couplings Σ_i J_i^T W J_d,i of each row
-        e_w, Jd_w = A[:, 2 * k], A[:, 2 * k + 1]  # √W e, √W J_d
-        self.H_dd = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * Jd_w).sum(0)).to(F64)
-        self.g_d = A.new_zeros(ku).index_add_(0, rows.src, (Jd_w * e_w).sum(0)).to(F64)
-        # the entries (see SchurStructure), with g_d of their keypoint as row k: the products
-        # that sum H_cd H_dd⁻¹ H_dc's diagonal blocks then also sum the reduced right-hand side
-        ent = A.new_empty((k + 1, ku + e.shape[1]))
-        torch.addcmul(A[0, k:2 * k] * Jd_w[0], A[1, k:2 * k], Jd_w[1], out=ent[:k, ku:])  # view b's, per row
-        ent[:k, :ku] = A.new_zeros((k, ku)).index_add_(1, rows.src, torch.addcmul(A[0, :k] * Jd_w[0], A[1, :k], Jd_w[1]))
+            p.rows_buffer = p.cams.R.new_empty((2, 2 * k + 2, min(ROW_CHUNK, total)), dtype=p.jacobian_dtype)
+            p.entries_buffer = p.cams.R.new_empty((k + 1, ku + total), dtype=p.jacobian_dtype)
+        # the entries (see SchurStructure), with g_d of their keypoint as row k: the products that
+        # sum H_cd H_dd⁻¹ H_dc's diagonal blocks then also sum the reduced right-hand side
+        ent, dtype = p.entries_buffer, p.jacobian_dtype
+        own = ent.new_zeros((k, ku))
+        H_dd, g_d = ent.new_zeros(ku), ent.new_zeros(ku)
+        pair_blocks = ent.new_zeros((len(p.structure.pair_segments.keys), 2 * k + 1, 2 * k))
+        cost, error, run = 0.0, 0.0, 0
+        shared = shared_terms(p.cams)
+        depth_free = p.depth_free.to(dtype)
+        # chunk by chunk, so that the Jacobian rows are summed while they are still in the cache
+        for start, end, chunk in row_chunks(rows):
+            fwd = project_rows(p.cams, chunk, shared)
+
+            def weight(r, usable, w=chunk.weight):
+                return irls_weight(r, w, p.g, MIN_RESIDUAL_PX) * usable
+
+            e, r, A, _ = reprojection_residuals(p.cams, chunk, jacobian=True, row_weight=weight, projection=fwd,
+                                                out=p.rows_buffer[:, :, :end - start], principal_point=p.principal_point)
+            cost += robust_cost(r, chunk.weight, p.g)
+            error += float(reported_residuals(r, fwd.Y[2], chunk.max_residual).sum())
+            A[:, 2 * k + 1] *= depth_free.index_select(0, chunk.src)  # a held depth has no column
+            run = _add_runs(pair_blocks, p.structure.pair_segments, run, start, end, A[:, :2 * k + 1], A[:, :2 * k])
+            # the depth block (diagonal) and the couplings Σ_i J_i^T W J_d,i of each row
+            e_w, Jd_w = A[:, 2 * k], A[:, 2 * k + 1]  # √W e, √W J_d
+            H_dd.index_add_(0, chunk.src, (Jd_w * Jd_w).sum(0))
+            g_d.index_add_(0, chunk.src, (Jd_w * e_w).sum(0))
+            torch.addcmul(A[0, k:2 * k] * Jd_w[0], A[1, k:2 * k], Jd_w[1], out=ent[:k, ku + start:ku + end])  # view b's
+            own.index_add_(1, chunk.src, torch.addcmul(A[0, :k] * Jd_w[0], A[1, :k], Jd_w[1]))  # view a's, per keypoint
+        self.cost, self.error = cost, error / max(total, 1)
+        self.H, self.g_cam = camera_system(pair_blocks, p.structure.pair_segments.keys, n, k)
+        self.H_dd, self.g_d = H_dd.to(F64), g_d.to(F64)
+        ent[:k, :ku] = own
         ent[k] = self.g_d.index_select(0, p.structure.ent_kp)
         self.entries_and_g, self.entries = ent, ent[:k]  # (k + 1, Ku + R), (k, Ku + R)
-        self.D_cam = marquardt_diagonal(block_diagonal(self.H, n))
+        self.D_cam = marquardt_diagonal(torch.diagonal(self.H))
         self.D_d = marquardt_diagonal(self.H_dd)
         self.problem, self.n, self.ku = problem, n, ku
 
@@ -750,12 +856,15 @@ class _ReprojectionSystem:
         n, k, st = self.n, self.problem.k, self.problem.structure
         inv_dd = self.problem.depth_free / (self.H_dd + mu * self.D_d)
         scaled = self.entries * inv_dd.index_select(0, st.ent_kp).to(self.entries.dtype)  # (k, E): H_cd H_dd⁻¹
-        own = _block_sums(st.self_segments, scaled, self.entries_and_g, n * n).to(F64)  # (N², k, k + 1)
-        cross = _block_sums(st.cross_segments, take_columns(scaled, st.cross_first),
-                            take_columns(self.entries, st.cross_second), n * n).to(F64)
-        S = self.H - own[:, :, :k] - cross - cross.view(n, n, k, k).transpose(0, 1).transpose(2, 3).reshape(n * n, k, k)
-        S = dense_camera_system(S, n)
-        rhs = own[torch.arange(n, device=S.device) * (n + 1), :, k]  # (N, k): H_cd H_dd⁻¹ g_d, view by view
+        own = _block_sums(st.self_segments, scaled, self.entries_and_g).to(F64)  # (V, k, k + 1), per view
+        cross = _block_sums(st.cross_segments, scaled, self.entries, st.cross_first, st.cross_second)  # (C, k, k)
+        own_views = torch.as_tensor(st.self_segments.keys // (n + 1), device=self.H.device)
+        cross_keys = torch.as_tensor(st.cross_segments.keys, device=own_views.device)
+        S = self.H.clone()
+        add_blocks(S, own_views, own_views, -own[:, :, :k])
+        add_blocks(S, cross_keys // n, cross_keys % n, -cross)
+        add_blocks(S, cross_keys % n, cross_keys // n, -cross.transpose(1, 2))
+        rhs = self.H.new_zeros((n, k)).index_copy_(0, own_views, own[:, :, k])  # H_cd H_dd⁻¹ g_d, view by view
         return S, rhs.reshape(-1) - self.g_cam, inv_dd
 
     def solve(self, mu: float):
