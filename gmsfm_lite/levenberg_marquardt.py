@@ -859,7 +859,7 @@ class _ReprojectionSystem:
         own = _block_sums(st.self_segments, scaled, self.entries_and_g).to(F64)  # (V, k, k + 1), per view
         cross = _block_sums(st.cross_segments, scaled, self.entries, st.cross_first, st.cross_second)  # (C, k, k)
         own_views = torch.as_tensor(st.self_segments.keys // (n + 1), device=self.H.device)
-        cross_keys = torch.as_tensor(st.cross_segments.keys, device=own_views.device)
+        cross_keys = torch.as_tensor(st.cross_segments.keys, device=self.H.device)
         S = self.H.clone()
         add_blocks(S, own_views, own_views, -own[:, :, :k])
         add_blocks(S, cross_keys // n, cross_keys % n, -cross)
