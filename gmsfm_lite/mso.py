@@ -17,11 +17,6 @@ scope grows from local to global consistency, using the scene graph's communitie
   their share of the cap (as a uniform sample of all the target views would,
   at least one view) and fills the rest with its own views, those next to the
   neighbour views drawn first: every Neighbor sub-problem holds a pair across.
-  With LM as the inner optimiser only the neighbours' views that share an edge
-  with the community take part (``MSOConfig.neighbor_views``): LM solves each
-  sub-problem to its minimum, and a neighbour view that does not touch the
-  community, its pairs to the rest of the graph left out, goes wherever its few
-  pairs inside allow (``docs/mso.md``: its pairs outside end 60–90 px off).
 * **Global** — all views, the GA anchor holding its pose.
 
 Each sub-problem runs until converged, then the next; after Global the cycle
@@ -71,7 +66,6 @@ from .errors import ConfigError
 from .optim import cosine_lr
 
 STAGES = ("local", "neighbor", "global")
-NEIGHBOR_VIEWS = ("auto", "adjacent", "touching")
 
 
 @dataclass(frozen=True)
@@ -87,10 +81,6 @@ class MSOConfig:
     seed: int = 0
     lm_k: int = 1  # k and l when the inner optimiser is LM (module docstring)
     lm_l: int = 1
-    # which views of the adjacent communities a Neighbor sub-problem holds: "adjacent" (all, the
-    # paper's Adj(C_i)), "touching" (those sharing an edge with the community), "auto" (adjacent
-    # with Adam, touching with LM; module docstring)
-    neighbor_views: str = "auto"
 
     def __post_init__(self):
         if min(self.k, self.l, self.lm_k, self.lm_l) < 1:
@@ -100,8 +90,6 @@ class MSOConfig:
             raise ConfigError(f"delta must be > 0, got {self.delta}")
         if self.i_max < 0:
             raise ConfigError(f"i_max must be >= 0, got {self.i_max}")
-        if self.neighbor_views not in NEIGHBOR_VIEWS:
-            raise ConfigError(f"neighbor_views must be one of {NEIGHBOR_VIEWS}, got {self.neighbor_views!r}")
         if not 0 < self.neighbor_fraction <= 1:
             raise ConfigError(f"neighbor_fraction must lie in (0, 1], got {self.neighbor_fraction}")
 
@@ -157,7 +145,7 @@ def _draw(rng: np.random.Generator, first: list[int], then: list[int], n: int) -
 
 
 def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: int,
-                config: MSOConfig = MSOConfig(), solver: str = "adam") -> dict[str, list[SubProblem]]:
+                config: MSOConfig = MSOConfig()) -> dict[str, list[SubProblem]]:
     """The sub-problems of each stage for the view groups (communities or Random groups).
 
     Args:
@@ -165,7 +153,6 @@ def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: 
         graph: scene graph whose edges define adjacency between groups.
         anchor: the global gauge view (held in Global, and wherever it takes part).
         n_views: N, for the Neighbor cap round(N/2).
-        solver: the inner optimiser ("adam" or "lm"), for ``config.neighbor_views="auto"``.
 
     Every sub-problem holds one pose per connected piece of its views (the anchor
     where it is in the piece, else the piece's best-connected view): only internal
@@ -187,7 +174,6 @@ def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: 
             adjacent[member[u]].add(member[v])
             adjacent[member[v]].add(member[u])
     cap = max(2, int(round(n_views * config.neighbor_fraction)))  # a pair needs two views
-    touching_only = config.neighbor_views == "touching" or (config.neighbor_views == "auto" and solver == "lm")
     for g, own in enumerate(groups):
         if not adjacent[g]:
             continue  # an isolated group has no neighbours to become consistent with
@@ -196,8 +182,6 @@ def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: 
         # that do not touch it would carry no cross pair at all
         touching = [v for v in others if any(graph.has_edge(v, u) for u in own)]
         rest = [v for v in others if v not in touching]
-        if touching_only:
-            others, rest = touching, []
         if len(own) + len(others) <= cap:
             views = sorted(own + others)
         elif len(own) < cap:

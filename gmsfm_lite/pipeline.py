@@ -174,8 +174,7 @@ def refine(scene: Scene, spec: MethodSpec, config: PipelineConfig, gvp_result, c
         history["ba_error"] = ba_result.error_history[1:] + [ba_result.final_error]
     else:
         groups, graph = _view_groups(scene, spec, config, gvp_result, corr, alignment)
-        plan = plan_stages(groups, graph, alignment.anchor, len(np.flatnonzero(alignment.aligned)), config.mso,
-                           config.ba.solver)
+        plan = plan_stages(groups, graph, alignment.anchor, len(np.flatnonzero(alignment.aligned)), config.mso)
         cam_from_world, K, depth = start_from_alignment(scene, alignment, known)
         adjuster = BundleAdjuster(scene, corr, cam_from_world, K, depth, np.flatnonzero(alignment.aligned),
                                   config.ba, device)

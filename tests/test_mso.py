@@ -88,23 +88,6 @@ def test_a_community_of_half_the_views_or_more_still_meets_its_neighbours(links)
         assert len(big.views) == 10 and len(set(big.views) & set(groups[1])) == 2  # round(10 * 5 / 20): their share
 
 
-def test_neighbor_views_with_lm_are_those_that_touch_the_community():
-    # docs/mso.md: LM solves each Neighbor sub-problem to its minimum, and a neighbour view without
-    # an edge to the community, its other pairs left out, is moved wherever its pairs inside allow
-    groups = [[0, 1, 2], [3, 4, 5], [6, 7]]
-    g = _graph(groups, [(2, 3), (5, 6)])  # 4 and 5 do not touch community 0; 3 and 4 do not touch 2
-    adam = {sub.group: sub.views for sub in plan_stages(groups, g, anchor=0, n_views=40)["neighbor"]}
-    lm = {sub.group: sub.views for sub in plan_stages(groups, g, anchor=0, n_views=40, solver="lm")["neighbor"]}
-    assert adam == {0: [0, 1, 2, 3, 4, 5], 1: list(range(8)), 2: [3, 4, 5, 6, 7]}  # the paper's Adj(C_i), whole
-    assert lm == {0: [0, 1, 2, 3], 1: [2, 3, 4, 5, 6], 2: [5, 6, 7]}
-    for mode, expected in (("adjacent", adam), ("touching", lm)):
-        for solver in ("adam", "lm"):
-            plan = plan_stages(groups, g, anchor=0, n_views=40, config=MSOConfig(neighbor_views=mode), solver=solver)
-            assert {sub.group: sub.views for sub in plan["neighbor"]} == expected, (mode, solver)
-    with pytest.raises(ConfigError, match="neighbor_views"):
-        MSOConfig(neighbor_views="all")
-
-
 def test_isolated_group_has_no_neighbor_stage():
     groups = [[0, 1], [2, 3]]
     plan = plan_stages(groups, _graph(groups, []), anchor=0, n_views=4)
@@ -205,33 +188,16 @@ def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_mso_with_lm_ends_as_close_to_the_truth_as_single_stage_ba(seed, monkeypatch):
+def test_mso_with_lm_ends_as_close_to_the_truth_as_single_stage_ba(seed):
     # docs/mso.md: ending where one Global iteration lowered e_rep by under 1 %, MSO with LM left
     # the poses drifting (RRE 1.85x and 2.29x single-stage BA's on these scenes); the closing Global
     # stage, run to LM's own stop, brings it to 1.11x and 1.02x
-    import gmsfm_lite.pipeline as pipeline
     from gmsfm_lite.alignment import AlignmentConfig
     from gmsfm_lite.bundle_adjustment import BAConfig
     from gmsfm_lite.synthetic import preset, synthesize
 
-    plans = []
-
-    def planned(*args, **kwargs):
-        plans.append((args, kwargs, plan_stages(*args, **kwargs)))
-        return plans[-1][2]
-
-    monkeypatch.setattr(pipeline, "plan_stages", planned)
     scene, _ = synthesize(preset("courtyard-outliers"), seed)
     config = PipelineConfig(ba=BAConfig(solver="lm"), alignment=AlignmentConfig(solver="lm"))
     staged, single = (run(scene, method, config).metrics["scene_views"]["rre_mean"]
                       for method in ("g-mast3r-sfm", "mast3r-sfm+gvp"))
     assert staged < 1.4 * single, (staged, single)
-    # LM's Neighbor sub-problems hold only the neighbours' views that touch the community, and on
-    # this scene that leaves views out of the paper's Adj(C_i)
-    (args, kwargs, plan), = plans
-    groups, graph = args[0], args[1]
-    paper = {sub.group: sub.views for sub in plan_stages(*args[:5])["neighbor"]}
-    for sub in plan["neighbor"]:
-        own = set(groups[sub.group])
-        assert all(v in own or any(graph.has_edge(v, u) for u in own) for v in sub.views), sub.views
-    assert sum(len(paper[sub.group]) - len(sub.views) for sub in plan["neighbor"]) > 0
