@@ -3,6 +3,7 @@
     python benchmarks/mso_budget.py                 # orbit-outliers and courtyard-outliers, seed 0
     python benchmarks/mso_budget.py temple.npz ...  # any scene file, e.g. from `gmsfm-lite predict`
     python benchmarks/mso_budget.py --solver lm --suite  # MSO vs single-stage with LM, the 10 ablation scenes
+    python benchmarks/mso_budget.py --solver lm --neighbor-views touching s.npz  # Neighbor: touching views only
 
 Both start from the same GVP and GA. Single-stage BA is also run for 1,000 and
 3,000 iterations: how far its 500-iteration result is from where it levels off
@@ -30,13 +31,15 @@ def main() -> None:
     parser.add_argument("scenes", nargs="*", help="scene files (default: two synthetic suite scenes)")
     parser.add_argument("--solver", choices=["adam", "lm"], default="adam")
     parser.add_argument("--suite", action="store_true", help="the 10 scenes of the ablation suite")
+    parser.add_argument("--neighbor-views", choices=["adjacent", "touching"], default="adjacent",
+                        help="which views of the adjacent communities a Neighbor sub-problem holds (MSOConfig)")
     args = parser.parse_args()
     suite = SUITE_FULL if args.suite else [(name, 0) for name in ("orbit-outliers", "courtyard-outliers")]
     scenes = [(path, read_scene(path)) for path in args.scenes] or [
         (f"{name} seed {seed}", synthesize(preset(name), seed)[0]) for name, seed in suite]
     print("| scene | optimiser | iterations | final e_rep px | RRE ° (scene views) |")
     print("|---|---|---|---|---|")
-    base = PipelineConfig(mso=MSOConfig(record_global_error=False))
+    base = PipelineConfig(mso=MSOConfig(record_global_error=False, neighbor_views=args.neighbor_views))
     base = dataclasses.replace(base, ba=dataclasses.replace(base.ba, solver=args.solver))
     wins = []
     for label, scene in scenes:

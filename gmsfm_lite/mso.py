@@ -17,6 +17,8 @@ scope grows from local to global consistency, using the scene graph's communitie
   their share of the cap (as a uniform sample of all the target views would,
   at least one view) and fills the rest with its own views, those next to the
   neighbour views drawn first: every Neighbor sub-problem holds a pair across.
+  ``MSOConfig(neighbor_views="touching")`` keeps only the neighbours' views that
+  share an edge with the community (not the default: ``docs/mso.md`` measures both).
 * **Global** — all views, the GA anchor holding its pose.
 
 Each sub-problem runs until converged, then the next; after Global the cycle
@@ -66,6 +68,7 @@ from .errors import ConfigError
 from .optim import cosine_lr
 
 STAGES = ("local", "neighbor", "global")
+NEIGHBOR_VIEWS = ("adjacent", "touching")
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,9 @@ class MSOConfig:
     seed: int = 0
     lm_k: int = 1  # k and l when the inner optimiser is LM (module docstring)
     lm_l: int = 1
+    # which views of the adjacent communities a Neighbor sub-problem holds: "adjacent" (all, the
+    # paper's Adj(C_i)) or "touching" (only those sharing an edge with the community)
+    neighbor_views: str = "adjacent"
 
     def __post_init__(self):
         if min(self.k, self.l, self.lm_k, self.lm_l) < 1:
@@ -90,6 +96,8 @@ class MSOConfig:
             raise ConfigError(f"delta must be > 0, got {self.delta}")
         if self.i_max < 0:
             raise ConfigError(f"i_max must be >= 0, got {self.i_max}")
+        if self.neighbor_views not in NEIGHBOR_VIEWS:
+            raise ConfigError(f"neighbor_views must be one of {NEIGHBOR_VIEWS}, got {self.neighbor_views!r}")
         if not 0 < self.neighbor_fraction <= 1:
             raise ConfigError(f"neighbor_fraction must lie in (0, 1], got {self.neighbor_fraction}")
 
@@ -182,6 +190,8 @@ def plan_stages(groups: list[list[int]], graph: nx.Graph, anchor: int, n_views: 
         # that do not touch it would carry no cross pair at all
         touching = [v for v in others if any(graph.has_edge(v, u) for u in own)]
         rest = [v for v in others if v not in touching]
+        if config.neighbor_views == "touching":
+            others, rest = touching, []
         if len(own) + len(others) <= cap:
             views = sorted(own + others)
         elif len(own) < cap:

@@ -88,6 +88,18 @@ def test_a_community_of_half_the_views_or_more_still_meets_its_neighbours(links)
         assert len(big.views) == 10 and len(set(big.views) & set(groups[1])) == 2  # round(10 * 5 / 20): their share
 
 
+def test_neighbor_views_can_be_only_those_that_touch_the_community():
+    groups = [[0, 1, 2], [3, 4, 5], [6, 7]]
+    g = _graph(groups, [(2, 3), (5, 6)])  # 4 and 5 do not touch community 0; 3 and 4 do not touch 2
+    paper = {sub.group: sub.views for sub in plan_stages(groups, g, anchor=0, n_views=40)["neighbor"]}
+    touching = plan_stages(groups, g, anchor=0, n_views=40, config=MSOConfig(neighbor_views="touching"))
+    assert paper == {0: [0, 1, 2, 3, 4, 5], 1: list(range(8)), 2: [3, 4, 5, 6, 7]}  # the whole Adj(C_i)
+    assert {sub.group: sub.views for sub in touching["neighbor"]} == {0: [0, 1, 2, 3], 1: [2, 3, 4, 5, 6],
+                                                                       2: [5, 6, 7]}
+    with pytest.raises(ConfigError, match="neighbor_views"):
+        MSOConfig(neighbor_views="all")
+
+
 def test_isolated_group_has_no_neighbor_stage():
     groups = [[0, 1], [2, 3]]
     plan = plan_stages(groups, _graph(groups, []), anchor=0, n_views=4)
