@@ -323,6 +323,12 @@ class BundleAdjuster:
         """Indices of this adjuster's matches whose two views are both in ``views``."""
         return np.flatnonzero(self.corr.within(views))
 
+    def rows_touching(self, views) -> np.ndarray:
+        """Indices of this adjuster's matches with at least one view in ``views``."""
+        inside = np.zeros(self.scene.n_views, bool)
+        inside[np.asarray(views, dtype=np.int64)] = True
+        return np.flatnonzero(inside[self.corr.view_a] | inside[self.corr.view_b])
+
     @torch.no_grad()
     def mean_error(self, rows=None) -> float:
         """e_rep in pixels (mean residual norm, both directions) over match ``rows`` (default all)."""

@@ -46,7 +46,13 @@ the previous cycle's Global stage (another cycle would not pay), or ``i_max`` is
 spent; that last Global stage then goes on until LM itself stops, so that the run ends
 converged, as Adam's closing Global stage ends on the rest of the budget (e_rep, which
 counts every wrong match, falls by under δ per iteration while the poses still drift).
-``docs/mso.md`` gives the reasons and the measurements.
+With LM a Neighbor sub-problem also keeps its views' matches with the views
+outside it, those views held where they are (``MSOConfig.lm_neighbor_context``).
+LM solves each sub-problem to its minimum; without those matches it moves a view
+wherever its few pairs inside allow, and on a long street the pairs it leaves out
+ended 60–150 px off and the run in a wrong minimum. Held in context, a Neighbor
+run can only lower Eq. 2 over all matches. ``docs/mso.md`` gives the reasons and
+the measurements.
 
 Learning rate: one Adam state for the whole run (``optim.LazyAdam``): only the
 rows of the active sub-problem step, and each keeps its moments between stages,
@@ -87,6 +93,7 @@ class MSOConfig:
     # which views of the adjacent communities a Neighbor sub-problem holds: "adjacent" (all, the
     # paper's Adj(C_i)) or "touching" (only those sharing an edge with the community)
     neighbor_views: str = "adjacent"
+    lm_neighbor_context: bool = True  # with LM, Neighbor runs keep their pairs to outside views, held (docstring)
 
     def __post_init__(self):
         if min(self.k, self.l, self.lm_k, self.lm_l) < 1:
@@ -133,8 +140,13 @@ class SubProblem:
     def views(self) -> list[int]:
         return sorted(v for block in self.blocks for v in block)
 
-    def rows(self, adjuster: BundleAdjuster) -> np.ndarray:
-        """The adjuster's match rows inside the blocks."""
+    def rows(self, adjuster: BundleAdjuster, context: bool = False) -> np.ndarray:
+        """The adjuster's match rows inside the blocks; with ``context`` (one block only) also those
+        between the block's views and the views outside it, which the run does not free."""
+        if context:
+            if len(self.blocks) != 1:
+                raise ConfigError("context rows need a sub-problem of one block")
+            return adjuster.rows_touching(self.blocks[0]).astype(np.int64)
         return np.concatenate([adjuster.rows_within(block) for block in self.blocks]).astype(np.int64)
 
 
@@ -309,7 +321,7 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
                     break
                 if stage != "global" and config.i_max - i - last_global < k + l:
                     break  # no room for a run that could converge: the rest goes to the closing Global
-                rows = sub.rows(adjuster)
+                rows = sub.rows(adjuster, context=lm and stage == "neighbor" and config.lm_neighbor_context)
                 if len(rows) == 0:
                     continue
                 # the run ends globally consistent: a Global stage that could not be followed by a

@@ -199,6 +199,53 @@ def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
     assert result.metrics["scene_views"]["rre_mean"] < 0.5
 
 
+@pytest.mark.parametrize("context", [True, False])
+def test_with_lm_a_neighbor_run_held_in_its_context_never_raises_eq2_over_all_matches(context, monkeypatch):
+    # docs/mso.md: solved to its minimum by LM, a Neighbor sub-problem without its pairs to the views
+    # outside it moves its boundary views wherever its pairs inside allow, raising Eq. 2 over all
+    # matches; with those pairs in and those views held, every run is a descent step on the whole
+    from gmsfm_lite.bundle_adjustment import BAConfig, BundleAdjuster
+
+    changes = []
+    optimize = BundleAdjuster.optimize
+
+    def recorded(self, iterations, rows=None, free_views=None, fixed_views=(), **kwargs):
+        before = self.cost()
+        history = optimize(self, iterations, rows=rows, free_views=free_views, fixed_views=fixed_views, **kwargs)
+        neighbor = rows is not None and 0 < len(free_views) < len(self.views)
+        if neighbor:  # Local holds every view too, Global every match: only Neighbor runs free a subset
+            touching = set(self.rows_touching(free_views).tolist())
+            changes.append((self.cost() / before - 1, set(rows.tolist()) == touching))
+        return history
+
+    monkeypatch.setattr(BundleAdjuster, "optimize", recorded)
+    scene = load_saved_scene("courtyard-outliers")
+    run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm"), mso=MSOConfig(lm_neighbor_context=context)))
+    assert len(changes) >= 5
+    assert all(with_context == context for _, with_context in changes)
+    if context:
+        assert max(change for change, _ in changes) <= 1e-6, changes
+    else:
+        assert max(change for change, _ in changes) > 0.01, changes  # what the context prevents
+
+
+def test_a_sub_problem_in_context_holds_the_rows_that_touch_its_views():
+    from gmsfm_lite.mso import SubProblem
+
+    class Adjuster:
+        def rows_within(self, views):
+            return np.array([r for r, (a, b) in enumerate(pairs) if a in views and b in views])
+
+        def rows_touching(self, views):
+            return np.array([r for r, (a, b) in enumerate(pairs) if a in views or b in views])
+
+    pairs = [(0, 1), (1, 2), (2, 3), (3, 4)]
+    sub = SubProblem("neighbor", 0, [[1, 2]], [1])
+    assert sub.rows(Adjuster()).tolist() == [1] and sub.rows(Adjuster(), context=True).tolist() == [0, 1, 2]
+    with pytest.raises(ConfigError, match="one block"):
+        SubProblem("local", -1, [[0, 1], [3, 4]], [0, 3]).rows(Adjuster(), context=True)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_mso_with_lm_ends_as_close_to_the_truth_as_single_stage_ba(seed):
     # docs/mso.md: ending where one Global iteration lowered e_rep by under 1 %, MSO with LM left
