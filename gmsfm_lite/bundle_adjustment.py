@@ -325,9 +325,7 @@ class BundleAdjuster:
 
     def rows_touching(self, views) -> np.ndarray:
         """Indices of this adjuster's matches with at least one view in ``views``."""
-        inside = np.zeros(self.scene.n_views, bool)
-        inside[np.asarray(views, dtype=np.int64)] = True
-        return np.flatnonzero(inside[self.corr.view_a] | inside[self.corr.view_b])
+        return np.flatnonzero(self.corr.touching(views))
 
     @torch.no_grad()
     def mean_error(self, rows=None) -> float:

@@ -71,13 +71,22 @@ class Correspondences:
         """A subset by match rows or a boolean mask."""
         return Correspondences(*(getattr(self, f)[rows] for f in ("kp_a", "kp_b", "view_a", "view_b", "conf", "pair")))
 
-    def within(self, views) -> np.ndarray:
-        """(M,) bool: both views of the match are in ``views``."""
+    def _inside(self, views) -> np.ndarray:
+        """A bool per view index up to the largest of the matches: True for ``views``."""
         inside = np.zeros(max(self.view_a.max(initial=-1), self.view_b.max(initial=-1)) + 1, bool)
         views = np.asarray(views, dtype=np.int64)
-        views = views[views < len(inside)]
-        inside[views] = True
+        inside[views[views < len(inside)]] = True
+        return inside
+
+    def within(self, views) -> np.ndarray:
+        """(M,) bool: both views of the match are in ``views``."""
+        inside = self._inside(views)
         return inside[self.view_a] & inside[self.view_b]
+
+    def touching(self, views) -> np.ndarray:
+        """(M,) bool: at least one view of the match is in ``views``."""
+        inside = self._inside(views)
+        return inside[self.view_a] | inside[self.view_b]
 
     def pair_weights(self, n_pairs: int) -> np.ndarray:
         """(P,) summed confidence per scene pair (0 for pairs without matches here)."""
