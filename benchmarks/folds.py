@@ -1,6 +1,6 @@
 """The fold check (``gmsfm_lite.folds``) on the emulator: does it see every fold, and only folds?
 
-    python benchmarks/folds.py [--seeds 0 1 2] [--shares 0 0.5 1.0] [--presets ...] [--solver adam|lm]
+    python benchmarks/folds.py [--seeds 0 1 2] [--shares 0 0.5 1.0] [--presets ...] [--solver adam|lm] [--oracle]
     python benchmarks/folds.py --scene-files SCENE.npz ... [--solver adam|lm]
 
 Runs G-MASt3R-SfM on the doppelgänger courtyard for each share of the south wall repeated on the
@@ -18,6 +18,12 @@ break the loops (how many of them the run left out), the smallest of their resid
 residual of the others (the margin on the other side). The totals at the end count folds named and
 false alarms.
 
+``--oracle`` adds, for each doppelgänger scene, what the emulator's truth says of it: how many of the
+graph's edges are the copy's (most of their matches join a feature and its copy), how many of those
+lie on no loop of the graph (a bridge: no loop can refute it), how many the run left out, which bridge
+it cut (``folds.fold_bridge``), and the run on the same scene with every doppelgänger match dropped by hand (the most a fix that finds every wrong
+match could give; the copy's features still stand where the north wall's would).
+
 ``--scene-files A.npz ...`` runs the same on scene files instead (real photos after ``gmsfm-lite
 predict``); RRE and the totals only where a file holds the true cameras.
 """
@@ -29,6 +35,7 @@ import dataclasses
 import time
 from pathlib import Path
 
+import networkx as nx
 import numpy as np
 
 from gmsfm_lite.folds import FoldCheckConfig, pair_overlaps
@@ -46,6 +53,8 @@ def main() -> None:
     parser.add_argument("--scene-files", nargs="*", default=[], metavar="NPZ",
                         help="only these scene files (e.g. real photos after gmsfm-lite predict), no presets")
     parser.add_argument("--solver", choices=("adam", "lm"), default="adam")
+    parser.add_argument("--oracle", action="store_true",
+                        help="also the copy's edges by the emulator's truth, and the run without the doppelgänger matches")
     args = parser.parse_args()
     base = PipelineConfig()
     config = dataclasses.replace(base, ba=dataclasses.replace(base.ba, solver=args.solver),
@@ -55,6 +64,7 @@ def main() -> None:
     else:
         jobs = [(f"courtyard-doppelganger, share {s:g}", preset("courtyard-doppelganger", repeated_facade=s))
                 for s in args.shares]
+        n_doppelganger = len(jobs)
         others = args.presets if args.presets is not None else [p for p in PRESETS if p != "courtyard-doppelganger"]
         jobs += [(name, preset(name)) for name in others]
         jobs = [(label, [(seed, cfg) for seed in args.seeds]) for label, cfg in jobs]
@@ -63,17 +73,52 @@ def main() -> None:
           "of an unsupported overlap |\n|---|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
     folds = named = clean = alarms = 0
-    for label, runs in jobs:
+    oracle_rows = []
+    for k, (label, runs) in enumerate(jobs):
         for seed, source in runs:
-            scene = synthesize(source, seed)[0] if seed is not None else source
+            scene, truth = synthesize(source, seed) if seed is not None else (source, None)
             result = run(scene, "g-mast3r-sfm", config)
             row, rre = table_row(scene, result, FoldCheckConfig())
             if rre is not None:
                 folds, named = folds + (rre > 10), named + (rre > 10 and bool(result.stacked))
                 clean, alarms = clean + (rre <= 10), alarms + (rre <= 10 and bool(result.stacked))
             print(f"| {label} | {'' if seed is None else seed} | {row} |", flush=True)
+            if args.oracle and truth is not None and k < n_doppelganger and truth.match_is_doppelganger.any():
+                oracle_rows.append(f"| {label} | {seed} | {oracle_row(scene, truth, result, config)} |")
     print(f"\nfolds (RRE > 10°) named: {named} of {folds}; false alarms (RRE ≤ 10°, a pair stacked): {alarms} of "
           f"{clean}\n{time.perf_counter() - t0:.0f} s")
+    if oracle_rows:
+        print("\n| scene | seed | the copy's edges | of them on no loop | of them left out | bridge cut | RRE ° / AUC@5 | "
+              "without the doppelgänger matches: RRE ° / AUC@5 |\n|---|---|---|---|---|---|---|---|")
+        print("\n".join(oracle_rows))
+
+
+def without_matches(scene, drop: np.ndarray):
+    """``scene`` without the matches where ``drop`` (M,) is True; its pairs, views and keypoints kept."""
+    keep = ~drop
+    counts = np.bincount(scene.match_pair()[keep], minlength=scene.n_pairs)
+    return scene.replace(match_offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                         match_kp=scene.match_kp[keep], match_conf=scene.match_conf[keep])
+
+
+def oracle_row(scene, truth, result, config) -> str:
+    """The --oracle columns after the seed: the copy's edges by the truth, and the run without its matches."""
+    g = result.gvp
+    copied = np.bincount(scene.match_pair()[truth.match_is_doppelganger], minlength=scene.n_pairs) \
+        > 0.5 * np.diff(scene.match_offsets)
+    kept = g.kept[scene.pair_index].all(1)
+    edges = np.flatnonzero(g.edge_pairs & kept)
+    graph = nx.Graph([tuple(scene.pair_index[p]) for p in edges])
+    bridges = {tuple(sorted(e)) for e in nx.bridges(graph)}
+    copy_edges = [p for p in edges if copied[p]]
+    on_no_loop = sum(tuple(scene.pair_index[p]) in bridges for p in copy_edges)
+    left_out = int(g.loop_refuted[copy_edges].sum()) if copy_edges else 0
+    cut = np.flatnonzero(g.fold_cut) if g.fold_cut is not None else []
+    cut_text = ", ".join("the copy's" if copied[p] else "a true edge" for p in cut) or "none"
+    oracle = run(without_matches(scene, truth.match_is_doppelganger), "g-mast3r-sfm", config).metrics["paper"]
+    m = result.metrics["paper"]
+    return (f"{len(copy_edges)} | {on_no_loop} | {left_out} | {cut_text} | {m['rre_mean']:.2f} / {m['auc5']:.1f} | "
+            f"{oracle['rre_mean']:.2f} / {oracle['auc5']:.1f}")
 
 
 def table_row(scene, result, check: FoldCheckConfig) -> tuple[str, float | None]:

@@ -41,7 +41,7 @@ _HOME = {
     "bundle_adjustment": "BAConfig BAResult BundleAdjuster bundle_adjust start_from_alignment",
     "correspondences": "Correspondences",
     "errors": "ConfigError DatasetError GmsfmError OutputExistsError ReconstructionError SceneFormatError",
-    "folds": "FoldCheckConfig StackedPair pair_overlaps refuted_edges stacked_pairs",
+    "folds": "FoldCheckConfig StackedPair fold_bridge pair_overlaps refuted_edges stacked_pairs",
     "loops": "loop_consensus",
     "metrics": "auc evaluate pair_errors point_cloud_metrics pose_metrics pruning_precision_recall",
     "pairing": "default_pair_graph parse_pair_graph select_pairs",

@@ -26,11 +26,10 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from .alignment import global_alignment
 from .errors import ConfigError
 from .metrics import evaluate
 from .parallel import map_in_workers, worker_processes
-from .pipeline import METHODS, PipelineConfig, RunResult, finish, optimiser_inputs, prepare, refine
+from .pipeline import METHODS, PipelineConfig, RunResult, align, finish, optimiser_inputs, prepare, refine
 from .synthetic import preset, synthesize
 
 #: (preset, seed) of the suites: scenes with planted sky views and non-overlap matches.
@@ -92,7 +91,7 @@ def run_scene(name: str, seed: int, config: PipelineConfig = PipelineConfig(), d
         else:
             if spec.gvp not in shared:
                 gvp_result, corr, pruned, _ = prepare(scene, spec, config)
-                alignment = global_alignment(scene, corr, config.alignment, device=device)
+                alignment, gvp_result, corr, _, _ = align(scene, config, gvp_result, corr, pruned, device)
                 shared[spec.gvp] = (gvp_result, corr, pruned, alignment)
             gvp_result, corr, pruned, alignment = shared[spec.gvp]
             adjuster, history = refine(scene, spec, config, gvp_result, corr, alignment, device)

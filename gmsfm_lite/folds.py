@@ -46,8 +46,16 @@ named with the hinges, 6 of 6 without). An edge whose views still overlap there 
 from many cameras the pointmaps' focals bias every rotation alike, and the loops contradict a true
 edge that the 3D confirms (docs/real-images.md, "Which edges the run leaves out").
 
-The stacked pairs are a **check, not a fix**: they are named and warned of; which of the verified
-pairs made the fold, they do not say (the fold is the majority of the edge weight there).
+**A fold hung on a bridge** (:func:`fold_bridge`, after the run's Eq. 1): where views are stacked
+and exactly one *bridge* of the graph — an edge on no loop — has the two views of every stacked pair
+on its two sides, that edge alone relates each stacked pair's views. Nothing else in the graph says
+where one side lies against the other, no loop can refute it, and the placement it gives stacks
+them: the run cuts it (``GVPResult.fold_cut``, a warning) and keeps the side Eq. 1 anchors in, as
+an incremental SfM would make two models of a graph in two pieces. Where several bridges separate
+them all (a chain), the check cannot say at which the placement goes wrong, and nothing is cut.
+
+Otherwise the stacked pairs are a **check, not a fix**: they are named and warned of; which of the
+verified pairs made the fold, they do not say (the fold is the majority of the edge weight there).
 """
 
 from __future__ import annotations
@@ -56,6 +64,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import networkx as nx
 import numpy as np
 
 from . import two_view
@@ -206,6 +215,38 @@ def refuted_edges(scene: Scene, gvp_result: GVPResult, alignment_config: Alignme
                                   gvp_result.verification.intrinsics, pairs=gvp_result.loop_breaking)
     both = placed[scene.pair_index].all(1)  # a view it could not place says nothing about its edges
     return gvp_result.loop_breaking & both & (overlap < config.min_shared)
+
+
+def fold_bridge(scene: Scene, pairs: np.ndarray, stacked: list[StackedPair]) -> int | None:
+    """The pair index of the one bridge that every stacked pair straddles (module docstring), or None.
+
+    Args:
+        pairs: (E,) int64, the pairs whose matches made the placement (the graph's edges).
+        stacked: :func:`stacked_pairs` of that placement.
+
+    None when nothing is stacked, and when no bridge, or more than one, has every stacked pair's two
+    views on its two sides.
+    """
+    if not stacked:
+        return None
+    graph = nx.Graph()
+    graph.add_edges_from(map(tuple, scene.pair_index[np.asarray(pairs, dtype=np.int64)].tolist()))
+    straddled = []
+    for u, v in nx.bridges(graph):
+        graph.remove_edge(u, v)
+        side = nx.node_connected_component(graph, u)
+        graph.add_edge(u, v)
+        if all((s.view_a in side) != (s.view_b in side) for s in stacked):
+            straddled.append((min(u, v), max(u, v)))
+    return scene.pair_lookup()[straddled[0]] if len(straddled) == 1 else None
+
+
+def fold_cut_warning(scene: Scene, pair: int, n_stacked: int) -> str:
+    """One line naming the bridge the run cut (:func:`fold_bridge`) and why."""
+    i, j = scene.pair_index[pair]
+    return (f"GVP: edge {scene.view_names[i]}-{scene.view_names[j]} cut: Eq. 1 stacked {n_stacked} pair(s) of views "
+            "that share no matches across it, and it is the only edge between their two sides (no loop can check "
+            "it); the run keeps one side (repeated structure: docs/real-images.md, 'Repeated structure')")
 
 
 def left_out_warning(scene: Scene, gvp_result: GVPResult) -> str | None:

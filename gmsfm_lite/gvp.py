@@ -425,6 +425,8 @@ class GVPResult:
         loop_refuted: (P,) bool, the loop-breaking edges that Eq. 1 without them refutes in 3D
             (:func:`gmsfm_lite.folds.refuted_edges`; set by the pipeline, None until then): left out
             of :meth:`correspondences`.
+        fold_cut: (P,) bool, the bridge the run's Eq. 1 stacked views across (:func:`gmsfm_lite.folds.fold_bridge`;
+            set by the pipeline after Eq. 1, None until then): left out of :meth:`correspondences` too.
         communities: Louvain communities (sorted lists of views).
         community_of: (N,) community index of every view.
         positions: (N, 2) spring-layout positions.
@@ -452,14 +454,16 @@ class GVPResult:
     seconds: dict = field(default_factory=dict)
     fallback: str | None = None
     loop_refuted: np.ndarray | None = None
+    fold_cut: np.ndarray | None = None
 
     def correspondences(self, scene: Scene, without_loop_breaking: bool = False) -> Correspondences:
         """The matches the optimisers use after GVP: inliers of graph edges between kept views, without
-        the ``loop_refuted`` edges (``without_loop_breaking``: without every edge that breaks the loops,
-        as :func:`~gmsfm_lite.folds.refuted_edges` aligns to test them)."""
+        the ``loop_refuted`` and ``fold_cut`` edges (``without_loop_breaking``: without every edge that breaks
+        the loops, as :func:`~gmsfm_lite.folds.refuted_edges` aligns to test them)."""
+        none = np.zeros_like(self.edge_pairs)
         edges = self.edge_pairs & ~(self.loop_breaking if without_loop_breaking
-                                    else self.loop_refuted if self.loop_refuted is not None
-                                    else np.zeros_like(self.edge_pairs))
+                                    else self.loop_refuted if self.loop_refuted is not None else none)
+        edges &= ~(self.fold_cut if self.fold_cut is not None else none)
         return Correspondences.from_scene(scene, pair_mask=edges, match_mask=self.verification.inlier,
                                           views=np.flatnonzero(self.kept))
 

@@ -23,7 +23,9 @@ the verified scene graph, and those pairs' verified matches: "rather than using
 MASt3R outputs directly, we filter for geometrically consistent correspondences".
 
 After Eq. 1, :mod:`~gmsfm_lite.folds` checks for views the alignment stacks though few of their
-matches agree (repeated structure folding the scene) and warns; it changes nothing.
+matches agree (repeated structure folding the scene) and warns (:func:`align`). With GVP, where one
+bridge of the graph (an edge on no loop) has every stacked pair's two views on its two sides, that
+edge is cut and Eq. 1 runs again without it; otherwise the check changes nothing.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ from .alignment import AlignmentConfig, AlignmentResult, global_alignment
 from .bundle_adjustment import BAConfig, BundleAdjuster, bundle_adjust, start_from_alignment
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
-from .folds import FoldCheckConfig, fold_warning, left_out_warning, refuted_edges, stacked_pairs
+from .folds import (FoldCheckConfig, fold_bridge, fold_cut_warning, fold_warning, left_out_warning, refuted_edges,
+                    stacked_pairs)
 from .gvp import GVPConfig, GVPResult, graph_analysis, gvp, random_groups
 from .mso import MSOConfig, multi_stage_optimize, plan_stages
 from .metrics import evaluate, warn_unusable_ground_truth
@@ -147,6 +150,44 @@ def prepare(scene: Scene, spec: MethodSpec, config: PipelineConfig, progress: bo
     return (gvp_result, *optimiser_inputs(scene, gvp_result), seconds)
 
 
+def align(scene: Scene, config: PipelineConfig, gvp_result: GVPResult | None, corr: Correspondences,
+          pruned: np.ndarray, device=None, progress: bool = False):
+    """Step 2: Eq. 1 (global alignment), and the fold check on its placement (:mod:`~gmsfm_lite.folds`).
+
+    With GVP, where the check finds views stacked across the one bridge of the graph that relates them
+    (:func:`~gmsfm_lite.folds.fold_bridge`), that edge is cut (``gvp_result.fold_cut``, a warning) and
+    Eq. 1 runs again without it. Views still stacked are warned of.
+
+    Returns ``(alignment, gvp_result, correspondences, stacked pairs, seconds)``; seconds:
+    ``{"global_alignment": ..., "fold_check": ...}`` (a second Eq. 1 counts as alignment).
+    """
+    known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
+    seconds = {"global_alignment": 0.0, "fold_check": 0.0}
+
+    def aligned_and_checked(corr):
+        t0 = time.perf_counter()
+        alignment = global_alignment(scene, corr, config.alignment, device=device, progress=progress)
+        t1 = time.perf_counter()
+        stacked = stacked_pairs(scene, alignment.world_from_cam, alignment.scale, alignment.aligned & ~pruned,
+                                config.folds, known)
+        seconds["global_alignment"] += t1 - t0
+        seconds["fold_check"] += time.perf_counter() - t1
+        return alignment, stacked
+
+    alignment, stacked = aligned_and_checked(corr)
+    if gvp_result is not None and (cut := fold_bridge(scene, np.unique(corr.pair), stacked)) is not None:
+        warnings.warn(fold_cut_warning(scene, cut, len(stacked)), GmsfmWarning, stacklevel=3)
+        mask = np.zeros(scene.n_pairs, bool)
+        mask[cut] = True
+        gvp_result = replace(gvp_result, fold_cut=mask)
+        corr = gvp_result.correspondences(scene)
+        alignment, stacked = aligned_and_checked(corr)
+    n_left_out = int(gvp_result.loop_refuted.sum()) if gvp_result is not None else 0
+    if (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out)) is not None:
+        warnings.warn(note, GmsfmWarning, stacklevel=3)
+    return alignment, gvp_result, corr, stacked, seconds
+
+
 def optimiser_inputs(scene: Scene, gvp_result: GVPResult | None) -> tuple[Correspondences, np.ndarray]:
     """What the optimisers see after GVP (or without it): ``(correspondences, pruned (N,) bool)``.
 
@@ -208,17 +249,8 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
     t_start = time.perf_counter()
     gvp_result, corr, pruned, gvp_seconds = prepare(scene, spec, config, progress, device)
     timings = {"gvp": gvp_seconds} if spec.gvp else {}
-    t0 = time.perf_counter()
-    alignment = global_alignment(scene, corr, config.alignment, device=device, progress=progress)
-    timings["global_alignment"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    known = gvp_result.verification.intrinsics if gvp_result is not None else None  # GVP computed them
-    stacked = stacked_pairs(scene, alignment.world_from_cam, alignment.scale, alignment.aligned & ~pruned, config.folds,
-                            known)
-    n_left_out = int(gvp_result.loop_refuted.sum()) if gvp_result is not None else 0
-    if (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out)) is not None:
-        warnings.warn(note, GmsfmWarning, stacklevel=2)
-    timings["fold_check"] = time.perf_counter() - t0
+    alignment, gvp_result, corr, stacked, align_seconds = align(scene, config, gvp_result, corr, pruned, device, progress)
+    timings.update(align_seconds)
     t0 = time.perf_counter()
     adjuster, history = refine(scene, spec, config, gvp_result, corr, alignment, device, progress)
     timings["mso" if spec.optimizer == "mso" else "bundle_adjustment"] = time.perf_counter() - t0

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from gmsfm_lite.errors import ConfigError, GmsfmWarning
-from gmsfm_lite.folds import FoldCheckConfig, fold_warning, pair_overlaps, stacked_pairs
+from gmsfm_lite.folds import FoldCheckConfig, StackedPair, fold_bridge, fold_warning, pair_overlaps, stacked_pairs
 from gmsfm_lite.gvp import GVPConfig
 from gmsfm_lite.pipeline import PipelineConfig, optimiser_inputs, run
 from gmsfm_lite.scene import Scene
-from gmsfm_lite.synthetic import preset, synthesize
+from gmsfm_lite.synthetic import SynthConfig, preset, synthesize
 
 
 def _run(name, seed, config=PipelineConfig(), **overrides):
@@ -67,6 +67,46 @@ def test_one_doppelganger_edge_among_true_ones_is_refuted_and_the_walk_recovers(
     from gmsfm_lite.report import run_report
     listed = run_report(after, scene)["gvp"]["loop_breaking"]
     assert [item["left_out"] for item in listed] == [True]
+
+
+def test_a_fold_hung_on_a_bridge_is_cut_and_the_side_kept_recovers():
+    # seed 3, a tenth of the wall repeated: one doppelganger edge, and it is the only edge between two
+    # parts of the walk (a bridge): no loop refutes it, and the placement it gives stacks views across it
+    scene, truth, result, _ = _run("courtyard-doppelganger", 3, repeated_facade=0.1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run(scene, "g-mast3r-sfm")
+    cut_notes = [str(w.message) for w in caught if "cut" in str(w.message)]
+    assert result.gvp.fold_cut is not None and result.gvp.fold_cut.sum() == 1
+    cut = int(np.flatnonzero(result.gvp.fold_cut)[0])
+    pair_of, inlier = scene.match_pair(), result.gvp.verification.inlier
+    assert np.bincount(pair_of, truth.match_is_doppelganger & inlier, scene.n_pairs)[cut] > 0
+    assert np.bincount(pair_of, truth.match_is_true, scene.n_pairs)[cut] == 0     # the copy's edge, no true match
+    assert cut not in optimiser_inputs(scene, result.gvp)[0].pair                   # left out of Eq. 1 and Eq. 2
+    assert result.stacked == [] and result.metrics["paper"]["rre_mean"] < 10       # folded at 80 degrees without it
+    assert result.reconstruction.registered.sum() < scene.n_views                  # one side kept, not both
+    assert len(cut_notes) == 1 and all(str(scene.view_names[v]) in cut_notes[0] for v in scene.pair_index[cut])
+    from gmsfm_lite.report import run_report
+    assert run_report(result, scene)["gvp"]["fold_cut"] == [[str(v) for v in scene.view_names[scene.pair_index[cut]]]]
+
+
+def test_a_fold_is_cut_only_at_the_one_bridge_every_stacked_pair_straddles():
+    scene, _ = synthesize(SynthConfig(n_views=7, keypoints_per_view=50), seed=0)
+    lookup = scene.pair_lookup()
+
+    def bridge(edges, stacked):
+        found = fold_bridge(scene, np.array([lookup[e] for e in edges]),
+                            [StackedPair(a, b, 0.9, 1.0, 0.0) for a, b in stacked])
+        return None if found is None else tuple(int(v) for v in scene.pair_index[found])
+
+    triangles = [(0, 1), (1, 2), (0, 2), (3, 4), (4, 6), (3, 6)]  # pairs the emulator matched
+    assert bridge(triangles + [(2, 3)], [(0, 4), (1, 6)]) == (2, 3)   # both stacked pairs across the one bridge
+    assert bridge(triangles + [(2, 3)], [(0, 4), (0, 1)]) is None     # a stacked pair on one side: not it
+    assert bridge(triangles + [(2, 3)], []) is None                   # nothing stacked, nothing cut
+    assert bridge(triangles + [(2, 3), (1, 3)], [(0, 4)]) is None     # a loop through both sides: no bridge
+    chain = [(0, 1), (1, 2), (0, 2), (2, 5), (5, 6), (3, 6), (4, 6), (3, 4)]
+    assert bridge(chain, [(0, 4)]) is None                            # two bridges in a row: which, it cannot say
+    assert bridge(chain, [(0, 5)]) == (2, 5)                          # only one of them has the pair on its two sides
 
 
 def test_the_same_walk_without_the_copy_stacks_nothing():
