@@ -91,7 +91,7 @@ def run_scene(name: str, seed: int, config: PipelineConfig = PipelineConfig(), d
         else:
             if spec.gvp not in shared:
                 gvp_result, corr, pruned, _ = prepare(scene, spec, config)
-                alignment, gvp_result, corr, _, _ = align(scene, config, gvp_result, corr, pruned, device)
+                alignment, gvp_result, corr, _, _ = align(scene, config, gvp_result, corr, pruned, device, warn=False)
                 shared[spec.gvp] = (gvp_result, corr, pruned, alignment)
             gvp_result, corr, pruned, alignment = shared[spec.gvp]
             adjuster, history = refine(scene, spec, config, gvp_result, corr, alignment, device)

@@ -151,12 +151,13 @@ def prepare(scene: Scene, spec: MethodSpec, config: PipelineConfig, progress: bo
 
 
 def align(scene: Scene, config: PipelineConfig, gvp_result: GVPResult | None, corr: Correspondences,
-          pruned: np.ndarray, device=None, progress: bool = False):
+          pruned: np.ndarray, device=None, progress: bool = False, warn: bool = True):
     """Step 2: Eq. 1 (global alignment), and the fold check on its placement (:mod:`~gmsfm_lite.folds`).
 
     With GVP, where the check finds views stacked across the one bridge of the graph that relates them
     (:func:`~gmsfm_lite.folds.fold_bridge`), that edge is cut (``gvp_result.fold_cut``, a warning) and
-    Eq. 1 runs again without it. Views still stacked are warned of.
+    Eq. 1 runs again without it. Views still stacked are warned of. ``warn=False`` (the ablation's
+    tables): no warning, and without GVP no check (it would change nothing).
 
     Returns ``(alignment, gvp_result, correspondences, stacked pairs, seconds)``; seconds:
     ``{"global_alignment": ..., "fold_check": ...}`` (a second Eq. 1 counts as alignment).
@@ -169,21 +170,22 @@ def align(scene: Scene, config: PipelineConfig, gvp_result: GVPResult | None, co
         alignment = global_alignment(scene, corr, config.alignment, device=device, progress=progress)
         t1 = time.perf_counter()
         stacked = stacked_pairs(scene, alignment.world_from_cam, alignment.scale, alignment.aligned & ~pruned,
-                                config.folds, known)
+                                config.folds, known) if warn or gvp_result is not None else []
         seconds["global_alignment"] += t1 - t0
         seconds["fold_check"] += time.perf_counter() - t1
         return alignment, stacked
 
     alignment, stacked = aligned_and_checked(corr)
     if gvp_result is not None and (cut := fold_bridge(scene, np.unique(corr.pair), stacked)) is not None:
-        warnings.warn(fold_cut_warning(scene, cut, len(stacked)), GmsfmWarning, stacklevel=3)
+        if warn:
+            warnings.warn(fold_cut_warning(scene, cut, len(stacked)), GmsfmWarning, stacklevel=3)
         mask = np.zeros(scene.n_pairs, bool)
         mask[cut] = True
         gvp_result = replace(gvp_result, fold_cut=mask)
         corr = gvp_result.correspondences(scene)
         alignment, stacked = aligned_and_checked(corr)
     n_left_out = int(gvp_result.loop_refuted.sum()) if gvp_result is not None else 0
-    if (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out)) is not None:
+    if warn and (note := fold_warning(scene, stacked, config.folds.max_support, n_left_out)) is not None:
         warnings.warn(note, GmsfmWarning, stacklevel=3)
     return alignment, gvp_result, corr, stacked, seconds
 
