@@ -1,6 +1,6 @@
 """Several cameras (issue 27): a test set where every view has its own focal and size, with the true K known.
 
-    python benchmarks/multi_camera.py [DATASET] [--out DIR] [--seed 0] [--no-compare]
+    python benchmarks/multi_camera.py [DATASET] [--out DIR] [--seed 0] [--no-compare] [--about centre|principal-point]
 
 Each view of a calibrated dataset (default ``$GMSFM_DATA/middlebury/templeRing``; undistorted first where it
 has lens distortion, e.g. ``$GMSFM_DATA/colmap/lund_door``) is cropped about its
@@ -14,6 +14,12 @@ with either solver of Eq. 1 and Eq. 2 (Adam, the paper's, and LM: ``compare --so
 the Adam runs, and once more with LM and the principal point free in Eq. 2; the script prints each view's
 focal against the truth: the one the front end's pointmaps assume, and the one Eq. 2 ends with (it refines a
 focal per view), and how far the principal point ends from the true one.
+
+``--about principal-point`` crops each view about its true principal point instead (the largest window of
+the drawn share that fits, centred on it to the pixel), so that every view's principal point lies at its
+image centre, where the front end and Eq. 2 hold it: the focal per view is then the only intrinsic left
+unknown, and the set measures several cameras apart from the principal point (templeRing's is 19 px off
+its image centre, which costs the single-camera uncalibrated run too; docs/real-images.md).
 """
 
 from __future__ import annotations
@@ -31,8 +37,12 @@ from gmsfm_lite.datasets import ImageSet, load_dataset, load_eth3d_scene, write_
 from gmsfm_lite.pipeline import PipelineConfig
 
 
-def multi_camera_set(images: ImageSet, folder: Path, seed: int = 0, crop=(0.6, 1.0), long_side=(320, 640)) -> ImageSet:
-    """``images`` cropped and resized view by view (module docstring); the files go to ``folder``."""
+def multi_camera_set(images: ImageSet, folder: Path, seed: int = 0, crop=(0.6, 1.0), long_side=(320, 640),
+                     about: str = "centre") -> ImageSet:
+    """``images`` cropped and resized view by view (module docstring); the files go to ``folder``.
+
+    ``about``: ``"centre"`` (the image's) or ``"principal-point"`` (the true one's, module docstring).
+    """
     import cv2
 
     rng = np.random.default_rng(seed)
@@ -46,6 +56,11 @@ def multi_camera_set(images: ImageSet, folder: Path, seed: int = 0, crop=(0.6, 1
         c = rng.uniform(*crop)
         cw, ch = int(round(c * w)), int(round(c * h))
         x0, y0 = (w - cw) // 2, (h - ch) // 2
+        if about == "principal-point":  # a window centred on it: pixel centre (cw - 1) / 2 lands on it
+            cx, cy = images.gt_K[v][0, 2], images.gt_K[v][1, 2]
+            cw = min(cw, 2 * int(min(cx + 0.5, w - 0.5 - cx)))
+            ch = min(ch, 2 * int(min(cy + 0.5, h - 0.5 - cy)))
+            x0, y0 = int(round(cx - (cw - 1) / 2)), int(round(cy - (ch - 1) / 2))
         target = rng.uniform(*long_side)
         out_w, out_h = int(round(cw * target / max(cw, ch))), int(round(ch * target / max(cw, ch)))
         out = cv2.resize(img[y0:y0 + ch, x0:x0 + cw], (out_w, out_h), interpolation=cv2.INTER_AREA)
@@ -71,17 +86,21 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="where the ETH3D scene goes (default: a temporary folder)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-compare", action="store_true", help="only write the set")
+    parser.add_argument("--about", choices=("centre", "principal-point"), default="centre",
+                        help="crop each view about its image centre (default) or its true principal point")
     args = parser.parse_args()
     if args.dataset is None:
         parser.error("no dataset given and GMSFM_DATA is not set (the real scenes live in ../shared/data)")
     source = load_dataset(args.dataset)
     root = Path(args.out or tempfile.mkdtemp(prefix="multicam-"))
     name = f"multicam_{Path(args.dataset).resolve().name}"
-    cropped = multi_camera_set(source, root / "cropped", args.seed)
+    cropped = multi_camera_set(source, root / "cropped", args.seed, about=args.about)
     scene_dir = write_eth3d_layout(cropped, root, name)
     f = 0.5 * (cropped.gt_K[:, 0, 0] + cropped.gt_K[:, 1, 1])
+    off = np.linalg.norm(cropped.gt_K[:, :2, 2] - (cropped.image_sizes - 1) / 2, axis=1)
     print(f"{scene_dir}: {cropped.n_views} views, sizes {cropped.image_sizes[:, 0].min()}-"
-          f"{cropped.image_sizes[:, 0].max()} px wide, true focal {f.min():.0f}-{f.max():.0f} px")
+          f"{cropped.image_sizes[:, 0].max()} px wide, true focal {f.min():.0f}-{f.max():.0f} px, principal point "
+          f"{off.min():.1f}-{off.max():.1f} px from the image centre")
     if args.no_compare:
         return
     images = load_eth3d_scene(scene_dir, max_images=None)
