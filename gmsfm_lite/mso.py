@@ -6,7 +6,8 @@ scope grows from local to global consistency, using the scene graph's communitie
 * **Local** — each community on its own: only pairs inside the community, one
   of its views holding its pose. The communities share no parameter and no
   term, so they are optimised together in one sub-problem (the same as one after
-  another, and one iteration counts once).
+  another, and one iteration counts once); with LM one after another, each in its
+  context (below).
 * **Neighbor** — each community with the views of its adjacent communities
   (``Adj(C_i)``: communities joined to it by a graph edge), one sub-problem per
   community. If that is more than half the views, ``round(N/2)`` are used: the
@@ -46,13 +47,15 @@ the previous cycle's Global stage (another cycle would not pay), or ``i_max`` is
 spent; that last Global stage then goes on until LM itself stops, so that the run ends
 converged, as Adam's closing Global stage ends on the rest of the budget (e_rep, which
 counts every wrong match, falls by under δ per iteration while the poses still drift).
-With LM a Neighbor sub-problem also keeps its views' matches with the views
-outside it, those views held where they are (``MSOConfig.lm_neighbor_context``).
-LM solves each sub-problem to its minimum; without those matches it moves a view
-wherever its few pairs inside allow, and on a long street the pairs it leaves out
-ended 60–150 px off and the run in a wrong minimum. Held in context, a Neighbor
-run can only lower Eq. 2 over all matches. ``docs/mso.md`` gives the reasons and
-the measurements.
+With LM every Local and Neighbor run is held in its context (``MSOConfig.lm_context``):
+it also keeps its views' matches with the views outside it, those views held where
+they are, so Local runs one community after another. LM solves each sub-problem to
+its minimum, and a sub-problem's own pairs may not fix what its views share with the
+rest: on a long street a Neighbor run without them moved its boundary views, the pairs
+it left out ended 60–150 px off and the run in a wrong minimum; where each view has
+its own focal, a community of views that look one way ran its focals 60–75 % off in
+Local. Held in context, such a run can only lower Eq. 2 over all matches.
+``docs/mso.md`` gives the reasons and the measurements.
 
 Learning rate: one Adam state for the whole run (``optim.LazyAdam``): only the
 rows of the active sub-problem step, and each keeps its moments between stages,
@@ -93,7 +96,7 @@ class MSOConfig:
     # which views of the adjacent communities a Neighbor sub-problem holds: "adjacent" (all, the
     # paper's Adj(C_i)) or "touching" (only those sharing an edge with the community)
     neighbor_views: str = "adjacent"
-    lm_neighbor_context: bool = True  # with LM, Neighbor runs keep their pairs to outside views, held (docstring)
+    lm_context: bool = True  # with LM, Local and Neighbor runs keep their pairs to outside views, held (docstring)
 
     def __post_init__(self):
         if min(self.k, self.l, self.lm_k, self.lm_l) < 1:
@@ -126,7 +129,7 @@ class SubProblem:
 
     Attributes:
         stage: "local", "neighbor" or "global".
-        group: the community it serves (-1 for Local, which holds them all, and Global).
+        group: the community it serves (-1 for Global and for a Local sub-problem of them all).
         blocks: view sets whose *internal* pairs enter Eq. 2 (Local: each community; else one set).
         fixed: views whose pose is held (one per block in Local).
     """
@@ -148,6 +151,13 @@ class SubProblem:
                 raise ConfigError("context rows need a sub-problem of one block")
             return adjuster.rows_touching(self.blocks[0]).astype(np.int64)
         return np.concatenate([adjuster.rows_within(block) for block in self.blocks]).astype(np.int64)
+
+
+def _one_per_block(sub: SubProblem) -> list[SubProblem]:
+    """``sub`` as one sub-problem per block (Local's communities, each then run in its context)."""
+    if len(sub.blocks) == 1:
+        return [sub]
+    return [SubProblem(sub.stage, g, [block], [v for v in sub.fixed if v in block]) for g, block in enumerate(sub.blocks)]
 
 
 def _hub(views, graph: nx.Graph) -> int:
@@ -316,12 +326,14 @@ def multi_stage_optimize(adjuster: BundleAdjuster, plan: dict[str, list[SubProbl
     while i < config.i_max and not done:
         spent_this_cycle = 0
         for stage in STAGES:
-            for sub in plan[stage]:
+            context = lm and config.lm_context and stage != "global"
+            subs = [part for sub in plan[stage] for part in (_one_per_block(sub) if context else [sub])]
+            for sub in subs:
                 if i >= config.i_max:
                     break
                 if stage != "global" and config.i_max - i - last_global < k + l:
                     break  # no room for a run that could converge: the rest goes to the closing Global
-                rows = sub.rows(adjuster, context=lm and stage == "neighbor" and config.lm_neighbor_context)
+                rows = sub.rows(adjuster, context=context)
                 if len(rows) == 0:
                     continue
                 # the run ends globally consistent: a Global stage that could not be followed by a

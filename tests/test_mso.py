@@ -220,7 +220,7 @@ def test_with_lm_a_neighbor_run_held_in_its_context_never_raises_eq2_over_all_ma
 
     monkeypatch.setattr(BundleAdjuster, "optimize", recorded)
     scene = load_saved_scene("courtyard-outliers")
-    run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm"), mso=MSOConfig(lm_neighbor_context=context)))
+    run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm"), mso=MSOConfig(lm_context=context)))
     assert len(changes) >= 5
     assert all(with_context == context for _, with_context in changes)
     if context:

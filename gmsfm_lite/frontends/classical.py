@@ -329,6 +329,10 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     estimates: dict[str, FocalEstimate] = {}
     labels = []
     groups = camera_groups(imageset, config.camera_mode)
+    alone = focals_left_to_eq2(imageset, K_prior, config)
+    if len(alone) >= MIN_SWEEP_VIEWS:
+        # cameras of too few views to sweep alone are swept together, as one field of view
+        groups = {k: v for k, v in groups.items() if not np.isin(v, alone).all()}
     for key, views in groups.items():
         prior = float(np.median(0.5 * (K_prior[views, 0, 0] + K_prior[views, 1, 1])))
         est = estimate_focal([f[0] for f in feats], matches, imageset.image_sizes, prior, config.focal_search,
@@ -346,7 +350,41 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
             text = f"prior kept, {prior:.1f} px ({prior_label}): the images could not decide ({est.note})"
         sources[views] = text
         labels.append(text if len(groups) == 1 else f"camera {key} ({len(views)} views): {text}")
+    if len(alone) >= MIN_SWEEP_VIEWS:
+        K, text, estimates["one field of view"] = _estimate_field_of_view(imageset, K, alone, feats, matches,
+                                                                          config, progress)
+        sources[alone] = text
+        labels.append(f"{len(alone)} cameras of one view each: {text}")
     return K, "; ".join(labels), sources.astype(str), estimates
+
+
+def _estimate_field_of_view(imageset: ImageSet, K: np.ndarray, views: np.ndarray, feats, matches,
+                            config: ClassicalConfig, progress: bool):
+    """One focal per long side for ``views``, each a camera of its own: ``(K, label, estimate)``.
+
+    A view alone cannot fix its focal, but views that share one field of view can: the sweep
+    runs on their keypoints as though every image were resized to one long side (the largest),
+    so that one focal there is ``f_v = m max(W_v, H_v)`` in each view's own pixels, the focal in
+    units of the long side (the 35 mm-equivalent focal) shared. Where the cameras differ, that is
+    the start Eq. 2 refines per view, closer than the size guess (``docs/real-images.md``).
+    """
+    sizes = imageset.image_sizes.astype(np.float64)
+    long_side = sizes.max(1)
+    factor = np.ones(imageset.n_views)
+    factor[views] = long_side[views].max() / long_side[views]
+    centre = (sizes - 1) / 2
+    kp_xy = [(f[0] - centre[v]) * factor[v] + (sizes[v] * factor[v] - 1) / 2 for v, f in enumerate(feats)]
+    prior = float(np.median(0.5 * (K[views, 0, 0] + K[views, 1, 1]) * factor[views]))
+    est = estimate_focal(kp_xy, matches, sizes * factor[:, None], prior, config.focal_search,
+                         views=views.tolist(), progress=progress)
+    K = K.copy()
+    if not est.decided:
+        return K, f"prior kept ({prior / long_side[views].max():.2f} x the long side): the images could not decide " \
+                  f"({est.note})", est
+    K[views, 0, 0] = K[views, 1, 1] = est.focal / factor[views]
+    return K, (f"estimated from the images as one field of view: {est.focal / long_side[views].max():.3f} x each "
+               f"view's long side; sweep and bundle adjustment of {len(est.views)} views, the images resized to "
+               "one long side; Eq. 2 refines each focal"), est
 
 
 # ----------------------------------------------------------------------------- features
