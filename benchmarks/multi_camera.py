@@ -3,7 +3,7 @@
     python benchmarks/multi_camera.py [DATASET] [--out DIR] [--seed 0] [--no-compare] [--about centre|principal-point]
 
 Each view of a calibrated dataset (default ``$GMSFM_DATA/middlebury/templeRing``; undistorted first where it
-has lens distortion, e.g. ``$GMSFM_DATA/colmap/lund_door``) is cropped about its
+has lens distortion, e.g. ``$GMSFM_DATA/colmap/lund_door``; ``gmsfm_lite.datasets.multi_camera_set``) is cropped about its
 centre to a random share of its size (0.6-1.0, a different field of view, as a zoom or another sensor
 gives) and resized so that its long side is a random 320-640 px (a different focal in pixels). The true
 intrinsics follow exactly (pixel centres at integers: ``x' = (x - x0 + 0.5) s - 0.5``), the poses are
@@ -33,50 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from gmsfm_lite.compare import compare_imageset, table
-from gmsfm_lite.datasets import ImageSet, load_dataset, load_eth3d_scene, write_eth3d_layout
+from gmsfm_lite.datasets import load_dataset, load_eth3d_scene, multi_camera_set, write_eth3d_layout
 from gmsfm_lite.pipeline import PipelineConfig
-
-
-def multi_camera_set(images: ImageSet, folder: Path, seed: int = 0, crop=(0.6, 1.0), long_side=(320, 640),
-                     about: str = "centre") -> ImageSet:
-    """``images`` cropped and resized view by view (module docstring); the files go to ``folder``.
-
-    ``about``: ``"centre"`` (the image's) or ``"principal-point"`` (the true one's, module docstring).
-    """
-    import cv2
-
-    rng = np.random.default_rng(seed)
-    folder.mkdir(parents=True, exist_ok=True)
-    paths, sizes, K = [], [], []
-    for v in range(images.n_views):
-        img = images.read_image(v)
-        if images.gt_distortion is not None and np.any(images.gt_distortion[v] != 0):
-            img = cv2.undistort(img, images.gt_K[v], images.gt_distortion[v], None, images.gt_K[v])  # pinhole out
-        h, w = img.shape[:2]
-        c = rng.uniform(*crop)
-        cw, ch = int(round(c * w)), int(round(c * h))
-        x0, y0 = (w - cw) // 2, (h - ch) // 2
-        if about == "principal-point":  # a window centred on it: pixel centre (cw - 1) / 2 lands on it
-            cx, cy = images.gt_K[v][0, 2], images.gt_K[v][1, 2]
-            cw = min(cw, 2 * int(min(cx + 0.5, w - 0.5 - cx)))
-            ch = min(ch, 2 * int(min(cy + 0.5, h - 0.5 - cy)))
-            x0, y0 = int(round(cx - (cw - 1) / 2)), int(round(cy - (ch - 1) / 2))
-        target = rng.uniform(*long_side)
-        out_w, out_h = int(round(cw * target / max(cw, ch))), int(round(ch * target / max(cw, ch)))
-        out = cv2.resize(img[y0:y0 + ch, x0:x0 + cw], (out_w, out_h), interpolation=cv2.INTER_AREA)
-        sx, sy = out_w / cw, out_h / ch
-        k = images.gt_K[v].copy()
-        k[0, 0], k[0, 1], k[1, 1] = k[0, 0] * sx, k[0, 1] * sx, k[1, 1] * sy
-        k[0, 2], k[1, 2] = (k[0, 2] - x0 + 0.5) * sx - 0.5, (k[1, 2] - y0 + 0.5) * sy - 0.5
-        path = folder / f"{Path(images.names[v]).stem}.png"
-        cv2.imwrite(str(path), out)
-        paths.append(str(path))
-        sizes.append((out_w, out_h))
-        K.append(k)
-    sizes = np.array(sizes, dtype=np.int64)
-    return ImageSet(paths=np.array(paths), names=images.names, image_sizes=sizes, original_sizes=sizes,
-                    gt_K=np.array(K), gt_cam_from_world=images.gt_cam_from_world, gt_points3d=images.gt_points3d,
-                    source=f"{images.source}, cropped and resized per view (seed {seed})")
 
 
 def main() -> None:

@@ -1,14 +1,16 @@
 """Real images end to end: our methods beside COLMAP, and the ETH3D protocol on an ETH3D-layout scene."""
 
 import json
+from dataclasses import replace
 
 import pytest
 
 from gmsfm_lite.cli import main
 from gmsfm_lite.compare import compare_imageset, table
-from gmsfm_lite.datasets import load_dataset, write_eth3d_layout
+from gmsfm_lite.datasets import load_dataset, multi_camera_set, write_eth3d_layout
 from gmsfm_lite.errors import ConfigError
 from gmsfm_lite.frontends.classical import ClassicalConfig
+from gmsfm_lite.pipeline import PipelineConfig
 
 
 @pytest.fixture(scope="module")
@@ -62,3 +64,26 @@ def test_eth3d_layout_runs_end_to_end_through_the_cli(lund, tmp_path, capsys):
     assert row["registered"] == 8 and row["metrics"]["paper"]["auc5"] > 80
     assert "lund_door_eth3d" in (out / "eth3d.md").read_text()
     assert "mast3r-sfm+gvp" in capsys.readouterr().out
+
+
+def test_several_cameras_from_the_images_end_within_five_points_of_the_calibrated_run(shared_data, tmp_path):
+    # issue 27: every templeRing view its own camera (cropped about its true principal point to 0.6-1.0 of
+    # its size and resized to a long side of 320-640 px, seed 0), G-MASt3R-SfM with LM. No view can sweep
+    # its own focal: the front end sweeps one field of view for them all, Eq. 2 refines a focal per view.
+    # Measured (docs/real-images.md, 'Several cameras'): AUC@5 95.2 against 96.1 calibrated, every
+    # focal within 2.5 % after Eq. 2 (the start: -18 % to +28 %)
+    import numpy as np
+
+    images = multi_camera_set(load_dataset(shared_data / "middlebury" / "templeRing"), tmp_path, seed=0,
+                              about="principal-point")
+    base = PipelineConfig()
+    lm = replace(base, ba=replace(base.ba, solver="lm"), alignment=replace(base.alignment, solver="lm"))
+    rows = {mode: compare_imageset(images, methods=("g-mast3r-sfm",), intrinsics=mode, config=lm, colmap=False,
+                                   keep_results=True)["g-mast3r-sfm"] for mode in ("gt", "auto")}
+    auc = {mode: row["metrics"]["paper"]["auc5"] for mode, row in rows.items()}
+    truth = images.gt_K[:, 0, 0]
+    start = rows["auto"]["scene"].intrinsics_K[:, 0, 0] / truth - 1
+    end = rows["auto"]["result"].reconstruction.K[:, 0, 0] / truth - 1
+    assert auc["gt"] > 90 and auc["auto"] >= auc["gt"] - 5, auc
+    assert np.abs(start).max() > 0.1  # the start is far off: Eq. 2 found the focals
+    assert np.abs(end).max() < 0.03, np.round(100 * end, 1)

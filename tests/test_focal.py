@@ -162,3 +162,30 @@ def test_focal_search_config_refuses_nonsense():
         FocalSearchConfig(max_views=2)
     with pytest.raises(ConfigError, match="start_factors"):
         FocalSearchConfig(start_factors=(1.0, -2.0))
+
+
+def test_cameras_of_one_view_each_are_swept_together_as_one_field_of_view():
+    # every view its own camera: a different image size, the same field of view (f = 2 x the long
+    # side). No view can sweep its own focal; swept together on images brought to one long side,
+    # each view's focal comes back in its own pixels
+    from types import SimpleNamespace
+
+    from gmsfm_lite.frontends.classical import ClassicalConfig, _estimate_field_of_view
+
+    shrink = np.array([1.0, 0.8, 0.6, 0.9, 0.7, 0.5])
+    kp_full, matches, _ = _ring(2.0 * W)
+    sizes = np.round(np.outer(shrink, [W, H])).astype(np.int64)
+    # a view resized by s: its pixels about the centre scale by s, and so does its focal
+    kp_xy = [(xy - [(W - 1) / 2, (H - 1) / 2]) * s + (size - 1) / 2 for xy, s, size in zip(kp_full, shrink, sizes)]
+    feats = [(xy, None) for xy in kp_xy]
+    guess = 1.2 * sizes.max(1).astype(float)
+    K = np.zeros((6, 3, 3))
+    K[:, 0, 0] = K[:, 1, 1] = guess
+    K[:, :2, 2] = (sizes - 1) / 2
+    K[:, 2, 2] = 1
+    images = SimpleNamespace(image_sizes=sizes, n_views=6)
+    K_out, label, est = _estimate_field_of_view(images, K, np.arange(6), feats, matches, ClassicalConfig(), False)
+    ratio = K_out[:, 0, 0] / sizes.max(1)
+    assert est.decided and "one field of view" in label
+    assert np.all(np.abs(ratio / 2.0 - 1) < 0.03), ratio
+    assert np.allclose(K_out[:, :2, 2], K[:, :2, 2])  # the principal points stay where they were

@@ -200,10 +200,11 @@ def test_mso_with_lm_counts_lm_iterations_and_ends_when_a_cycle_stops_paying():
 
 
 @pytest.mark.parametrize("context", [True, False])
-def test_with_lm_a_neighbor_run_held_in_its_context_never_raises_eq2_over_all_matches(context, monkeypatch):
-    # docs/mso.md: solved to its minimum by LM, a Neighbor sub-problem without its pairs to the views
-    # outside it moves its boundary views wherever its pairs inside allow, raising Eq. 2 over all
-    # matches; with those pairs in and those views held, every run is a descent step on the whole
+def test_with_lm_a_local_or_neighbor_run_held_in_its_context_never_raises_eq2_over_all_matches(context, monkeypatch):
+    # docs/mso.md: solved to its minimum by LM, a sub-problem without its pairs to the views outside
+    # it moves its boundary views wherever its pairs inside allow, raising Eq. 2 over all matches;
+    # with those pairs in and those views held, every run is a descent step on the whole. In context,
+    # Local runs one community at a time (without, its communities run together, every view free)
     from gmsfm_lite.bundle_adjustment import BAConfig, BundleAdjuster
 
     changes = []
@@ -212,15 +213,18 @@ def test_with_lm_a_neighbor_run_held_in_its_context_never_raises_eq2_over_all_ma
     def recorded(self, iterations, rows=None, free_views=None, fixed_views=(), **kwargs):
         before = self.cost()
         history = optimize(self, iterations, rows=rows, free_views=free_views, fixed_views=fixed_views, **kwargs)
-        neighbor = rows is not None and 0 < len(free_views) < len(self.views)
-        if neighbor:  # Local holds every view too, Global every match: only Neighbor runs free a subset
+        part = rows is not None and 0 < len(free_views) < len(self.views)
+        if part:  # Global frees every view, and so does Local when its communities run together
             touching = set(self.rows_touching(free_views).tolist())
             changes.append((self.cost() / before - 1, set(rows.tolist()) == touching))
         return history
 
     monkeypatch.setattr(BundleAdjuster, "optimize", recorded)
     scene = load_saved_scene("courtyard-outliers")
-    run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm"), mso=MSOConfig(lm_context=context)))
+    result = run(scene, "g-mast3r-sfm", PipelineConfig(ba=BAConfig(solver="lm"), mso=MSOConfig(lm_context=context)))
+    local_groups = {group for stage, group, *_ in result.history["mso"]["runs"] if stage == "local"}
+    n_groups = len(result.history["groups"])
+    assert local_groups == (set(range(n_groups)) if context else {-1}) and n_groups >= 3
     assert len(changes) >= 5
     assert all(with_context == context for _, with_context in changes)
     if context:

@@ -287,7 +287,8 @@ def camera_groups(imageset: ImageSet, mode: str = "auto") -> dict[str, np.ndarra
     same EXIF Make, Model and FocalLength (or no EXIF at all) form one group; EXIF saying the
     cameras differ splits them. ``"single"``: one camera for every view (e.g. one camera whose
     photos were resized differently). ``"per-image"``: every view its own camera (photos from
-    many cameras: each view then keeps its prior here, and Eq. 2 refines a focal per view).
+    many cameras: views without an EXIF focal are then swept together as one field of view,
+    :func:`_estimate_field_of_view`, and Eq. 2 refines a focal per view).
     """
     if mode not in CAMERA_MODES:
         raise ConfigError(f"camera mode must be one of {CAMERA_MODES}, got {mode!r}")
