@@ -70,8 +70,9 @@ def test_several_cameras_from_the_images_end_within_five_points_of_the_calibrate
     # issue 27: every templeRing view its own camera (cropped about its true principal point to 0.6-1.0 of
     # its size and resized to a long side of 320-640 px, seed 0), G-MASt3R-SfM with LM. No view can sweep
     # its own focal: the front end sweeps one field of view for them all, Eq. 2 refines a focal per view.
-    # Measured (docs/real-images.md, 'Several cameras'): AUC@5 95.2 against 96.1 calibrated, every
-    # focal within 2.5 % after Eq. 2 (the start: -18 % to +28 %)
+    # Measured this way (1 and 2 torch threads alike): AUC@5 96.1 from the images, every focal within 1.9 %
+    # after Eq. 2 (the start: -18 % to +28 %); the same draw through its ETH3D layout, 95.2 against 96.1
+    # calibrated, within 2.6 % (docs/real-images.md, 'Several cameras')
     import numpy as np
 
     images = multi_camera_set(load_dataset(shared_data / "middlebury" / "templeRing"), tmp_path, seed=0,
