@@ -303,16 +303,19 @@ def camera_groups(imageset: ImageSet, mode: str = "auto") -> dict[str, np.ndarra
     return {key: np.array([v for v, k in enumerate(keys) if k == key]) for key in dict.fromkeys(keys)}
 
 
-def focals_left_to_eq2(imageset: ImageSet, K: np.ndarray, config: ClassicalConfig) -> np.ndarray:
-    """Views whose focal ``intrinsics="auto"`` cannot estimate: (n,) int64.
+def focals_left_to_eq2(imageset: ImageSet, K: np.ndarray, config: ClassicalConfig,
+                       groups: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """Views whose camera cannot sweep its own focal: (n,) int64.
 
     Those with no EXIF focal (``K`` is still the size guess) in a camera group of fewer than
-    :data:`~gmsfm_lite.frontends.focal.MIN_SWEEP_VIEWS` views, which the focal sweep needs. Eq. 2 is
-    left to find their focals from their pairs.
+    :data:`~gmsfm_lite.frontends.focal.MIN_SWEEP_VIEWS` views, which the focal sweep needs. With
+    ``intrinsics="auto"`` they are swept together as one field of view (:func:`_estimate_field_of_view`)
+    and Eq. 2 refines each focal from its pairs. ``groups``: :func:`camera_groups` where the caller
+    has them (they read every file's EXIF).
     """
     guessed = np.isclose(K[:, 0, 0], guess_intrinsics(imageset.image_sizes, config.focal_guess)[:, 0, 0])
     small = np.zeros(imageset.n_views, bool)
-    for views in camera_groups(imageset, config.camera_mode).values():
+    for views in (groups if groups is not None else camera_groups(imageset, config.camera_mode)).values():
         small[views] = len(views) < MIN_SWEEP_VIEWS
     return np.flatnonzero(guessed & small)
 
@@ -330,7 +333,7 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     estimates: dict[str, FocalEstimate] = {}
     labels = []
     groups = camera_groups(imageset, config.camera_mode)
-    alone = focals_left_to_eq2(imageset, K_prior, config)
+    alone = focals_left_to_eq2(imageset, K_prior, config, groups)
     if len(alone) >= MIN_SWEEP_VIEWS:
         # cameras of too few views to sweep alone are swept together, as one field of view
         groups = {k: v for k, v in groups.items() if not np.isin(v, alone).all()}
@@ -371,8 +374,9 @@ def _estimate_field_of_view(imageset: ImageSet, K: np.ndarray, views: np.ndarray
     """
     sizes = imageset.image_sizes.astype(np.float64)
     long_side = sizes.max(1)
+    reference = long_side[views].max()  # the one long side the sweep sees
     factor = np.ones(imageset.n_views)
-    factor[views] = long_side[views].max() / long_side[views]
+    factor[views] = reference / long_side[views]
     centre = (sizes - 1) / 2
     kp_xy = [(f[0] - centre[v]) * factor[v] + (sizes[v] * factor[v] - 1) / 2 for v, f in enumerate(feats)]
     prior = float(np.median(0.5 * (K[views, 0, 0] + K[views, 1, 1]) * factor[views]))
@@ -380,10 +384,10 @@ def _estimate_field_of_view(imageset: ImageSet, K: np.ndarray, views: np.ndarray
                          views=views.tolist(), progress=progress)
     K = K.copy()
     if not est.decided:
-        return K, f"prior kept ({prior / long_side[views].max():.2f} x the long side): the images could not decide " \
+        return K, f"prior kept ({prior / reference:.2f} x the long side): the images could not decide " \
                   f"({est.note})", est
     K[views, 0, 0] = K[views, 1, 1] = est.focal / factor[views]
-    return K, (f"estimated from the images as one field of view: {est.focal / long_side[views].max():.3f} x each "
+    return K, (f"estimated from the images as one field of view: {est.focal / reference:.3f} x each "
                f"view's long side; sweep and bundle adjustment of {len(est.views)} views, the images resized to "
                "one long side; Eq. 2 refines each focal"), est
 
