@@ -27,7 +27,9 @@ The objective and the unknowns are exactly the Adam optimisers' (``alignment.py`
   ``S = H_cc − H_cd H_dd⁻¹ H_dc`` (7N x 7N) is solved with a dense Cholesky, then the
   depths by back-substitution. ``H_cd H_dd⁻¹ H_dc`` is summed keypoint by keypoint:
   keypoint s couples the cameras it is seen from (its own view and every view it is
-  projected into), so each pair of its couplings adds one 7 x 7 block.
+  projected into), so each pair of its couplings adds one 7 x 7 block. A log depth moves by at
+  most ``MAX_LOG_DEPTH_STEP`` per step (a depth with little parallax otherwise gets a Newton step
+  through a camera), and the gain ratio uses the model's decrease at the bounded step.
 * **Eq. 1** has no point block: 7 unknowns per view (rotation, centre, log scale),
   ``H`` is 7N x 7N and solved directly.
 
@@ -75,6 +77,8 @@ BOUND_TOL = 1e-6  # Eq. 1, scale gauge "smallest": a log scale this close to 0 i
 # views (one such point froze a focal in a 2x-off start). It counts in the cost, not in the normal equations.
 MAX_RAY_SLOPE = 10.0
 LOG_DEPTH_RANGE = float(np.log(1e3))  # Eq. 2's depths stay within 1000x of their start, see ReprojectionProblem
+# Eq. 2: a depth moves by at most a factor e per LM step (see _ReprojectionSystem.solve)
+MAX_LOG_DEPTH_STEP = 1.0
 F64 = torch.float64
 # rows (or gathered columns) handled at a time where a pass over all of them would stream arrays larger than
 # the cache: 32k rows of Eq. 2's Jacobian (16 float32 per component) are 4 MB, and their forward pass about as much
@@ -880,7 +884,19 @@ class _ReprojectionSystem:
         # the model's decrease, −g^T δ − ½ δ^T H δ = ½ δ^T (μ D δ − g) at the damped solution
         grad = torch.cat([self.g_cam, self.g_d])
         D = torch.cat([self.D_cam * p.camera_free, self.D_d * p.depth_free])
-        return step, 0.5 * float((step * (mu * D * step - grad)).sum())
+        predicted = 0.5 * float((step * (mu * D * step - grad)).sum())
+        # A depth the residuals hardly see (little parallax) gets a huge Newton step that sends
+        # its point through a camera: millions of pixels, a rejected step and a larger μ for all
+        # views. Its step is bounded (and kept inside the depth box); the others are untouched.
+        logd = p.cams.logd
+        bounded = torch.minimum(torch.maximum(dd, (p.logd_low - logd).clamp(min=-MAX_LOG_DEPTH_STEP)),
+                                (p.logd_high - logd).clamp(max=MAX_LOG_DEPTH_STEP))
+        cut = bounded - dd
+        # the model's decrease at δ + Δ (Δ on depths only): the depth rows of (H + μD) δ = −g and the
+        # diagonal depth block give m(δ + Δ) = m(δ) + Σ_s (μ D_s δ_s Δ_s − ½ H_ss Δ_s²)
+        predicted += float((mu * self.D_d * dd * cut - 0.5 * self.H_dd * cut * cut).sum())
+        step[n * k:] = bounded
+        return step, predicted
 
 
 def jacobian_pattern(rows: ReprojectionRows, n_views: int) -> np.ndarray:

@@ -161,6 +161,32 @@ def test_schur_step_is_the_dense_solve_of_the_damped_normal_equations(schur_prob
     # the decrease the model predicts is the quadratic model's, −g^T δ − ½ δ^T H δ
     assert predicted == pytest.approx(float(-g @ dense - 0.5 * dense @ H @ dense), rel=1e-8)
 
+
+def test_a_bounded_depth_step_keeps_the_cameras_step_and_predicts_its_own_decrease(schur_problem, monkeypatch):
+    # a depth the residuals hardly see gets a Newton step that sends its point through a camera; the
+    # solver bounds each log-depth step. With the bound far below this scene's steps, most depths
+    # are clipped: the cameras' step stays the dense solve's, each depth's is the dense one clipped,
+    # and the predicted decrease is the quadratic model's at the clipped step, not at the solve's
+    import gmsfm_lite.levenberg_marquardt as lm
+
+    system, H, g, free, n_cam = schur_problem
+    mu = 1e-4
+    diag = torch.diagonal(H)
+    D = torch.cat([lm.marquardt_diagonal(diag[:n_cam]), lm.marquardt_diagonal(diag[n_cam:])])
+    dense = torch.zeros_like(g)
+    dense[free] = torch.linalg.solve((H + mu * torch.diag(D))[free][:, free], -g[free])
+    bound = 0.1 * float(dense[n_cam:].abs().max())
+    monkeypatch.setattr(lm, "MAX_LOG_DEPTH_STEP", bound)
+    step, predicted = system.solve(mu)
+    clipped = dense[n_cam:].clamp(-bound, bound)
+    assert int((dense[n_cam:].abs() > bound).sum()) > 0
+    torch.testing.assert_close(step[:n_cam], dense[:n_cam], rtol=1e-8, atol=1e-12)
+    torch.testing.assert_close(step[n_cam:], clipped, rtol=1e-8, atol=1e-12)
+    model = float(-g @ step - 0.5 * step @ H @ step)
+    assert predicted == pytest.approx(model, rel=1e-8)
+    assert predicted != pytest.approx(float(-g @ dense - 0.5 * dense @ H @ dense), rel=1e-3)
+
+
 @pytest.fixture(scope="module")
 def orbit_small():
     scene = make_scene("orbit-small", seed=0)
