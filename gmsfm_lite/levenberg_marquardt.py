@@ -183,7 +183,7 @@ def levenberg_marquardt(problem: LeastSquaresProblem, iterations: int, config: L
                 if gain > 0 and np.isfinite(new_cost):
                     step = candidate
                     # floored: Eq. 2 leaves the scale free, and only μ keeps S definite along it
-                    mu, nu = max(nielsen_decrease(mu, gain), getattr(problem, "min_damping", 1e-12)), 2.0
+                    mu, nu = max(nielsen_decrease(mu, gain), 1e-12), 2.0
                     break
             mu, nu = mu * nu, nu * 2.0
         if step is None:
@@ -769,9 +769,6 @@ class ReprojectionProblem:
         self.depth_free = depth_free.to(F64)
         self._trial = None
         self.jacobian_dtype = jacobian_dtype
-        # μ below the rows' precision is noise in S along Eq. 2's free scale: a Cholesky that fails
-        # costs a whole reduced system (float32 rows: below ~1e-8 every few steps on a street)
-        self.min_damping = max(float(torch.finfo(jacobian_dtype).eps), 1e-12)
         # the arrays each linearisation fills, kept: a fresh array of that size is mapped page by page,
         # which costs about as much as filling it
         self.rows_buffer: torch.Tensor | None = None  # A of one chunk of rows, see reprojection_residuals
