@@ -93,14 +93,6 @@ def main() -> None:
         print("\n".join(oracle_rows))
 
 
-def without_matches(scene, drop: np.ndarray):
-    """``scene`` without the matches where ``drop`` (M,) is True; its pairs, views and keypoints kept."""
-    keep = ~drop
-    counts = np.bincount(scene.match_pair()[keep], minlength=scene.n_pairs)
-    return scene.replace(match_offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-                         match_kp=scene.match_kp[keep], match_conf=scene.match_conf[keep])
-
-
 def oracle_row(scene, truth, result, config) -> str:
     """The --oracle columns after the seed: the copy's edges by the truth, and the run without its matches."""
     g = result.gvp
@@ -115,7 +107,7 @@ def oracle_row(scene, truth, result, config) -> str:
     left_out = int(g.loop_refuted[copy_edges].sum()) if copy_edges else 0
     cut = np.flatnonzero(g.fold_cut) if g.fold_cut is not None else []
     cut_text = ", ".join("the copy's" if copied[p] else "a true edge" for p in cut) or "none"
-    oracle = run(without_matches(scene, truth.match_is_doppelganger), "g-mast3r-sfm", config).metrics["paper"]
+    oracle = run(scene.keep_matches(~truth.match_is_doppelganger), "g-mast3r-sfm", config).metrics["paper"]
     m = result.metrics["paper"]
     return (f"{len(copy_edges)} | {on_no_loop} | {left_out} | {cut_text} | {m['rre_mean']:.2f} / {m['auc5']:.1f} | "
             f"{oracle['rre_mean']:.2f} / {oracle['auc5']:.1f}")

@@ -58,6 +58,12 @@ def sum_per_pair(match_pair: np.ndarray, values: np.ndarray, n_pairs: int) -> np
     return np.bincount(np.asarray(match_pair, dtype=np.int64), weights=np.asarray(values, dtype=np.float64),
                        minlength=int(n_pairs)).astype(np.float64)
 
+
+def _offsets(counts) -> np.ndarray:
+    """(K + 1,) int64 run starts of K consecutive runs of ``counts`` rows (the scene's offset arrays)."""
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
 @dataclass(frozen=True, eq=False)
 class Scene:
     """MASt3R-like front-end output for one scene (validated on construction).
@@ -176,6 +182,17 @@ class Scene:
               if p in lookup]] = True
         return mask
 
+    def keep_matches(self, keep) -> "Scene":
+        """The scene with only the matches where ``keep`` (M,) bool is True; pairs, views and keypoints
+        unchanged (a pair may be left with none)."""
+        keep = np.asarray(keep, dtype=bool)
+        if keep.shape != (self.n_matches,):
+            raise SceneFormatError("match_kp", f"keep_matches needs one bool per match, shape ({self.n_matches},), "
+                                               f"got {keep.shape}")
+        counts = np.bincount(self.match_pair()[keep], minlength=self.n_pairs)
+        return self.replace(match_offsets=_offsets(counts), match_kp=self.match_kp[keep],
+                            match_conf=self.match_conf[keep])
+
     def keep_pairs(self, keep) -> "Scene":
         """The scene with only the pairs where ``keep`` (P,) bool is True, and their matches; views and
         keypoints unchanged. A sparser pair graph over the same matches (``gmsfm_lite.pairing``)."""
@@ -183,11 +200,9 @@ class Scene:
         if keep.shape != (self.n_pairs,):
             raise SceneFormatError("pair_index", f"keep_pairs needs one bool per pair, shape ({self.n_pairs},), "
                                                  f"got {keep.shape}")
-        rows = keep[self.match_pair()]
-        counts = np.diff(self.match_offsets)[keep]
-        return self.replace(pair_index=self.pair_index[keep],
-                            match_offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-                            match_kp=self.match_kp[rows], match_conf=self.match_conf[rows])
+        thinned = self.keep_matches(keep[self.match_pair()])
+        return thinned.replace(pair_index=self.pair_index[keep],
+                               match_offsets=_offsets(np.diff(thinned.match_offsets)[keep]))
 
     def subset(self, views) -> "Scene":
         """The scene restricted to ``views`` (in that order), keypoints and matches re-indexed."""
@@ -228,7 +243,7 @@ class Scene:
             kp_pts3d=self.kp_pts3d[kp_rows],
             kp_conf=self.kp_conf[kp_rows],
             pair_index=np.array([pairs[q] for q in order], dtype=np.int64).reshape(-1, 2),
-            match_offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+            match_offsets=_offsets(lengths),
             match_kp=np.concatenate(match_kp).reshape(-1, 2) if match_kp else np.zeros((0, 2), np.int64),
             match_conf=np.concatenate(match_conf) if match_conf else np.zeros(0),
             gt_K=pick(self.gt_K),

@@ -220,3 +220,18 @@ def test_alignment_anchors_in_the_largest_component_not_at_the_strongest_view():
     _, anchor, component = _component_of_anchor(13, None, weights, _Pairs(pairs))
     assert component[:10].all() and not component[10:].any()
     assert 0 < anchor < 9
+
+
+def test_keep_matches_keeps_every_pair_and_those_matches_only():
+    scene, _ = synthesize(SynthConfig(n_views=6, keypoints_per_view=60), 0)
+    keep = np.random.default_rng(0).random(scene.n_matches) < 0.5
+    keep[scene.match_rows(1)] = False  # a pair left with no match stays a pair
+    thinned = scene.keep_matches(keep)
+    np.testing.assert_array_equal(thinned.pair_index, scene.pair_index)
+    assert thinned.match_offsets[2] == thinned.match_offsets[1]
+    for p in range(scene.n_pairs):
+        rows = scene.match_rows(p)
+        np.testing.assert_array_equal(thinned.match_kp[thinned.match_rows(p)], scene.match_kp[rows][keep[rows]])
+        np.testing.assert_array_equal(thinned.match_conf[thinned.match_rows(p)], scene.match_conf[rows][keep[rows]])
+    with pytest.raises(SceneFormatError, match="one bool per match"):
+        scene.keep_matches(keep[:-1])
