@@ -238,7 +238,7 @@ class Scene:
         return Scene(
             view_names=self.view_names[views],
             image_sizes=self.image_sizes[views],
-            kp_offsets=np.concatenate([[0], np.cumsum(counts)]),
+            kp_offsets=_offsets(counts),
             kp_xy=self.kp_xy[kp_rows],
             kp_pts3d=self.kp_pts3d[kp_rows],
             kp_conf=self.kp_conf[kp_rows],
