@@ -88,7 +88,9 @@ class GVPConfig:
     separation_threshold: float = 1.5  # paper
     ransac_threshold: float = 2.0  # px, F-RANSAC (not in the paper)
     ransac_confidence: float = 0.999
-    ransac_max_iters: int = 10000
+    # 2000 samples find F for any pair with over ~45 % inliers at 0.999; those below are pairs that share
+    # nothing, which ran to the cap (92 % of GVP's time on a 53-view street) and never carry an edge
+    ransac_max_iters: int = 2000
     transfer_threshold: float | None = 0.05  # fraction of the image diagonal; None: in-image check only
     min_matches: int = 15  # fewer matches: the pair is not verified at all
     score_scale: str = "edge"  # "edge" (median edge length) or "diagonal" (literal Eq. 3)

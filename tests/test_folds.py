@@ -13,13 +13,14 @@ from gmsfm_lite.scene import Scene
 from gmsfm_lite.synthetic import SynthConfig, preset, synthesize
 
 
-def _run(name, seed, config=PipelineConfig(), **overrides):
+def _run(name, seed, config=PipelineConfig(), about="folded", **overrides):
+    """The scene, its truth, G-MASt3R-SfM's result and the package's warnings that mention ``about``."""
     scene, truth = synthesize(preset(name, **overrides), seed)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = run(scene, "g-mast3r-sfm", config)
-    folds = [str(w.message) for w in caught if issubclass(w.category, GmsfmWarning) and "folded" in str(w.message)]
-    return scene, truth, result, folds
+    notes = [str(w.message) for w in caught if issubclass(w.category, GmsfmWarning) and about in str(w.message)]
+    return scene, truth, result, notes
 
 
 @pytest.fixture(scope="module")
@@ -72,11 +73,7 @@ def test_one_doppelganger_edge_among_true_ones_is_refuted_and_the_walk_recovers(
 def test_a_fold_hung_on_a_bridge_is_cut_and_the_side_kept_recovers():
     # seed 3, a tenth of the wall repeated: one doppelganger edge, and it is the only edge between two
     # parts of the walk (a bridge): no loop refutes it, and the placement it gives stacks views across it
-    scene, truth, result, _ = _run("courtyard-doppelganger", 3, repeated_facade=0.1)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        run(scene, "g-mast3r-sfm")
-    cut_notes = [str(w.message) for w in caught if "cut" in str(w.message)]
+    scene, truth, result, cut_notes = _run("courtyard-doppelganger", 3, about="cut", repeated_facade=0.1)
     assert result.gvp.fold_cut is not None and result.gvp.fold_cut.sum() == 1
     cut = int(np.flatnonzero(result.gvp.fold_cut)[0])
     pair_of, inlier = scene.match_pair(), result.gvp.verification.inlier
