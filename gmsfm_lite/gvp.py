@@ -70,7 +70,7 @@ from tqdm.auto import tqdm
 from . import two_view
 from .correspondences import Correspondences
 from .errors import ConfigError, GmsfmWarning, ReconstructionError
-from .loops import loop_consensus
+from .loops import CAPTURE_ORDER_MODES, capture_chain, loop_consensus
 from .parallel import map_in_threads
 from .pointmaps import intrinsics_from_scene
 from .scene import Scene, sum_per_pair
@@ -96,6 +96,9 @@ class GVPConfig:
     score_scale: str = "edge"  # "edge" (median edge length) or "diagonal" (literal Eq. 3)
     loop_tolerance_deg: float | None = 45.0  # this far off the loops' consensus, an edge breaks them (not in the paper)
     loop_trees: int = 300  # random spanning trees for that consensus (gmsfm_lite.loops)
+    # the views' order as the capture's: "auto" where it looks like one (gmsfm_lite.loops.capture_chain),
+    # "yes", "no"; an ordered capture's chain of successive views starts the consensus (not in the paper)
+    capture_order: str = "auto"
     seed: int = 0  # Louvain, spring layout, RANSAC and the spanning trees
 
     def __post_init__(self):
@@ -109,6 +112,8 @@ class GVPConfig:
         if self.loop_tolerance_deg is not None and not (math.isfinite(self.loop_tolerance_deg)
                                                          and 0 < self.loop_tolerance_deg < 180):
             raise ConfigError(f"loop_tolerance_deg must be in (0, 180) degrees or None, got {self.loop_tolerance_deg}")
+        if self.capture_order not in CAPTURE_ORDER_MODES:
+            raise ConfigError(f"capture_order must be one of {CAPTURE_ORDER_MODES}, got {self.capture_order!r}")
         if self.loop_trees < 1:
             raise ConfigError(f"loop_trees must be >= 1, got {self.loop_trees}")
         if self.min_matches < 8:
@@ -424,6 +429,8 @@ class GVPResult:
         loop_residual_deg: (P,) each edge between kept views: how far its verified rotation is off
             the consensus of the graph's loops (:func:`~gmsfm_lite.loops.loop_consensus`); NaN elsewhere.
         loop_breaking: (P,) bool, edges off it by more than ``config.loop_tolerance_deg``.
+        capture_chain: (P,) bool, the edges between views taken one after the other, where the views'
+            order was taken as the capture's (:func:`~gmsfm_lite.loops.capture_chain`); all False otherwise.
         loop_refuted: (P,) bool, the loop-breaking edges that Eq. 1 without them refutes in 3D
             (:func:`gmsfm_lite.folds.refuted_edges`; set by the pipeline, None until then): left out
             of :meth:`correspondences`.
@@ -453,6 +460,7 @@ class GVPResult:
     pruned: np.ndarray
     loop_residual_deg: np.ndarray
     loop_breaking: np.ndarray
+    capture_chain: np.ndarray
     seconds: dict = field(default_factory=dict)
     fallback: str | None = None
     loop_refuted: np.ndarray | None = None
@@ -549,30 +557,34 @@ def gvp_from_verification(scene: Scene, verification: Verification, config: GVPC
     edge_pairs[[d["pair"] for _, _, d in graph.edges(data=True)]] = True
     t_graph = time.perf_counter() - t0
     t0 = time.perf_counter()
-    residual, breaking = loop_check(scene, verification, edge_pairs & ~pruned[scene.pair_index].any(1), config)
+    residual, breaking, chain = loop_check(scene, verification, edge_pairs & ~pruned[scene.pair_index].any(1),
+                                           config, np.flatnonzero(~pruned))
     return GVPResult(config=config, verification=verification, graph=graph, edge_pairs=edge_pairs,
                      communities=communities, community_of=community_of, positions=positions, scale=scale,
                      scores=scores, pruned_communities=pruned_c, kept=~pruned, pruned=pruned,
-                     loop_residual_deg=residual, loop_breaking=breaking,
+                     loop_residual_deg=residual, loop_breaking=breaking, capture_chain=chain,
                      seconds={"verification": verification.seconds, "graph": t_graph,
                               "loops": time.perf_counter() - t0})
 
 
-def loop_check(scene: Scene, verification: Verification, edges: np.ndarray,
-               config: GVPConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The loop consistency of the ``edges`` (P,) bool (:mod:`gmsfm_lite.loops`): ``(residual_deg (P,),
-    breaking (P,) bool)``, NaN and False off the edges; nothing breaks when ``config.loop_tolerance_deg``
-    is None."""
+def loop_check(scene: Scene, verification: Verification, edges: np.ndarray, config: GVPConfig,
+               views: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The loop consistency of the ``edges`` (P,) bool among ``views`` (default all; :mod:`gmsfm_lite.loops`):
+    ``(residual_deg (P,), breaking (P,) bool, chain (P,) bool)``, NaN and False off the edges; nothing
+    breaks when ``config.loop_tolerance_deg`` is None. ``chain``: the edges of an ordered capture's
+    successive views, which start the consensus (``config.capture_order``)."""
     residual = np.full(scene.n_pairs, np.nan)
     breaking = np.zeros(scene.n_pairs, bool)
+    chain = np.zeros(scene.n_pairs, bool)
     e = np.flatnonzero(edges & np.isfinite(verification.cam_j_from_cam_i).all((1, 2)))  # an edge has a pose; be sure
     if config.loop_tolerance_deg is None or len(e) == 0:
-        return residual, breaking
+        return residual, breaking, chain
+    chain[e] = capture_chain(scene.n_views, scene.pair_index[e], views, config.capture_order)
     _, residual[e] = loop_consensus(scene.n_views, scene.pair_index[e], verification.cam_j_from_cam_i[e, :3, :3],
                                     verification.inlier_conf[e], config.loop_tolerance_deg, config.loop_trees,
-                                    config.seed)
+                                    config.seed, chain[e])
     breaking[e] = residual[e] > config.loop_tolerance_deg
-    return residual, breaking
+    return residual, breaking, chain
 
 
 def fallback_threshold(pair_sums: np.ndarray, threshold: float) -> float:

@@ -74,14 +74,53 @@ def tree_rotations(n_views: int, pairs: np.ndarray, R_j_from_i: np.ndarray, keys
     return R
 
 
+CAPTURE_ORDER_MODES = ("auto", "yes", "no")
+
+
+def capture_chain(n_views: int, pairs: np.ndarray, views: np.ndarray | None = None, mode: str = "auto") -> np.ndarray:
+    """(E,) bool: the edges ``pairs`` (E, 2) between views taken one after the other, if the views'
+    order looks like the order they were taken in; all False otherwise.
+
+    ``views`` (default all) are the views in play, in their order (the file names' order, for
+    photos); each with the next is a *successive pair*. The order looks like a capture's when at
+    least half of the successive pairs are edges, and at least twice as often as pairs at random
+    (the edges' share of all pairs): photos taken walking along overlap their neighbours in time,
+    while views in an arbitrary order share an edge with their index neighbour only as often as
+    with any view, a tenth of the time on the emulator's walks. ``mode`` "yes" takes the order as the
+    capture's without asking, "no" never does.
+    """
+    if mode not in CAPTURE_ORDER_MODES:
+        raise ConfigError(f"the capture order mode must be one of {CAPTURE_ORDER_MODES}, got {mode!r}")
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    views = np.arange(n_views) if views is None else np.asarray(views, np.int64)
+    chain = np.zeros(len(pairs), bool)
+    if mode == "no" or len(views) < 3 or len(pairs) == 0:
+        return chain
+    step = np.full(n_views, -1)
+    step[views] = np.arange(len(views))
+    a, b = step[pairs.min(1)], step[pairs.max(1)]
+    successive = (a >= 0) & (b == a + 1)
+    share = successive.sum() / (len(views) - 1)
+    density = len(pairs) / (len(views) * (len(views) - 1) / 2)
+    if mode == "yes" or (share >= 0.5 and share >= 2 * density):
+        chain = successive
+    return chain
+
+
 def loop_consensus(n_views: int, pairs: np.ndarray, R_j_from_i: np.ndarray, weights: np.ndarray,
-                   tolerance_deg: float = 45.0, trees: int = 300, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                   tolerance_deg: float = 45.0, trees: int = 300, seed: int = 0,
+                   chain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The view rotations that most edge weight agrees with, and each edge's residual against them.
 
     Args:
         n_views: N; pairs: (E, 2) the edges; R_j_from_i: (E, 3, 3) their verified relative rotations;
         weights: (E,) > 0 (GVP's summed inlier confidences); tolerance_deg: an edge agrees within it;
         trees: random spanning trees tried; seed: their draw.
+        chain: (E,) bool, the edges between views taken one after the other (:func:`capture_chain`).
+            Where any is set, the consensus starts instead from the spanning tree that takes every
+            chain edge first: in an ordered capture the walk itself says which views are
+            neighbours, and that outvotes any weight of edges between look-alike places far apart
+            in time, which the random trees follow once they outweigh the true ones.
 
     Returns ``(R_cam_from_world (N, 3, 3), residual_deg (E,))``. Deterministic in ``seed``.
     """
@@ -97,12 +136,23 @@ def loop_consensus(n_views: int, pairs: np.ndarray, R_j_from_i: np.ndarray, weig
                           f"rotations {R_j_from_i.shape}, weights {weights.shape}")
     if not (np.isfinite(R_j_from_i).all() and np.isfinite(weights).all() and (weights > 0).all()):
         raise ConfigError("the loop consensus needs finite rotations and finite weights > 0 on every edge")
+    if chain is not None and np.shape(chain) != (len(pairs),):
+        raise ConfigError(f"the loop consensus needs one chain flag per edge: {len(pairs)} edges, chain {np.shape(chain)}")
     if len(pairs) == 0:
         return np.tile(np.eye(3), (n_views, 1, 1)), np.zeros(0)
     n_components = connected_components(
         coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n_views, n_views)), directed=False)[0]
     if len(pairs) == n_views - n_components:  # a forest: no loop, every edge is a tree edge
         R = tree_rotations(n_views, pairs, R_j_from_i, weights)
+        return R, edge_rotation_residuals(pairs, R_j_from_i, R)
+    if chain is not None and np.asarray(chain, bool).any():
+        # keys above every weight: the tree holds the chain wherever it can, then the strongest edges
+        start = tree_rotations(n_views, pairs, R_j_from_i, weights + np.asarray(chain, bool) * (2 * weights.max()))
+        # averaged over the edges that agree with the walk only: a segment that sees nothing but a copy
+        # hangs on two true edges and on many wrong ones, and even down-weighted those pull it over
+        agree = edge_rotation_residuals(pairs, R_j_from_i, start) < tolerance_deg
+        R = robust_rotation_averaging(n_views, pairs[agree], R_j_from_i[agree], weights[agree], start,
+                                      scale_deg=tolerance_deg / 2)
         return R, edge_rotation_residuals(pairs, R_j_from_i, R)
     rng = np.random.default_rng(seed)
     best, best_score = None, -1.0

@@ -82,6 +82,9 @@ def gvp_report(g, names, scene) -> dict:
                            "residual_deg": round(float(g.loop_residual_deg[p]), 3),
                            "left_out": bool(g.loop_refuted is not None and g.loop_refuted[p])}
                           for p, (i, j) in zip(broken, scene.pair_index[broken].tolist())],
+        # the edges between successive views where the views' order was taken as the capture's, which start
+        # the loops' consensus (gmsfm_lite.loops.capture_chain); 0 where it was not
+        "capture_chain_edges": int(g.capture_chain.sum()),
         # the bridge cut because Eq. 1 stacked views across it (gmsfm_lite.folds.fold_bridge)
         "fold_cut": [[str(names[i]), str(names[j])] for i, j in
                      scene.pair_index[g.fold_cut if g.fold_cut is not None else np.zeros(scene.n_pairs, bool)].tolist()],

@@ -106,6 +106,22 @@ def test_a_fold_is_cut_only_at_the_one_bridge_every_stacked_pair_straddles():
     assert bridge(chain, [(0, 5)]) == (2, 5)                          # only one of them has the pair on its two sides
 
 
+def test_the_doppelganger_walk_taken_in_order_is_not_folded():
+    # the preset (half the wall repeated) whose shuffled views fold (above), in the order they were taken:
+    # the walk's chain starts GVP's loop consensus, every edge of the copy breaks the loops, Eq. 1 refutes it
+    from dataclasses import replace
+
+    scene, truth = synthesize(preset("courtyard-doppelganger"), 0)
+    ordered = scene.subset(truth.capture_order)
+    lm = replace(PipelineConfig(), ba=replace(PipelineConfig().ba, solver="lm"),
+                 alignment=replace(PipelineConfig().alignment, solver="lm"))
+    result = run(ordered, "g-mast3r-sfm", lm)
+    covisible = truth.view_covisible[np.ix_(truth.capture_order, truth.capture_order)]
+    refuted = np.flatnonzero(result.gvp.loop_refuted)
+    assert len(refuted) >= 10 and (covisible[tuple(ordered.pair_index[refuted].T)] == 0).all()
+    assert result.stacked == [] and result.metrics["paper"]["rre_mean"] < 1.0
+
+
 def test_the_same_walk_without_the_copy_stacks_nothing():
     _, _, result, notes = _run("courtyard-doppelganger", 1, repeated_facade=0.0)
     assert result.metrics["paper"]["rre_mean"] < 10

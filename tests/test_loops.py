@@ -8,7 +8,8 @@ from gmsfm_lite.errors import ConfigError
 from gmsfm_lite.geometry import rotation_angle_deg
 from gmsfm_lite.gvp import GVPConfig, gvp, gvp_from_verification
 from gmsfm_lite.pipeline import optimiser_inputs
-from gmsfm_lite.loops import edge_rotation_residuals, loop_consensus, robust_rotation_averaging, tree_rotations
+from gmsfm_lite.loops import (capture_chain, edge_rotation_residuals, loop_consensus, robust_rotation_averaging,
+                              tree_rotations)
 from gmsfm_lite.report import gvp_report
 from gmsfm_lite.synthetic import preset, synthesize
 
@@ -149,3 +150,63 @@ def test_the_loop_check_can_be_switched_off(doppelganger):
     off = gvp_from_verification(scene, on.verification, GVPConfig(loop_tolerance_deg=None))
     assert not off.loop_breaking.any() and np.isnan(off.loop_residual_deg).all()
     np.testing.assert_array_equal(off.edge_pairs, on.edge_pairs)   # the paper's graph either way
+
+
+def _walk_with_a_copy(n=24, copy=range(8, 14), seen_at=range(16, 22)):
+    """A walk whose views ``copy`` see only a copy of what ``seen_at`` see: each with the next two (true),
+    the walk closed, and edges between each copy view and the two views it mimics that place the copy
+    turned half round, all alike (doppelganger edges, stronger than the true ones). Returns ``(pairs, R_rel, weights, wrong (E,) bool)``."""
+    R_true, pairs, R_rel = _ring(n, noise_deg=1.0, seed=2)
+    wrong_pairs = [tuple(sorted((a, b))) for a, b in zip(copy, seen_at)]
+    wrong_pairs += [tuple(sorted((a, b + 1))) for a, b in zip(copy, seen_at)]
+    # the copy views placed as if the world were turned half round for them: R_a G, G the same for all
+    turn = _rotation([0, 1, 0], 180)
+    wrong_rel = np.stack([R_true[b] @ turn.T @ R_true[a].T for a, b in wrong_pairs])
+    pairs = np.concatenate([pairs, np.array(wrong_pairs)])
+    R_rel = np.concatenate([R_rel, wrong_rel])
+    wrong = np.arange(len(pairs)) >= len(pairs) - len(wrong_pairs)
+    return pairs, R_rel, np.where(wrong, 3000.0, 1500.0), wrong
+
+
+def test_the_order_of_the_capture_is_seen_and_an_arbitrary_order_is_not():
+    pairs, _, _, _ = _walk_with_a_copy()
+    chain = capture_chain(24, pairs)
+    assert chain.sum() == 23 and (np.abs(np.diff(pairs[chain], axis=1)) == 1).all()  # each view with the next
+    shuffled = np.random.default_rng(0).permutation(24)[pairs]
+    assert not capture_chain(24, shuffled).any()                                      # views in no order
+    assert capture_chain(24, shuffled, mode="yes").sum() == (np.abs(np.diff(shuffled, axis=1)) == 1).sum()
+    assert not capture_chain(24, pairs, mode="no").any()
+    complete = np.array([(i, j) for i in range(6) for j in range(i + 1, 6)])
+    assert not capture_chain(6, complete).any()       # every pair an edge: the order says nothing
+    kept = np.delete(np.arange(24), [5])              # a view pruned: its two neighbours are successive
+    assert capture_chain(24, np.array([(4, 6), (6, 7)] + [(i, i + 1) for i in range(7, 23)]), kept).sum() == 18
+    with pytest.raises(ConfigError, match="capture order"):
+        capture_chain(24, pairs, mode="sometimes")
+    with pytest.raises(ConfigError, match="capture_order"):
+        GVPConfig(capture_order="sometimes")
+
+
+def test_in_an_ordered_capture_the_walk_outvotes_the_edges_of_a_copy():
+    # six views see only a copy; their twelve wrong edges outweigh the true ones that hold them
+    pairs, R_rel, weights, wrong = _walk_with_a_copy()
+    _, blind = loop_consensus(24, pairs, R_rel, weights)
+    assert (blind[wrong] < 45).all()                                   # without the order, the copy wins
+    _, ordered = loop_consensus(24, pairs, R_rel, weights, chain=capture_chain(24, pairs))
+    assert (ordered[wrong] > 150).all() and ordered[~wrong].max() < 10  # with it, the copy's edges break
+    with pytest.raises(ConfigError, match="chain"):
+        loop_consensus(24, pairs, R_rel, weights, chain=np.ones(3, bool))
+
+
+def test_the_doppelganger_walk_taken_in_order_breaks_the_copys_edges_and_only_them():
+    scene, truth = synthesize(preset("courtyard-doppelganger"), 0)
+    ordered = scene.subset(truth.capture_order)                    # the views in the order they were taken
+    result = gvp(ordered)
+    assert result.capture_chain.sum() >= 0.9 * (scene.n_views - 1)
+    assert not gvp(scene).capture_chain.any()                      # the emulator's shuffled order: none
+    covisible = truth.view_covisible[np.ix_(truth.capture_order, truth.capture_order)]
+    shares = covisible[ordered.pair_index[:, 0], ordered.pair_index[:, 1]]
+    broken = result.loop_breaking
+    assert broken.sum() >= 5 and (shares[broken] == 0).all()      # the copy's edges, no true one
+    assert (result.edge_pairs & (shares == 0) & ~broken).sum() <= 2   # and nearly all of them
+    report = gvp_report(result, np.asarray(ordered.view_names), ordered)
+    assert report["capture_chain_edges"] == result.capture_chain.sum() and report["config"]["capture_order"] == "auto"
