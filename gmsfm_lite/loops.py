@@ -9,6 +9,12 @@ from it spreads each loop's drift over its edges (:func:`robust_rotation_averagi
 consensus by more than ``tolerance_deg`` **breaks its loops** (GVP's step 6,
 :func:`gmsfm_lite.gvp.loop_check`).
 
+In an **ordered capture** (photos taken walking along, their order the file names') the consensus
+starts instead from the chain of successive views (:func:`capture_chain`, which also decides whether
+the order is a capture's) and is averaged over the edges that agree with it. The walk says which
+views are neighbours; the random trees only say which edges weigh most, and a copy's edges can
+outweigh the true ones that hold the views seeing it (below).
+
 Why 45°: verification gets some rotations wrong by tens of degrees (near-planar pairs: the 88-view
 street has an edge 32° off the truth, the consensus puts it at 28.2°), while repeated structure
 turns views by the turn between the copies: the emulator's doppelgänger edges, and the true
@@ -86,7 +92,7 @@ def capture_chain(n_views: int, pairs: np.ndarray, views: np.ndarray | None = No
     least half of the successive pairs are edges, and at least twice as often as pairs at random
     (the edges' share of all pairs): photos taken walking along overlap their neighbours in time,
     while views in an arbitrary order share an edge with their index neighbour only as often as
-    with any view, a tenth of the time on the emulator's walks. ``mode`` "yes" takes the order as the
+    with any view (6–32 % of the time on the emulator's shuffled scenes, docs/gvp.md). ``mode`` "yes" takes the order as the
     capture's without asking, "no" never does.
     """
     if mode not in CAPTURE_ORDER_MODES:

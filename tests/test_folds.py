@@ -115,7 +115,8 @@ def test_the_doppelganger_walk_taken_in_order_is_not_folded():
     ordered = scene.subset(truth.capture_order)
     lm = replace(PipelineConfig(), ba=replace(PipelineConfig().ba, solver="lm"),
                  alignment=replace(PipelineConfig().alignment, solver="lm"))
-    result = run(ordered, "g-mast3r-sfm", lm)
+    with pytest.warns(GmsfmWarning, match=r"edge\(s\) left out of the optimisation"):
+        result = run(ordered, "g-mast3r-sfm", lm)
     covisible = truth.view_covisible[np.ix_(truth.capture_order, truth.capture_order)]
     refuted = np.flatnonzero(result.gvp.loop_refuted)
     assert len(refuted) >= 10 and (covisible[tuple(ordered.pair_index[refuted].T)] == 0).all()
