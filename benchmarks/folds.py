@@ -1,6 +1,7 @@
 """The fold check (``gmsfm_lite.folds``) on the emulator: does it see every fold, and only folds?
 
     python benchmarks/folds.py [--seeds 0 1 2] [--shares 0 0.5 1.0] [--presets ...] [--solver adam|lm] [--oracle]
+    python benchmarks/folds.py --in-order [--seeds ...] [--shares ...] [--presets] [--solver adam|lm]
     python benchmarks/folds.py --scene-files SCENE.npz ... [--solver adam|lm]
 
 Runs G-MASt3R-SfM on the doppelgänger courtyard for each share of the south wall repeated on the
@@ -23,6 +24,11 @@ graph's edges are the copy's (most of their matches join a feature and its copy)
 lie on no loop of the graph (a bridge: no loop can refute it), how many the run left out, which bridge
 it cut (``folds.fold_bridge``), and the run on the same scene with every doppelgänger match dropped by hand (the most a fix that finds every wrong
 match could give; the copy's features still stand where the north wall's would).
+
+``--in-order`` puts each emulated scene's views in the order they were taken (``truth.capture_order``:
+the same views and matches, one permutation), as photos taken walking along come in their file names'
+order; GVP then takes that order as the capture's where it looks like one (``GVPConfig.capture_order``),
+and the scene column says how many chain edges it used.
 
 ``--scene-files A.npz ...`` runs the same on scene files instead (real photos after ``gmsfm-lite
 predict``); RRE and the totals only where a file holds the true cameras.
@@ -55,7 +61,11 @@ def main() -> None:
     parser.add_argument("--solver", choices=("adam", "lm"), default="adam")
     parser.add_argument("--oracle", action="store_true",
                         help="also the copy's edges by the emulator's truth, and the run without the doppelgänger matches")
+    parser.add_argument("--in-order", action="store_true",
+                        help="each emulated scene's views in the order they were taken (not with --oracle)")
     args = parser.parse_args()
+    if args.in_order and (args.oracle or args.scene_files):
+        parser.error("--in-order reorders emulated scenes: not with --oracle or --scene-files")
     base = PipelineConfig()
     config = dataclasses.replace(base, ba=dataclasses.replace(base.ba, solver=args.solver),
                                  alignment=dataclasses.replace(base.alignment, solver=args.solver))
@@ -70,15 +80,20 @@ def main() -> None:
         jobs = [(label, [(seed, cfg) for seed in args.seeds]) for label, cfg in jobs]
     print("| scene | seed | RRE ° | edges breaking the loops, left out (smallest residual) | largest residual of the others | "
           "stacked pairs | top pair: overlap / angle / support | smallest support of a close pair | smallest angle "
-          "of an unsupported overlap |\n|---|---|---|---|---|---|---|---|---|")
+          "of an unsupported overlap |" + (" chain edges |" if args.in_order else "") +
+          "\n|---|---|---|---|---|---|---|---|---|" + ("---|" if args.in_order else ""))
     t0 = time.perf_counter()
     folds = named = clean = alarms = 0
     oracle_rows = []
     for k, (label, runs) in enumerate(jobs):
         for seed, source in runs:
             scene, truth = synthesize(source, seed) if seed is not None else (source, None)
+            if args.in_order:
+                scene = scene.subset(truth.capture_order)
             result = run(scene, "g-mast3r-sfm", config)
             row, rre = table_row(scene, result, FoldCheckConfig())
+            if args.in_order:
+                row = f"{row} | {int(result.gvp.capture_chain.sum())} of {scene.n_views - 1}"
             if rre is not None:
                 folds, named = folds + (rre > 10), named + (rre > 10 and bool(result.stacked))
                 clean, alarms = clean + (rre <= 10), alarms + (rre <= 10 and bool(result.stacked))
