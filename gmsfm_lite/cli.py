@@ -93,7 +93,8 @@ def _pipeline_config(args):
         cfg = dataclasses.replace(cfg, ba=dataclasses.replace(cfg.ba, iterations=args.ba_iterations),
                                   mso=dataclasses.replace(cfg.mso, i_max=args.ba_iterations))
     gvp_changes = {name: value for name, value in (("conf_threshold", args.conf_threshold),
-                                                   ("separation_threshold", args.separation_threshold))
+                                                   ("separation_threshold", args.separation_threshold),
+                                                   ("capture_order", getattr(args, "capture_order", None)))
                    if value is not None}
     if gvp_changes:
         cfg = dataclasses.replace(cfg, gvp=dataclasses.replace(cfg.gvp, **gvp_changes))
@@ -324,6 +325,9 @@ def build_parser() -> Parser:
                         "MASt3R units)")
     p.add_argument("--separation-threshold", type=number(float, 0, low_open=True),
                    help="GVP: prune communities scoring above this (> 0; default 1.5)")
+    p.add_argument("--capture-order", choices=("auto", "yes", "no"),
+                   help="GVP's loop check: take the views' order (the file names') as the order the photos were "
+                        "taken in: auto (default: where successive views overlap), yes, no")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_run)
 

@@ -82,6 +82,7 @@ def test_no_numeric_option_takes_plain_int_or_float():
     (["run", "S", "--separation-threshold", "-1"], "--separation-threshold"),
     (["run", "S", "--separation-threshold", "nan"], "--separation-threshold"),
     (["run", "S", "--conf-threshold", "nan"], "--conf-threshold"),
+    (["run", "S", "--capture-order", "sometimes"], "--capture-order"),
     (["run", "S", "--conf-threshold", "inf"], "--conf-threshold"),
     (["run", "S", "--ga-iterations", "-1"], "--ga-iterations"),
     (["run", "S", "--ba-iterations", "2.5"], "--ba-iterations"),

@@ -50,12 +50,13 @@ def test_run_options_reach_the_pipeline_config():
     from gmsfm_lite.cli import _pipeline_config, build_parser
 
     args = build_parser().parse_args(["run", "s.npz", "--out", "o", "--ba-iterations", "120",
-                                      "--conf-threshold", "250", "--separation-threshold", "2.5"])
+                                      "--conf-threshold", "250", "--separation-threshold", "2.5",
+                                      "--capture-order", "yes"])
     cfg = _pipeline_config(args)
     assert cfg.ba.iterations == 120 and cfg.mso.i_max == 120  # one budget for single-stage BA and MSO
-    assert cfg.gvp.conf_threshold == 250 and cfg.gvp.separation_threshold == 2.5
+    assert cfg.gvp.conf_threshold == 250 and cfg.gvp.separation_threshold == 2.5 and cfg.gvp.capture_order == "yes"
     default = _pipeline_config(build_parser().parse_args(["run", "s.npz", "--out", "o"]))
-    assert default.mso.i_max == 500 and default.gvp.conf_threshold == 1000
+    assert default.mso.i_max == 500 and default.gvp.conf_threshold == 1000 and default.gvp.capture_order == "auto"
 
 
 def test_bad_threshold_is_one_clear_line(tmp_path, capsys):
