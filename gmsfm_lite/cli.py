@@ -94,7 +94,7 @@ def _pipeline_config(args):
                                   mso=dataclasses.replace(cfg.mso, i_max=args.ba_iterations))
     gvp_changes = {name: value for name, value in (("conf_threshold", args.conf_threshold),
                                                    ("separation_threshold", args.separation_threshold),
-                                                   ("capture_order", getattr(args, "capture_order", None)))
+                                                   ("capture_order", args.capture_order))
                    if value is not None}
     if gvp_changes:
         cfg = dataclasses.replace(cfg, gvp=dataclasses.replace(cfg.gvp, **gvp_changes))
@@ -308,6 +308,7 @@ def build_parser() -> Parser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing scene file (or saved scenes)")
     p.set_defaults(func=_cmd_synth)
 
+    from .loops import CAPTURE_ORDER_MODES
     from .pipeline import METHODS
 
     p = sub.add_parser("run", help="reconstruct a scene file with one method")
@@ -325,7 +326,7 @@ def build_parser() -> Parser:
                         "MASt3R units)")
     p.add_argument("--separation-threshold", type=number(float, 0, low_open=True),
                    help="GVP: prune communities scoring above this (> 0; default 1.5)")
-    p.add_argument("--capture-order", choices=("auto", "yes", "no"),
+    p.add_argument("--capture-order", choices=CAPTURE_ORDER_MODES,
                    help="GVP's loop check: take the views' order (the file names') as the order the photos were "
                         "taken in: auto (default: where successive views overlap), yes, no")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -151,9 +151,10 @@ def loop_consensus(n_views: int, pairs: np.ndarray, R_j_from_i: np.ndarray, weig
     if len(pairs) == n_views - n_components:  # a forest: no loop, every edge is a tree edge
         R = tree_rotations(n_views, pairs, R_j_from_i, weights)
         return R, edge_rotation_residuals(pairs, R_j_from_i, R)
-    if chain is not None and np.asarray(chain, bool).any():
+    chain = np.zeros(len(pairs), bool) if chain is None else np.asarray(chain, bool)
+    if chain.any():
         # keys above every weight: the tree holds the chain wherever it can, then the strongest edges
-        start = tree_rotations(n_views, pairs, R_j_from_i, weights + np.asarray(chain, bool) * (2 * weights.max()))
+        start = tree_rotations(n_views, pairs, R_j_from_i, weights + chain * (2 * weights.max()))
         # averaged over the edges that agree with the walk only: a segment that sees nothing but a copy
         # hangs on two true edges and on many wrong ones, and even down-weighted those pull it over
         agree = edge_rotation_residuals(pairs, R_j_from_i, start) < tolerance_deg
