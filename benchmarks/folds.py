@@ -1,7 +1,7 @@
 """The fold check (``gmsfm_lite.folds``) on the emulator: does it see every fold, and only folds?
 
     python benchmarks/folds.py [--seeds 0 1 2] [--shares 0 0.5 1.0] [--presets ...] [--solver adam|lm] [--oracle]
-    python benchmarks/folds.py --in-order [--seeds ...] [--shares ...] [--presets] [--solver adam|lm]
+    python benchmarks/folds.py --in-order [--seeds ...] [--shares ...] [--presets] [--solver adam|lm] [--oracle]
     python benchmarks/folds.py --scene-files SCENE.npz ... [--solver adam|lm]
 
 Runs G-MASt3R-SfM on the doppelgänger courtyard for each share of the south wall repeated on the
@@ -25,8 +25,8 @@ lie on no loop of the graph (a bridge: no loop can refute it), how many the run 
 it cut (``folds.fold_bridge``), and the run on the same scene with every doppelgänger match dropped by hand (the most a fix that finds every wrong
 match could give; the copy's features still stand where the north wall's would).
 
-``--in-order`` puts each emulated scene's views in the order they were taken (``truth.capture_order``:
-the same views and matches, one permutation), as photos taken walking along come in their file names'
+``--in-order`` puts each emulated scene's views in the order they were taken
+(``synthetic.in_capture_order``: the same views and matches, one permutation, the truth following them), as photos taken walking along come in their file names'
 order; GVP then takes that order as the capture's where it looks like one (``GVPConfig.capture_order``),
 and the scene column says how many chain edges it used.
 
@@ -47,7 +47,7 @@ import numpy as np
 from gmsfm_lite.folds import FoldCheckConfig, pair_overlaps
 from gmsfm_lite.pipeline import PipelineConfig, run
 from gmsfm_lite.scene import read_scene
-from gmsfm_lite.synthetic import PRESETS, preset, synthesize
+from gmsfm_lite.synthetic import PRESETS, in_capture_order, preset, synthesize
 
 
 def main() -> None:
@@ -62,10 +62,10 @@ def main() -> None:
     parser.add_argument("--oracle", action="store_true",
                         help="also the copy's edges by the emulator's truth, and the run without the doppelgänger matches")
     parser.add_argument("--in-order", action="store_true",
-                        help="each emulated scene's views in the order they were taken (not with --oracle)")
+                        help="each emulated scene's views in the order they were taken")
     args = parser.parse_args()
-    if args.in_order and (args.oracle or args.scene_files):
-        parser.error("--in-order reorders emulated scenes: not with --oracle or --scene-files")
+    if args.in_order and args.scene_files:
+        parser.error("--in-order reorders emulated scenes: not with --scene-files")
     base = PipelineConfig()
     config = dataclasses.replace(base, ba=dataclasses.replace(base.ba, solver=args.solver),
                                  alignment=dataclasses.replace(base.alignment, solver=args.solver))
@@ -89,7 +89,7 @@ def main() -> None:
         for seed, source in runs:
             scene, truth = synthesize(source, seed) if seed is not None else (source, None)
             if args.in_order:
-                scene = scene.subset(truth.capture_order)
+                scene, truth = in_capture_order(scene, truth)
             result = run(scene, "g-mast3r-sfm", config)
             row, rre = table_row(scene, result, FoldCheckConfig())
             if args.in_order:

@@ -49,7 +49,7 @@ _HOME = {
     "pointmaps": "focal_from_pointmap focals_from_scene intrinsics_from_pointmap intrinsics_from_scene",
     "reconstruction": "Reconstruction",
     "scene": "Scene read_scene scene_from_arrays write_scene",
-    "synthetic": "PRESETS SynthConfig load_saved_scene make_scene preset synthesize",
+    "synthetic": "PRESETS SynthConfig in_capture_order load_saved_scene make_scene preset synthesize",
 }
 _MODULE_OF = {name: module for module, names in _HOME.items() for name in names.split()}
 
@@ -73,7 +73,7 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "__version__", "Scene", "read_scene", "write_scene", "scene_from_arrays",
-    "SynthConfig", "PRESETS", "preset", "synthesize", "make_scene", "load_saved_scene",
+    "SynthConfig", "PRESETS", "preset", "synthesize", "make_scene", "load_saved_scene", "in_capture_order",
     "default_pair_graph", "parse_pair_graph", "select_pairs",
     "Correspondences", "focal_from_pointmap", "focals_from_scene", "intrinsics_from_pointmap", "intrinsics_from_scene",
     "AlignmentConfig", "AlignmentResult", "global_alignment",

@@ -19,7 +19,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -62,6 +62,20 @@ def sum_per_pair(match_pair: np.ndarray, values: np.ndarray, n_pairs: int) -> np
 def _offsets(counts) -> np.ndarray:
     """(K + 1,) int64 run starts of K consecutive runs of ``counts`` rows (the scene's offset arrays)."""
     return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
+class SubsetIndex(NamedTuple):
+    """Rows of a scene that :meth:`Scene.subset` keeps, in the subset's order (all (·,) int64 but ``flipped``).
+
+    views: the views kept; keypoints, pairs, matches: the scene's keypoint, pair and match rows;
+    flipped: (M',) bool, the match's pair has its views in the other order in the subset (its columns swap).
+    """
+
+    views: np.ndarray
+    keypoints: np.ndarray
+    pairs: np.ndarray
+    matches: np.ndarray
+    flipped: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -204,33 +218,38 @@ class Scene:
         return thinned.replace(pair_index=self.pair_index[keep],
                                match_offsets=_offsets(np.diff(thinned.match_offsets)[keep]))
 
-    def subset(self, views) -> "Scene":
-        """The scene restricted to ``views`` (in that order), keypoints and matches re-indexed."""
+    def subset_index(self, views) -> "SubsetIndex":
+        """Where :meth:`subset` takes each of its keypoints, pairs and matches from (its rows of this scene).
+
+        For arrays that follow a scene's keypoints, pairs or matches (the emulator's truth) to follow a subset too.
+        """
         views = np.asarray(views, dtype=np.int64)
         if len(np.unique(views)) != len(views) or views.min(initial=0) < 0 or views.max(initial=0) >= self.n_views:
             raise SceneFormatError("view_names", f"subset needs distinct view indices in [0, {self.n_views})")
-        counts = np.diff(self.kp_offsets)[views]
-        kp_rows = np.concatenate([np.arange(self.kp_offsets[v], self.kp_offsets[v + 1]) for v in views]) if len(views) else np.zeros(0, np.int64)
-        new_kp = np.full(self.n_keypoints, -1, dtype=np.int64)
-        new_kp[kp_rows] = np.arange(len(kp_rows))
+        kp_rows = (np.concatenate([np.arange(self.kp_offsets[v], self.kp_offsets[v + 1]) for v in views])
+                   if len(views) else np.zeros(0, np.int64))
         new_view = np.full(self.n_views, -1, dtype=np.int64)
         new_view[views] = np.arange(len(views))
-        pairs, match_rows, flips = [], [], []
-        for p, (i, j) in enumerate(self.pair_index):
-            a, b = new_view[i], new_view[j]
-            if a < 0 or b < 0:
-                continue
-            pairs.append((min(a, b), max(a, b)))
-            match_rows.append(np.arange(self.match_offsets[p], self.match_offsets[p + 1]))
-            flips.append(a > b)
-        order = sorted(range(len(pairs)), key=lambda q: pairs[q])
-        match_kp, match_conf, lengths = [], [], []
-        for q in order:
-            rows = match_rows[q]
-            mk = new_kp[self.match_kp[rows]]
-            match_kp.append(mk[:, ::-1] if flips[q] else mk)
-            match_conf.append(self.match_conf[rows])
-            lengths.append(len(rows))
+        a, b = new_view[self.pair_index[:, 0]], new_view[self.pair_index[:, 1]]
+        kept = np.flatnonzero((a >= 0) & (b >= 0))
+        low, high = np.minimum(a[kept], b[kept]), np.maximum(a[kept], b[kept])
+        pairs = kept[np.lexsort((high, low))]  # the subset's pairs sorted by (view, view), as every scene's are
+        lengths = np.diff(self.match_offsets)[pairs]
+        matches = (np.concatenate([np.arange(self.match_offsets[p], self.match_offsets[p + 1]) for p in pairs])
+                   if len(pairs) else np.zeros(0, np.int64))
+        return SubsetIndex(views, kp_rows, pairs, matches, np.repeat(a[pairs] > b[pairs], lengths))
+
+    def subset(self, views) -> "Scene":
+        """The scene restricted to ``views`` (in that order), keypoints and matches re-indexed."""
+        index = self.subset_index(views)
+        views = index.views
+        new_kp = np.full(self.n_keypoints, -1, dtype=np.int64)
+        new_kp[index.keypoints] = np.arange(len(index.keypoints))
+        match_kp = new_kp[self.match_kp[index.matches]].reshape(-1, 2)
+        match_kp[index.flipped] = match_kp[index.flipped, ::-1]  # a pair whose views swap order swaps its columns
+        new_view = np.full(self.n_views, -1, dtype=np.int64)
+        new_view[views] = np.arange(len(views))
+        pair_index = np.sort(new_view[self.pair_index[index.pairs]], axis=1).reshape(-1, 2)
 
         def pick(a):
             return None if a is None else a[views]
@@ -238,14 +257,14 @@ class Scene:
         return Scene(
             view_names=self.view_names[views],
             image_sizes=self.image_sizes[views],
-            kp_offsets=_offsets(counts),
-            kp_xy=self.kp_xy[kp_rows],
-            kp_pts3d=self.kp_pts3d[kp_rows],
-            kp_conf=self.kp_conf[kp_rows],
-            pair_index=np.array([pairs[q] for q in order], dtype=np.int64).reshape(-1, 2),
-            match_offsets=_offsets(lengths),
-            match_kp=np.concatenate(match_kp).reshape(-1, 2) if match_kp else np.zeros((0, 2), np.int64),
-            match_conf=np.concatenate(match_conf) if match_conf else np.zeros(0),
+            kp_offsets=_offsets(np.diff(self.kp_offsets)[views]),
+            kp_xy=self.kp_xy[index.keypoints],
+            kp_pts3d=self.kp_pts3d[index.keypoints],
+            kp_conf=self.kp_conf[index.keypoints],
+            pair_index=pair_index,
+            match_offsets=_offsets(np.diff(self.match_offsets)[index.pairs]),
+            match_kp=match_kp,
+            match_conf=self.match_conf[index.matches],
             gt_K=pick(self.gt_K),
             gt_cam_from_world=pick(self.gt_cam_from_world),
             gt_points3d=self.gt_points3d,

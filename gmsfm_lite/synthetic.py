@@ -207,6 +207,35 @@ class SynthTruth:
     view_descriptor: np.ndarray
     capture_order: np.ndarray
 
+    def subset(self, scene: Scene, views) -> "SynthTruth":
+        """The truth of ``scene.subset(views)`` (``scene``: the scene this truth is of)."""
+        index = scene.subset_index(views)
+        v = index.views
+        position = np.full(scene.n_views, -1, np.int64)
+        position[v] = np.arange(len(v))
+        taken = position[self.capture_order]
+        return SynthTruth(
+            true_matches_per_pair=self.true_matches_per_pair[index.pairs],
+            match_is_true=self.match_is_true[index.matches],
+            match_is_hallucinated=self.match_is_hallucinated[index.matches],
+            match_is_doppelganger=self.match_is_doppelganger[index.matches],
+            covisible_per_pair=self.covisible_per_pair[index.pairs],
+            noisy_view=self.noisy_view[v],
+            pointmap_scale=self.pointmap_scale[v],
+            kp_true_depth=self.kp_true_depth[index.keypoints],
+            view_covisible=self.view_covisible[np.ix_(v, v)],
+            view_descriptor=self.view_descriptor[v],
+            capture_order=taken[taken >= 0],  # the kept views, still in the order they were taken
+        )
+
+
+def in_capture_order(scene: Scene, truth: SynthTruth) -> tuple[Scene, SynthTruth]:
+    """The emulated scene with its views in the order they were taken, and its truth to match.
+
+    The emulator shuffles its views (a scene file need not come in capture order); this is the walk as taken.
+    """
+    return scene.subset(truth.capture_order), truth.subset(scene, truth.capture_order)
+
 
 @dataclass
 class _World:

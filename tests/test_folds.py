@@ -10,7 +10,7 @@ from gmsfm_lite.folds import FoldCheckConfig, StackedPair, fold_bridge, fold_war
 from gmsfm_lite.gvp import GVPConfig
 from gmsfm_lite.pipeline import PipelineConfig, optimiser_inputs, run
 from gmsfm_lite.scene import Scene
-from gmsfm_lite.synthetic import SynthConfig, preset, synthesize
+from gmsfm_lite.synthetic import SynthConfig, in_capture_order, preset, synthesize
 
 
 def _run(name, seed, config=PipelineConfig(), about="folded", **overrides):
@@ -112,14 +112,13 @@ def test_the_doppelganger_walk_taken_in_order_is_not_folded():
     from dataclasses import replace
 
     scene, truth = synthesize(preset("courtyard-doppelganger"), 0)
-    ordered = scene.subset(truth.capture_order)
+    ordered, ordered_truth = in_capture_order(scene, truth)
     lm = replace(PipelineConfig(), ba=replace(PipelineConfig().ba, solver="lm"),
                  alignment=replace(PipelineConfig().alignment, solver="lm"))
     with pytest.warns(GmsfmWarning, match=r"edge\(s\) left out of the optimisation"):
         result = run(ordered, "g-mast3r-sfm", lm)
-    covisible = truth.view_covisible[np.ix_(truth.capture_order, truth.capture_order)]
     refuted = np.flatnonzero(result.gvp.loop_refuted)
-    assert len(refuted) >= 10 and (covisible[tuple(ordered.pair_index[refuted].T)] == 0).all()
+    assert len(refuted) >= 10 and (ordered_truth.covisible_per_pair[refuted] == 0).all()
     assert result.stacked == [] and result.metrics["paper"]["rre_mean"] < 1.0
 
 

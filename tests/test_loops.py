@@ -11,7 +11,7 @@ from gmsfm_lite.pipeline import optimiser_inputs
 from gmsfm_lite.loops import (capture_chain, edge_rotation_residuals, loop_consensus, robust_rotation_averaging,
                               tree_rotations)
 from gmsfm_lite.report import gvp_report
-from gmsfm_lite.synthetic import preset, synthesize
+from gmsfm_lite.synthetic import in_capture_order, preset, synthesize
 
 
 def _rotation(axis, deg):
@@ -199,12 +199,11 @@ def test_in_an_ordered_capture_the_walk_outvotes_the_edges_of_a_copy():
 
 def test_the_doppelganger_walk_taken_in_order_breaks_the_copys_edges_and_only_them():
     scene, truth = synthesize(preset("courtyard-doppelganger"), 0)
-    ordered = scene.subset(truth.capture_order)                    # the views in the order they were taken
+    ordered, ordered_truth = in_capture_order(scene, truth)        # the views in the order they were taken
     result = gvp(ordered)
     assert result.capture_chain.sum() >= 0.9 * (scene.n_views - 1)
     assert not gvp(scene).capture_chain.any()                      # the emulator's shuffled order: none
-    covisible = truth.view_covisible[np.ix_(truth.capture_order, truth.capture_order)]
-    shares = covisible[ordered.pair_index[:, 0], ordered.pair_index[:, 1]]
+    shares = ordered_truth.covisible_per_pair
     broken = result.loop_breaking
     assert broken.sum() >= 5 and (shares[broken] == 0).all()      # the copy's edges, no true one
     assert (result.edge_pairs & (shares == 0) & ~broken).sum() <= 2   # and nearly all of them

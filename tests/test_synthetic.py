@@ -9,7 +9,7 @@ from gmsfm_lite.errors import ConfigError
 from gmsfm_lite.geometry import transform_points
 from gmsfm_lite.scene import read_scene
 from gmsfm_lite.synthetic import (
-    PRESETS, SAVED_SCENES, SynthConfig, preset, saved_scene_dir, synthesize,
+    PRESETS, SAVED_SCENES, SynthConfig, in_capture_order, preset, saved_scene_dir, synthesize,
 )
 
 
@@ -155,6 +155,33 @@ def test_failure_d_doppelgangers_match_a_feature_to_its_copy_and_pass_verificati
         SynthConfig(repeated_facade=0.5)
     with pytest.raises(ConfigError, match=r"\[0, 1\]"):
         SynthConfig(layout="courtyard", repeated_facade=1.5)
+
+
+def test_the_truth_follows_the_scene_into_a_subset_and_into_capture_order():
+    scene, truth = synthesize(preset("courtyard-doppelganger"), seed=1)
+    views = np.array([9, 3, 14, 0, 7, 21, 5])            # reordered: some pairs' views swap
+    sub, sub_truth = scene.subset(views), truth.subset(scene, views)
+    old_pair = scene.pair_lookup()
+    for p, (a, b) in enumerate(sub.pair_index):
+        q = old_pair[tuple(sorted((views[a], views[b])))]
+        assert sub_truth.true_matches_per_pair[p] == truth.true_matches_per_pair[q]
+        assert sub_truth.covisible_per_pair[p] == sub_truth.view_covisible[a, b] == truth.view_covisible[views[a], views[b]]
+        # the same matches, flags and all, whichever way round the pair's views now come
+        old_rows, new_rows = scene.match_rows(q), sub.match_rows(p)
+        old_xy = scene.kp_xy[scene.match_kp[old_rows]]
+        new_xy = sub.kp_xy[sub.match_kp[new_rows]]
+        np.testing.assert_array_equal(new_xy, old_xy if views[a] < views[b] else old_xy[:, ::-1])
+        np.testing.assert_array_equal(sub_truth.match_is_doppelganger[new_rows], truth.match_is_doppelganger[old_rows])
+        np.testing.assert_array_equal(sub_truth.match_is_true[new_rows], truth.match_is_true[old_rows])
+    np.testing.assert_array_equal(sub_truth.pointmap_scale, truth.pointmap_scale[views])
+    np.testing.assert_array_equal(sub_truth.kp_true_depth[sub.keypoint_rows(2)], truth.kp_true_depth[scene.keypoint_rows(14)])
+    # the kept views in the order they were taken, as indices of the subset
+    taken = [v for v in truth.capture_order if v in views]
+    assert [views[i] for i in sub_truth.capture_order] == taken
+    walk, walk_truth = in_capture_order(scene, truth)
+    np.testing.assert_array_equal(walk.view_names, scene.view_names[truth.capture_order])
+    np.testing.assert_array_equal(walk_truth.capture_order, np.arange(scene.n_views))
+    assert walk_truth.match_is_doppelganger.sum() == truth.match_is_doppelganger.sum()
 
 
 def test_every_preset_builds():
