@@ -209,6 +209,13 @@ class SynthTruth:
 
     def subset(self, scene: Scene, views) -> "SynthTruth":
         """The truth of ``scene.subset(views)`` (``scene``: the scene this truth is of)."""
+        sizes = {"views": (len(self.noisy_view), scene.n_views),
+                 "keypoints": (len(self.kp_true_depth), scene.n_keypoints),
+                 "pairs": (len(self.covisible_per_pair), scene.n_pairs),
+                 "matches": (len(self.match_is_true), scene.n_matches)}
+        if any(mine != theirs for mine, theirs in sizes.values()):
+            raise ConfigError("this truth is not of that scene: " + ", ".join(
+                f"{name} {mine} against {theirs}" for name, (mine, theirs) in sizes.items() if mine != theirs))
         index = scene.subset_index(views)
         v = index.views
         position = np.full(scene.n_views, -1, np.int64)

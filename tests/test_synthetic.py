@@ -165,7 +165,8 @@ def test_the_truth_follows_the_scene_into_a_subset_and_into_capture_order():
     for p, (a, b) in enumerate(sub.pair_index):
         q = old_pair[tuple(sorted((views[a], views[b])))]
         assert sub_truth.true_matches_per_pair[p] == truth.true_matches_per_pair[q]
-        assert sub_truth.covisible_per_pair[p] == sub_truth.view_covisible[a, b] == truth.view_covisible[views[a], views[b]]
+        assert sub_truth.covisible_per_pair[p] == sub_truth.view_covisible[a, b] \
+            == truth.view_covisible[views[a], views[b]]
         # the same matches, flags and all, whichever way round the pair's views now come
         old_rows, new_rows = scene.match_rows(q), sub.match_rows(p)
         old_xy = scene.kp_xy[scene.match_kp[old_rows]]
@@ -174,7 +175,8 @@ def test_the_truth_follows_the_scene_into_a_subset_and_into_capture_order():
         np.testing.assert_array_equal(sub_truth.match_is_doppelganger[new_rows], truth.match_is_doppelganger[old_rows])
         np.testing.assert_array_equal(sub_truth.match_is_true[new_rows], truth.match_is_true[old_rows])
     np.testing.assert_array_equal(sub_truth.pointmap_scale, truth.pointmap_scale[views])
-    np.testing.assert_array_equal(sub_truth.kp_true_depth[sub.keypoint_rows(2)], truth.kp_true_depth[scene.keypoint_rows(14)])
+    np.testing.assert_array_equal(sub_truth.kp_true_depth[sub.keypoint_rows(2)],
+                                  truth.kp_true_depth[scene.keypoint_rows(14)])
     # the kept views in the order they were taken, as indices of the subset
     taken = [v for v in truth.capture_order if v in views]
     assert [views[i] for i in sub_truth.capture_order] == taken
@@ -182,6 +184,8 @@ def test_the_truth_follows_the_scene_into_a_subset_and_into_capture_order():
     np.testing.assert_array_equal(walk.view_names, scene.view_names[truth.capture_order])
     np.testing.assert_array_equal(walk_truth.capture_order, np.arange(scene.n_views))
     assert walk_truth.match_is_doppelganger.sum() == truth.match_is_doppelganger.sum()
+    with pytest.raises(ConfigError, match="not of that scene: views 7 against 32"):
+        sub_truth.subset(scene, [0, 1])
 
 
 def test_every_preset_builds():
