@@ -63,7 +63,7 @@ def _cmd_synth(args) -> int:
 
 def _cmd_run(args) -> int:
     from .export import check_view_names, claimed_output_dir, write_outputs
-    from .pipeline import run
+    from .pipeline import run, solver_for
     from .scene import read_scene
 
     with claimed_output_dir(args.out, args.overwrite, inputs=[args.scene]):  # one run per folder at a time
@@ -72,10 +72,12 @@ def _cmd_run(args) -> int:
             check_view_names(scene, args.scene)  # before the computation, not when writing its result
             for note in [] if scene.frontend_warnings is None else scene.frontend_warnings.tolist():
                 warnings.warn(f"front end: {note}", GmsfmWarning)
-            config = _pipeline_config(args)
+            config, why_lm = solver_for(scene, _pipeline_config(args))
+            if why_lm is not None:
+                say(f"solver: {why_lm}")
             result = run(scene, method=args.method, config=config, device=args.device, progress=not args.quiet)
-        write_outputs(result, scene, args.out, overwrite=args.overwrite, extra_report={"warnings": notes},
-                      inputs=[args.scene])
+        write_outputs(result, scene, args.out, overwrite=args.overwrite,
+                      extra_report={"warnings": notes, "solver_choice": why_lm}, inputs=[args.scene])
     say(f"{args.method}: registered {result.reconstruction.n_registered}/{scene.n_views} views, "
         f"pruned {int(result.reconstruction.pruned.sum())}, {result.timings['total']:.1f} s -> {args.out}")
     _print_pruning(result, scene)
@@ -107,14 +109,17 @@ def _solver_config(args):
     from .pipeline import PipelineConfig
 
     cfg = PipelineConfig()
-    return dataclasses.replace(cfg, ba=dataclasses.replace(cfg.ba, solver=args.solver),
-                               alignment=dataclasses.replace(cfg.alignment, solver=args.ga_solver or args.solver))
+    solver = "adam" if args.solver == "auto" else args.solver
+    return dataclasses.replace(cfg, ba=dataclasses.replace(cfg.ba, solver=solver),
+                               alignment=dataclasses.replace(cfg.alignment, solver=args.ga_solver or solver),
+                               lm_where_focals_unknown=args.solver == "auto")
 
 
 def _add_solver_options(p) -> None:
-    p.add_argument("--solver", choices=["adam", "lm"], default="adam",
-                   help="Eq. 1 (global alignment) and Eq. 2 (BA, MSO's stages): adam (the paper's, default) "
-                        "or lm (Levenberg-Marquardt)")
+    p.add_argument("--solver", choices=["auto", "adam", "lm"], default="auto",
+                   help="Eq. 1 (global alignment) and Eq. 2 (BA, MSO's stages): adam (the paper's), lm "
+                        "(Levenberg-Marquardt), or auto (the default): adam, but lm for Eq. 2 where the front end "
+                        "left most views' focals to it (photos of many cameras without EXIF; docs/real-images.md)")
     p.add_argument("--ga-solver", choices=["adam", "lm"], default=None,
                    help="Eq. 1 only, if it should differ from --solver (docs/optimisation.md)")
 

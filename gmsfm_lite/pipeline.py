@@ -70,13 +70,37 @@ METHODS: dict[str, MethodSpec] = {
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """Every setting of a run (defaults: the paper's)."""
+    """Every setting of a run (defaults: the paper's).
+
+    ``lm_where_focals_unknown``: where at least half of the views' focals are only a start that the front
+    end left to Eq. 2 (:meth:`~gmsfm_lite.scene.Scene.focal_left_to_eq2`: photos of many cameras without
+    EXIF), Eq. 2 runs with LM whatever ``ba.solver`` says (:func:`solver_for`; Eq. 1 has no focal and keeps
+    its solver). The command line's ``--solver auto``, its default; off here, so the library runs what it is told.
+    """
 
     gvp: GVPConfig = GVPConfig()
     alignment: AlignmentConfig = AlignmentConfig()
     ba: BAConfig = BAConfig()
     mso: MSOConfig = MSOConfig()
     folds: FoldCheckConfig = FoldCheckConfig()
+    lm_where_focals_unknown: bool = False
+
+
+def solver_for(scene: Scene, config: PipelineConfig) -> tuple[PipelineConfig, str | None]:
+    """``config`` with LM for Eq. 2 where ``config.lm_where_focals_unknown`` and the scene asks for it, and why
+    (None where nothing changes).
+
+    Why LM: Adam's small steps move a focal by a few per cent in 500 iterations, while the focals left to Eq. 2
+    start 20–40 % off; on the multi-camera crops of templeRing and lund_door, from the images, Adam ends at
+    AUC@5 1.7 and 8.2, LM at 85.7 and 97.0 (``docs/real-images.md``, *Several cameras*).
+    """
+    left = int(scene.focal_left_to_eq2().sum())
+    if not config.lm_where_focals_unknown or config.ba.solver == "lm" or config.ba.shared_focal \
+            or 2 * left < scene.n_views:
+        return config, None
+    return replace(config, ba=replace(config.ba, solver="lm")), (
+        f"{left} of {scene.n_views} views' focals are left to Eq. 2 by the front end (no EXIF focal, a camera "
+        "of their own): Eq. 2 runs with LM, whose steps take a focal as far as it must go (--solver adam to keep Adam)")
 
 
 @dataclass
@@ -248,6 +272,7 @@ def run(scene: Scene, method: str = "g-mast3r-sfm", config: PipelineConfig = Pip
         raise ReconstructionError(f"every match confidence in the scene is 0 (match_conf, {scene.n_matches} "
                                   "matches): the optimisers weigh matches by confidence, so nothing can be aligned")
     warn_unusable_ground_truth(scene)  # before the work: the run goes ahead, without metrics
+    config, _ = solver_for(scene, config)
     t_start = time.perf_counter()
     gvp_result, corr, pruned, gvp_seconds = prepare(scene, spec, config, progress, device)
     timings = {"gvp": gvp_seconds} if spec.gvp else {}

@@ -57,6 +57,35 @@ def test_run_options_reach_the_pipeline_config():
     assert cfg.gvp.conf_threshold == 250 and cfg.gvp.separation_threshold == 2.5 and cfg.gvp.capture_order == "yes"
     default = _pipeline_config(build_parser().parse_args(["run", "s.npz", "--out", "o"]))
     assert default.mso.i_max == 500 and default.gvp.conf_threshold == 1000 and default.gvp.capture_order == "auto"
+    # --solver auto (the default): the paper's Adam, LM for Eq. 2 only where the scene leaves its focals to it
+    assert default.ba.solver == default.alignment.solver == "adam" and default.lm_where_focals_unknown
+    adam = _pipeline_config(build_parser().parse_args(["run", "s.npz", "--out", "o", "--solver", "adam"]))
+    assert adam.ba.solver == "adam" and not adam.lm_where_focals_unknown
+
+
+def test_run_takes_lm_for_eq2_where_the_front_end_left_the_focals_to_it(tmp_path, capsys):
+    import json
+
+    from gmsfm_lite.scene import FOCAL_LEFT_TO_EQ2, write_scene
+    from gmsfm_lite.synthetic import load_saved_scene
+
+    scene = load_saved_scene("orbit-small")
+    K = scene.gt_K.copy()
+    source = np.array([f"{FOCAL_LEFT_TO_EQ2}: 1.2 x each view's long side"] * 6 + ["exif"] * (scene.n_views - 6))
+    write_scene(scene.replace(intrinsics_K=K, intrinsics_source=source), tmp_path / "many.npz")
+    few = np.where(np.arange(scene.n_views) < 4, source, "exif")    # 4 of 10: under half, Adam stays
+    write_scene(scene.replace(intrinsics_K=K, intrinsics_source=few), tmp_path / "few.npz")
+    for name, solver in (("many", "lm"), ("few", "adam")):
+        assert main(["run", str(tmp_path / f"{name}.npz"), "--out", str(tmp_path / name), "--quiet",
+                     "--ba-iterations", "30", "--ga-iterations", "30"]) == 0
+        out = capsys.readouterr().out
+        report = json.loads((tmp_path / name / "report.json").read_text())
+        assert report["solver"]["bundle_adjustment"] == solver and report["solver"]["global_alignment"] == "adam"
+        assert ("solver: 6 of 10 views' focals are left to Eq. 2" in out) == (solver == "lm")
+        assert (report["solver_choice"] is not None) == (solver == "lm")
+    assert main(["run", str(tmp_path / "many.npz"), "--out", str(tmp_path / "kept"), "--quiet", "--solver", "adam",
+                 "--ba-iterations", "30", "--ga-iterations", "30"]) == 0
+    assert json.loads((tmp_path / "kept" / "report.json").read_text())["solver"]["bundle_adjustment"] == "adam"
 
 
 def test_bad_threshold_is_one_clear_line(tmp_path, capsys):

@@ -10,7 +10,7 @@ from gmsfm_lite.cli import main
 from gmsfm_lite.colmap_io import read_colmap_text
 from gmsfm_lite.errors import ConfigError, OutputExistsError, ReconstructionError
 from gmsfm_lite.export import write_outputs
-from gmsfm_lite.pipeline import run
+from gmsfm_lite.pipeline import PipelineConfig, run
 from gmsfm_lite.synthetic import load_saved_scene
 
 
@@ -104,3 +104,25 @@ def test_cli_run_and_same_result_twice(tmp_path, capsys):
     b = json.loads((tmp_path / "b" / "report.json").read_text())
     a.pop("timings_s"), b.pop("timings_s")
     assert a == b
+
+
+def test_lm_for_eq2_only_where_most_focals_are_left_to_it_and_the_config_asks():
+    from dataclasses import replace
+
+    from gmsfm_lite.pipeline import solver_for
+    from gmsfm_lite.scene import FOCAL_LEFT_TO_EQ2
+
+    scene = load_saved_scene("orbit-small")
+    assert not scene.focal_left_to_eq2().any()                       # no intrinsics_source: nothing left
+    marked = np.array([f"{FOCAL_LEFT_TO_EQ2}: 0.9 x each view's long side"] * 5 + ["exif"] * 5)
+    half = scene.replace(intrinsics_K=scene.gt_K.copy(), intrinsics_source=marked)
+    assert half.focal_left_to_eq2().tolist() == [True] * 5 + [False] * 5
+    auto = PipelineConfig(lm_where_focals_unknown=True)
+    chosen, why = solver_for(half, auto)
+    assert chosen.ba.solver == "lm" and chosen.alignment.solver == auto.alignment.solver and "5 of 10" in why
+    assert solver_for(half, PipelineConfig()) == (PipelineConfig(), None)          # the library: as told
+    assert solver_for(scene, auto) == (auto, None)                                 # focals known: Adam
+    shared = replace(auto, ba=replace(auto.ba, shared_focal=True))                 # LM has no shared focal
+    assert solver_for(half, shared) == (shared, None)
+    fewer = half.replace(intrinsics_source=np.where(np.arange(10) < 4, marked, "exif"))
+    assert solver_for(fewer, auto)[1] is None                                      # 4 of 10: under half

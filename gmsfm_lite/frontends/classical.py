@@ -56,7 +56,7 @@ from ..errors import ConfigError, DatasetError, GmsfmWarning
 from ..geometry import intrinsics_matrix
 from ..parallel import map_in_threads
 from ..pairing import complete_pairs, default_pair_graph, parse_pair_graph, select_pairs
-from ..scene import Scene
+from ..scene import FOCAL_LEFT_TO_EQ2, Scene
 from .focal import MIN_SWEEP_VIEWS, FocalEstimate, FocalSearchConfig, estimate_focal
 
 
@@ -387,7 +387,7 @@ def _estimate_field_of_view(imageset: ImageSet, K: np.ndarray, views: np.ndarray
         return K, f"prior kept ({prior / reference:.2f} x the long side): the images could not decide " \
                   f"({est.note})", est
     K[views, 0, 0] = K[views, 1, 1] = est.focal / factor[views]
-    return K, (f"estimated from the images as one field of view: {est.focal / reference:.3f} x each "
+    return K, (f"{FOCAL_LEFT_TO_EQ2}: {est.focal / reference:.3f} x each "
                f"view's long side; sweep and bundle adjustment of {len(est.views)} views, the images resized to "
                "one long side; Eq. 2 refines each focal"), est
 
