@@ -110,8 +110,8 @@ def add_commands(subparsers) -> None:
                         "'gt' (the dataset's calibration) or a focal length in pixels of the image files")
     add_camera_mode(p, "which views share a camera (one focal) with --intrinsics auto: 'auto' (same file size and "
                        "EXIF camera; default), 'single' (all views), 'per-image' (each view its own: photos from "
-                       "many cameras; those without EXIF are swept as one field of view and Eq. 2 refines a focal per view, best with "
-                       "run --solver lm, docs/real-images.md)")
+                       "many cameras; those without EXIF are swept as one field of view and Eq. 2 refines a focal "
+                       "per view, with LM: run's default --solver auto takes it there, docs/real-images.md)")
     add_pairs(p, "which pairs get matched: 'complete' (every pair), 'swin-W' (each image with the next W in "
                  "name order: ordered captures; 'swin-W-cyclic' closes the loop), 'retrieval-K' (each image with "
                  "its K most similar by a VLAD descriptor, plus keyframes); default: complete up to 30 images "

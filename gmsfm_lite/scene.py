@@ -27,9 +27,10 @@ from .errors import SceneFormatError
 
 FORMAT_NAME = "gmsfm-scene"
 FORMAT_VERSION = 1
-#: How an ``intrinsics_source`` entry starts where the front end could only start that view's focal (a camera of
-#: one view, no EXIF focal: one field of view swept for all such views) and leaves the focal itself to Eq. 2
-FOCAL_LEFT_TO_EQ2 = "estimated from the images as one field of view"
+#: How an ``intrinsics_source`` entry ends where the front end could only start that view's focal (a camera of
+#: one view, no EXIF focal: one field of view swept for all such views, or the guess where that sweep could
+#: not decide) and leaves the focal itself to Eq. 2
+FOCAL_LEFT_TO_EQ2 = "Eq. 2 refines each focal"
 
 REQUIRED_KEYS = (
     "view_names",
@@ -225,7 +226,7 @@ class Scene:
         """(N,) bool: the view's focal is only a start, for Eq. 2 to find (``intrinsics_source``, :data:`FOCAL_LEFT_TO_EQ2`)."""
         if self.intrinsics_source is None:
             return np.zeros(self.n_views, bool)
-        return np.char.startswith(self.intrinsics_source.astype(str), FOCAL_LEFT_TO_EQ2)
+        return np.char.endswith(self.intrinsics_source.astype(str), FOCAL_LEFT_TO_EQ2)
 
     def subset_index(self, views) -> "SubsetIndex":
         """Where :meth:`subset` takes each of its keypoints, pairs and matches from (its rows of this scene).

@@ -71,7 +71,8 @@ def test_run_takes_lm_for_eq2_where_the_front_end_left_the_focals_to_it(tmp_path
 
     scene = load_saved_scene("orbit-small")
     K = scene.gt_K.copy()
-    source = np.array([f"{FOCAL_LEFT_TO_EQ2}: 1.2 x each view's long side"] * 6 + ["exif"] * (scene.n_views - 6))
+    source = np.array([f"estimated from the images as one field of view: 1.2 x each view's long side; "
+                       f"{FOCAL_LEFT_TO_EQ2}"] * 6 + ["exif"] * (scene.n_views - 6))
     write_scene(scene.replace(intrinsics_K=K, intrinsics_source=source), tmp_path / "many.npz")
     few = np.where(np.arange(scene.n_views) < 4, source, "exif")    # 4 of 10: under half, Adam stays
     write_scene(scene.replace(intrinsics_K=K, intrinsics_source=few), tmp_path / "few.npz")

@@ -114,7 +114,8 @@ def test_lm_for_eq2_only_where_most_focals_are_left_to_it_and_the_config_asks():
 
     scene = load_saved_scene("orbit-small")
     assert not scene.focal_left_to_eq2().any()                       # no intrinsics_source: nothing left
-    marked = np.array([f"{FOCAL_LEFT_TO_EQ2}: 0.9 x each view's long side"] * 5 + ["exif"] * 5)
+    marked = np.array([f"prior kept (1.20 x the long side): the images could not decide (few tracks); "
+                       f"{FOCAL_LEFT_TO_EQ2}"] * 5 + ["exif"] * 5)
     half = scene.replace(intrinsics_K=scene.gt_K.copy(), intrinsics_source=marked)
     assert half.focal_left_to_eq2().tolist() == [True] * 5 + [False] * 5
     auto = PipelineConfig(lm_where_focals_unknown=True)

@@ -385,11 +385,11 @@ def _estimate_field_of_view(imageset: ImageSet, K: np.ndarray, views: np.ndarray
     K = K.copy()
     if not est.decided:
         return K, f"prior kept ({prior / reference:.2f} x the long side): the images could not decide " \
-                  f"({est.note})", est
+                  f"({est.note}); {FOCAL_LEFT_TO_EQ2}", est
     K[views, 0, 0] = K[views, 1, 1] = est.focal / factor[views]
-    return K, (f"{FOCAL_LEFT_TO_EQ2}: {est.focal / reference:.3f} x each "
+    return K, (f"estimated from the images as one field of view: {est.focal / reference:.3f} x each "
                f"view's long side; sweep and bundle adjustment of {len(est.views)} views, the images resized to "
-               "one long side; Eq. 2 refines each focal"), est
+               f"one long side; {FOCAL_LEFT_TO_EQ2}"), est
 
 
 # ----------------------------------------------------------------------------- features
