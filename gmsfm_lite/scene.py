@@ -72,7 +72,8 @@ class SubsetIndex(NamedTuple):
     """Rows of a scene that :meth:`Scene.subset` keeps, in the subset's order (all (·,) int64 but ``flipped``).
 
     views: the views kept; keypoints, pairs, matches: the scene's keypoint, pair and match rows;
-    flipped: (M',) bool, the match's pair has its views in the other order in the subset (its columns swap).
+    flipped: (M',) bool, the match's pair has its views in the other order in the subset (its columns swap);
+    pair_index: (P', 2) the subset's own ``pair_index``.
     """
 
     views: np.ndarray
@@ -80,6 +81,7 @@ class SubsetIndex(NamedTuple):
     pairs: np.ndarray
     matches: np.ndarray
     flipped: np.ndarray
+    pair_index: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -243,11 +245,13 @@ class Scene:
         a, b = new_view[self.pair_index[:, 0]], new_view[self.pair_index[:, 1]]
         kept = np.flatnonzero((a >= 0) & (b >= 0))
         low, high = np.minimum(a[kept], b[kept]), np.maximum(a[kept], b[kept])
-        pairs = kept[np.lexsort((high, low))]  # the subset's pairs sorted by (view, view), as every scene's are
+        order = np.lexsort((high, low))  # the subset's pairs sorted by (view, view), as every scene's are
+        pairs = kept[order]
         lengths = np.diff(self.match_offsets)[pairs]
         matches = (np.concatenate([np.arange(self.match_offsets[p], self.match_offsets[p + 1]) for p in pairs])
                    if len(pairs) else np.zeros(0, np.int64))
-        return SubsetIndex(views, kp_rows, pairs, matches, np.repeat(a[pairs] > b[pairs], lengths))
+        return SubsetIndex(views, kp_rows, pairs, matches, np.repeat(a[pairs] > b[pairs], lengths),
+                           np.stack([low[order], high[order]], 1).reshape(-1, 2))
 
     def subset(self, views) -> "Scene":
         """The scene restricted to ``views`` (in that order), keypoints and matches re-indexed."""
@@ -257,9 +261,6 @@ class Scene:
         new_kp[index.keypoints] = np.arange(len(index.keypoints))
         match_kp = new_kp[self.match_kp[index.matches]].reshape(-1, 2)
         match_kp[index.flipped] = match_kp[index.flipped, ::-1]  # a pair whose views swap order swaps its columns
-        new_view = np.full(self.n_views, -1, dtype=np.int64)
-        new_view[views] = np.arange(len(views))
-        pair_index = np.sort(new_view[self.pair_index[index.pairs]], axis=1).reshape(-1, 2)
 
         def pick(a):
             return None if a is None else a[views]
@@ -271,7 +272,7 @@ class Scene:
             kp_xy=self.kp_xy[index.keypoints],
             kp_pts3d=self.kp_pts3d[index.keypoints],
             kp_conf=self.kp_conf[index.keypoints],
-            pair_index=pair_index,
+            pair_index=index.pair_index,
             match_offsets=_offsets(np.diff(self.match_offsets)[index.pairs]),
             match_kp=match_kp,
             match_conf=self.match_conf[index.matches],
