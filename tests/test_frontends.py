@@ -624,3 +624,39 @@ def test_predict_command_converts_a_mast3r_run(tmp_path, rng):
                                  "--overwrite", "--mix-in", str(tmp_path)])
     with pytest.raises(ConfigError, match="mix-in"):
         args.func(args)
+
+
+def _turned(images: ImageSet, views, folder: Path) -> ImageSet:
+    """``images`` with ``views`` turned a quarter clockwise (portrait photos of the same camera), K and pose following."""
+    M = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])  # x' = H - 1 - y, y' = x: the camera turns about its axis
+    paths, sizes, Ks, poses = [], [], images.gt_K.copy(), images.gt_cam_from_world.copy()
+    for v in range(images.n_views):
+        img = images.read_image(v)
+        if v in views:
+            h = img.shape[0]
+            img = cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE)
+            k = Ks[v].copy()
+            Ks[v] = [[k[1, 1], 0, h - 1 - k[1, 2]], [0, k[0, 0], k[0, 2]], [0, 0, 1]]
+            poses[v, :3] = M @ poses[v, :3]
+        paths.append(str(folder / f"{v:02d}.png"))
+        cv2.imwrite(paths[-1], img)
+        sizes.append((img.shape[1], img.shape[0]))
+    return ImageSet(paths=np.array(paths), names=images.names, image_sizes=np.array(sizes), original_sizes=np.array(sizes),
+                    gt_K=Ks, gt_cam_from_world=poses, source="turned")
+
+
+def test_a_portrait_view_among_landscapes_starts_from_their_field_of_view(shared_data, tmp_path):
+    # one templeRing view turned: a camera of its own size, too small to sweep, no EXIF. It used to keep the
+    # size guess (1.2 x the long side, half the truth), which Adam's steps do not take back
+    # (docs/real-images.md, 'Several cameras'); the other views' sweep gives it their focal per long side
+    from gmsfm_lite.scene import FOCAL_LEFT_TO_EQ2
+
+    temple = load_dataset(shared_data / "middlebury" / "templeRing").subset(range(8))
+    images = _turned(temple, [3], tmp_path)
+    result = run_classical(images, FAST, progress=False)
+    f = result.K[:, 0, 0] / images.downscaled(FAST.max_side).scales[:, 0]  # in the files' pixels, as gt_K
+    assert result.focal_estimates["640x480"].decided
+    assert f[3] == pytest.approx(f[0]) and abs(f[3] / images.gt_K[3, 0, 0] - 1) < 0.05, (f[3], images.gt_K[3, 0, 0])
+    assert result.view_sources[3].endswith(FOCAL_LEFT_TO_EQ2) and not result.view_sources[0].endswith(FOCAL_LEFT_TO_EQ2)
+    alone = run_classical(images.subset([2, 3]), FAST, progress=False)  # nothing swept: the guess stays, as it says
+    assert "prior kept" in alone.view_sources[1] and alone.K[1, 0, 0] == pytest.approx(FAST.focal_guess * FAST.max_side)

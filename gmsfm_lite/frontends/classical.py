@@ -325,7 +325,10 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     """``intrinsics="auto"``: one focal per camera group, estimated from its views' matches.
 
     The prior (EXIF or the guess, ``K_prior``) centres each group's sweep; a group the
-    images cannot decide (fewer than 3 views, too few tracks) keeps it. The principal
+    images cannot decide (fewer than 3 views, too few tracks) keeps it. Views without an EXIF
+    focal in groups too small to sweep are swept together as one field of view where they are
+    3 or more; one or two (a portrait photo among landscapes) take the field of view of the groups
+    that were decided, if any (focal per long side), marked as left to Eq. 2. The principal
     point stays at the image centre. Returns ``(K (N, 3, 3), label, view_sources (N,), {group: estimate})``.
     """
     K = K_prior.copy()
@@ -334,10 +337,12 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     labels = []
     groups = camera_groups(imageset, config.camera_mode)
     alone = focals_left_to_eq2(imageset, K_prior, config, groups)
-    if len(alone) >= MIN_SWEEP_VIEWS:
-        # cameras of too few views to sweep alone are swept together, as one field of view
-        groups = {k: v for k, v in groups.items() if not np.isin(v, alone).all()}
-    for key, views in groups.items():
+    # cameras of too few views to sweep alone are swept together, as one field of view; one or two such
+    # views (a portrait photo among landscapes, an odd size) are too few even so, and start from the field
+    # of view of the cameras that are swept, if any decides (below)
+    few = {k: v for k, v in groups.items() if np.isin(v, alone).all()}
+
+    def sweep(key, views):
         prior = float(np.median(0.5 * (K_prior[views, 0, 0] + K_prior[views, 1, 1])))
         est = estimate_focal([f[0] for f in feats], matches, imageset.image_sizes, prior, config.focal_search,
                              views=views.tolist(), progress=progress)
@@ -354,11 +359,30 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
             text = f"prior kept, {prior:.1f} px ({prior_label}): the images could not decide ({est.note})"
         sources[views] = text
         labels.append(text if len(groups) == 1 else f"camera {key} ({len(views)} views): {text}")
+
+    for key, views in groups.items():
+        if key not in few:
+            sweep(key, views)
     if len(alone) >= MIN_SWEEP_VIEWS:
         K, text, estimates["one field of view"] = _estimate_field_of_view(imageset, K, alone, feats, matches,
                                                                           config, progress)
         sources[alone] = text
         labels.append(f"{len(alone)} cameras of one view each: {text}")
+    elif few:
+        decided = [groups[key] for key, est in estimates.items() if est.decided]
+        if decided:  # the same lens turned, or a like one: closer than the size guess, and Eq. 2 refines it
+            long_side = imageset.image_sizes.max(1).astype(np.float64)
+            swept = np.concatenate(decided)
+            share = float(np.median(0.5 * (K[swept, 0, 0] + K[swept, 1, 1]) / long_side[swept]))
+        for key, views in few.items():
+            if not decided:
+                sweep(key, views)  # it cannot decide either: the prior is kept, as it says
+                continue
+            K[views, 0, 0] = K[views, 1, 1] = share * long_side[views]
+            text = (f"too few views to sweep: the field of view of the cameras swept, {share:.3f} x the long side; "
+                    f"{FOCAL_LEFT_TO_EQ2}")
+            sources[views] = text
+            labels.append(f"camera {key} ({len(views)} views): {text}")
     return K, "; ".join(labels), sources.astype(str), estimates
 
 
