@@ -17,10 +17,10 @@ os.environ["GMSFM_STRICT_CHECKS"] = "1"
 REPO = Path(__file__).resolve().parent.parent
 
 # xdist (`--dist loadfile`) hands out whole files, the next one to whichever worker runs dry, in the order they are
-# collected (`--no-loadscope-reorder`, pytest-xdist 3.8: not by their number of tests, as since 3.5). A long file handed out late runs alone at the
-# end while the other core idles, so the longest go first (longest processing time first). Seconds per file from
-# `--durations=0` on a 2-core machine, 2026-12-25 (1,643 s in all); only the order matters, and a file not listed
-# keeps its place after these.
+# collected (`--no-loadscope-reorder`, pytest-xdist 3.8; since 3.5 it would sort them by their number of tests). A
+# long file handed out late runs alone at the end while the other core idles, so the longest go first (longest
+# processing time first). Seconds per file from `--durations=0` on a 2-core machine, 2026-12-25 (1,643 s in all);
+# only the order matters, and a file not listed keeps its place after these.
 LONGEST_FIRST = {
     "tests/test_browser.py": 357, "tests/test_exercises.py": 202, "tests/test_folds.py": 145,
     "tests/test_compare.py": 118, "notebooks/04_graph_based_view_pruning.ipynb": 71, "tests/test_cli_process.py": 66,
