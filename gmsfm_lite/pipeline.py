@@ -73,8 +73,8 @@ class PipelineConfig:
     """Every setting of a run (defaults: the paper's).
 
     ``lm_where_focals_unknown``: where at least half of the views' focals are only a start that the front
-    end left to Eq. 2 (:meth:`~gmsfm_lite.scene.Scene.focal_left_to_eq2`: photos of many cameras without
-    EXIF), Eq. 2 runs with LM whatever ``ba.solver`` says (:func:`solver_for`; Eq. 1 has no focal and keeps
+    end left to Eq. 2 (:meth:`~gmsfm_lite.scene.Scene.focal_left_to_eq2`: photos without EXIF,
+    perhaps of many cameras), Eq. 2 runs with LM whatever ``ba.solver`` says (:func:`solver_for`; Eq. 1 has no focal and keeps
     its solver). The command line's ``--solver auto``, its default; off here, so the library runs what it is told.
     """
 
@@ -92,15 +92,16 @@ def solver_for(scene: Scene, config: PipelineConfig) -> tuple[PipelineConfig, st
 
     Why LM: Adam's small steps move a focal by a few per cent in 500 iterations, while the focals left to Eq. 2
     start 20–40 % off; on the multi-camera crops of templeRing and lund_door, from the images, Adam ends at
-    AUC@5 1.7 and 8.2, LM at 85.7 and 97.0 (``docs/real-images.md``, *Several cameras*).
+    AUC@5 1.7 and 8.2, LM at 85.7 and 97.0; on templeRing's crops all resized to one size, Adam 1.8, LM 88.4
+    (``docs/real-images.md``, *Several cameras*).
     """
     left = int(scene.focal_left_to_eq2().sum())
     if not config.lm_where_focals_unknown or config.ba.solver == "lm" or config.ba.shared_focal \
             or 2 * left < scene.n_views:
         return config, None
     return replace(config, ba=replace(config.ba, solver="lm")), (
-        f"{left} of {scene.n_views} views' focals are left to Eq. 2 by the front end (no EXIF focal, a camera "
-        "of their own): Eq. 2 runs with LM, whose steps take a focal as far as it must go (--solver adam to keep Adam)")
+        f"{left} of {scene.n_views} views' focals are left to Eq. 2 by the front end (no EXIF focal, and a camera "
+        "of their own or one known only by its files' size): Eq. 2 runs with LM, whose steps take a focal as far as it must go (--solver adam to keep Adam)")
 
 
 @dataclass

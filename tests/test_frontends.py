@@ -657,6 +657,29 @@ def test_a_portrait_view_among_landscapes_starts_from_their_field_of_view(shared
     f = result.K[:, 0, 0] / images.downscaled(FAST.max_side).scales[:, 0]  # in the files' pixels, as gt_K
     assert result.focal_estimates["640x480"].decided
     assert f[3] == pytest.approx(f[0]) and abs(f[3] / images.gt_K[3, 0, 0] - 1) < 0.05, (f[3], images.gt_K[3, 0, 0])
-    assert result.view_sources[3].endswith(FOCAL_LEFT_TO_EQ2) and not result.view_sources[0].endswith(FOCAL_LEFT_TO_EQ2)
+    assert "too few views to sweep" in result.view_sources[3] and result.view_sources[3].endswith(FOCAL_LEFT_TO_EQ2)
     alone = run_classical(images.subset([2, 3]), FAST, progress=False)  # nothing swept: the guess stays, as it says
     assert "prior kept" in alone.view_sources[1] and alone.K[1, 0, 0] == pytest.approx(FAST.focal_guess * FAST.max_side)
+
+
+def test_a_camera_known_only_by_its_files_size_leaves_each_focal_to_eq2(planes, tmp_path):
+    # photos of several cameras resized alike and without EXIF are one group by size: the sweep's one focal is
+    # a start (templeRing's crops resized to one size: Adam 1.8, LM 88.4, docs/real-images.md); where EXIF
+    # names the camera, or the user says "single", the group is one camera and its swept focal stands
+    from PIL import Image
+
+    from gmsfm_lite.datasets import load_images_folder
+    from gmsfm_lite.scene import FOCAL_LEFT_TO_EQ2
+
+    images = planes[0].subset([0, 1, 2, 3])
+    bare = run_classical(images, ClassicalConfig(intrinsics="auto"), progress=False)
+    assert all(s.endswith(FOCAL_LEFT_TO_EQ2) and "no EXIF camera" in s for s in bare.view_sources)
+    single = run_classical(images, ClassicalConfig(intrinsics="auto", camera_mode="single"), progress=False)
+    assert not any(s.endswith(FOCAL_LEFT_TO_EQ2) for s in single.view_sources)
+    np.testing.assert_allclose(single.K, bare.K)  # the same sweep: only the mark differs
+    for k in range(4):
+        exif = Image.Exif()
+        exif[0x010F], exif[0x0110] = "Maker", "Model 1"
+        Image.open(images.paths[k]).save(tmp_path / f"v{k}.jpg", exif=exif, quality=95)
+    named = run_classical(load_images_folder(tmp_path, max_side=W), ClassicalConfig(intrinsics="auto"), progress=False)
+    assert not any(s.endswith(FOCAL_LEFT_TO_EQ2) for s in named.view_sources), named.view_sources[0]

@@ -328,8 +328,9 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     images cannot decide (fewer than 3 views, too few tracks) keeps it. Views without an EXIF
     focal in groups too small to sweep are swept together as one field of view where they are
     3 or more; one or two (a portrait photo among landscapes) take the field of view of the groups
-    that were decided, if any (focal per long side), marked as left to Eq. 2. The principal
-    point stays at the image centre. Returns ``(K (N, 3, 3), label, view_sources (N,), {group: estimate})``.
+    that were decided, if any (focal per long side), marked as left to Eq. 2. A group known by its
+    files' size alone (``camera_mode="auto"``, no EXIF camera) may be several cameras resized alike,
+    so its views are marked too: the sweep gives them a start. The principal point stays at the image centre. Returns ``(K (N, 3, 3), label, view_sources (N,), {group: estimate})``.
     """
     K = K_prior.copy()
     sources = np.empty(imageset.n_views, dtype=object)
@@ -341,6 +342,10 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     # views (a portrait photo among landscapes, an odd size) are too few even so, and start from the field
     # of view of the cameras that are swept, if any decides (below)
     few = {k: v for k, v in groups.items() if np.isin(v, alone).all()}
+    # a group known only by its files' size may hold several cameras (photos of many cameras resized alike):
+    # its swept focal is a start, and each view's focal is Eq. 2's to find
+    by_size_alone = {k for k, v in groups.items()
+                     if config.camera_mode == "auto" and exif_camera(imageset.paths[v[0]]) is None}
 
     def sweep(key, views):
         prior = float(np.median(0.5 * (K_prior[views, 0, 0] + K_prior[views, 1, 1])))
@@ -357,6 +362,8 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
                     + f"; sweep and bundle adjustment of {len(est.views)} views; prior {prior:.1f} px: {prior_label}")
         else:
             text = f"prior kept, {prior:.1f} px ({prior_label}): the images could not decide ({est.note})"
+        if key in by_size_alone and not text.endswith(FOCAL_LEFT_TO_EQ2):
+            text += f"; one size and no EXIF camera, so perhaps several cameras: {FOCAL_LEFT_TO_EQ2}"
         sources[views] = text
         labels.append(text if len(groups) == 1 else f"camera {key} ({len(views)} views): {text}")
 
