@@ -221,6 +221,10 @@ def _cmd_compare(args) -> int:
                                progress=not args.quiet, workers=args.workers, config=_solver_config(args),
                                camera_mode=args.camera_mode, pairs=args.pairs)
     say(table(rows))
+    solvers = [f"{m} {r['solver']['global_alignment']} / {r['solver']['bundle_adjustment']}"
+               for m, r in rows.items() if "solver" in r]
+    if solvers:  # --solver auto may have taken LM for Eq. 2 (focals left to it): say which ran
+        say("solver, Eq. 1 / Eq. 2: " + ", ".join(solvers))
     if any("scene_views" in r["metrics"] for r in rows.values()):
         say("\nscene views only (without the mixed-in views):")
         say(table(rows, "scene_views"))

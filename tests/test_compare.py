@@ -88,3 +88,15 @@ def test_several_cameras_from_the_images_end_within_five_points_of_the_calibrate
     assert auc["gt"] > 90 and auc["auto"] >= auc["gt"] - 5, auc
     assert np.abs(start).max() > 0.1  # the start is far off: Eq. 2 found the focals
     assert np.abs(end).max() < 0.03, np.round(100 * end, 1)
+
+
+def test_compare_says_which_solver_ran_each_equation(lund, tmp_path, capsys):
+    # lund_door re-written without EXIF: a camera known only by its files' size, so --solver auto takes LM
+    # for Eq. 2 (docs/real-images.md); the line after the table says so, and --solver adam is obeyed
+    write_eth3d_layout(lund.subset(range(6)), tmp_path, "lund6")
+    args = ["compare", str(tmp_path / "lund6"), "--no-colmap", "--methods", "mast3r-sfm", "--intrinsics", "auto",
+            "--max-side", "240", "--quiet"]
+    assert main(args) == 0
+    assert "solver, Eq. 1 / Eq. 2: mast3r-sfm adam / lm" in capsys.readouterr().out
+    assert main(args + ["--solver", "adam"]) == 0
+    assert "solver, Eq. 1 / Eq. 2: mast3r-sfm adam / adam" in capsys.readouterr().out
