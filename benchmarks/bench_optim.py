@@ -47,8 +47,7 @@ def measure(case: int, stage: str, iterations: int, device: str) -> dict:
     corr = Correspondences.from_scene(scene)
     solver = "lm" if stage.endswith("-lm") else "adam"
     if stage.startswith("ga"):
-        warm = torch.ones(8, requires_grad=True)  # torch's lazy start-up, not GA's memory
-        torch.optim.Adam([warm]).zero_grad()
+        warm = torch.ones(8, requires_grad=True)  # autograd's lazy start-up, not GA's memory
         (warm * 2).sum().backward()
         base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         t_start = time.perf_counter()

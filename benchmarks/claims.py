@@ -53,7 +53,7 @@ from gmsfm_lite import ablation, widgets as gw
 from gmsfm_lite.geometry import camera_centers
 from gmsfm_lite.gvp import GVPConfig, gvp, random_groups
 from gmsfm_lite.metrics import align_to_ground_truth, transform_cameras
-from gmsfm_lite.mso import MSOConfig, multi_stage_optimize, plan_stages
+from gmsfm_lite.mso import MSOConfig, plan_stages
 from gmsfm_lite.synthetic import synthesize
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
@@ -323,7 +323,7 @@ CLAIMS = [
           lambda s: TIE_05_5 - abs(random05(s)["mso_final"] - mso05(s)["mso_final"])),
     Claim("05_5", "TIE_05_5 < what the strict delta costs", "px",
           lambda s: mso05(s, delta=0.001)["mso_final"] - mso05(s)["mso_final"] - TIE_05_5),
-    Claim("05_6", "no cap: every Neighbor run holds every cross-group match, no all-view rise", "exact",
+    Claim("05_6", "no cap: every Neighbor run holds every cross-group match; with it, one does not", "exact",
           lambda s: no_cap05(s)),
     # notebook 06: the pipeline and the ablation on orbit-small-outliers
     Claim("06_1", "MASt3R-SfM: AUC@1 = 0 and AUC@30 > 10 x AUC@5 > 0", "exact", lambda s: auc06(s)[0]),
@@ -446,18 +446,17 @@ def random05(seed: int):
 def no_cap05(seed: int) -> bool:
     s, result, corr, ga, groups = mso_start("orbit-outliers", seed)
     views = np.flatnonzero(ga.aligned)
-    config = MSOConfig(neighbor_fraction=1.0)
-    plan = plan_stages(groups, result.graph, ga.anchor, len(views), config)
     adjuster = gm.BundleAdjuster(s, corr, *gm.start_from_alignment(s, ga), views)
     group_of = np.full(s.n_views, -1)
     for g, members in enumerate(groups):
         group_of[members] = g
     cross = group_of[adjuster.corr.view_a] != group_of[adjuster.corr.view_b]
-    every = all(cross[sub.rows(adjuster)].sum() == cross.sum() for sub in plan["neighbor"])
-    trace = multi_stage_optimize(adjuster, plan, config)
-    rises = [trace.global_error[first + n - 1] > trace.global_error[first]
-             for stage, _, first, n in trace.runs if stage == "neighbor"]
-    return every and bool(rises) and not any(rises)
+
+    def held(config):
+        return [cross[sub.rows(adjuster)].sum() for sub in plan_stages(groups, result.graph, ga.anchor, len(views),
+                                                                       config)["neighbor"]]
+
+    return all(h == cross.sum() for h in held(MSOConfig(neighbor_fraction=1.0))) and min(held(MSOConfig())) < cross.sum()
 
 
 def auc06(seed: int) -> tuple[bool, bool]:

@@ -51,7 +51,7 @@ from .errors import ConfigError, ReconstructionError
 from .geometry import axis_angle_to_rotmat, invert_rigid, nearest_rotation, rigid_matrix, umeyama
 from .levenberg_marquardt import (AlignmentProblem, AlignmentRows, LMConfig, check_scale_gauge, check_solver,
                                   levenberg_marquardt)
-from .optim import ViewChunks, check_robust_exponent, cosine_lr, resolve_device, robust_kernel
+from .optim import LazyAdam, ViewChunks, check_robust_exponent, cosine_lr, resolve_device, robust_kernel
 from .pointmaps import median_depths
 from .scene import Scene
 
@@ -262,7 +262,6 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
     rotvec = torch.zeros((n, 3), dtype=dtype, device=dev, requires_grad=True)
     centre = torch.zeros((n, 3), dtype=dtype, device=dev, requires_grad=True)
     logs = torch.zeros((n, 1), dtype=dtype, device=dev, requires_grad=True)
-    opt = torch.optim.Adam([rotvec, centre, logs], lr=config.learning_rate, betas=config.betas)
 
     def current():
         # anchor and unaligned views keep their start: masked so their gradient is exactly 0
@@ -291,16 +290,18 @@ def global_alignment(scene: Scene, corr: Correspondences, config: AlignmentConfi
         R, c, s = problem.R, problem.c, torch.exp(problem.logs)
         return _alignment_result(R, c, s, aligned, anchor, depth, history, T0, s0, t0, config)
 
+    # the package's one Adam (every row steps here); torch.optim.Adam's first use imports torch._dynamo, 1.2-1.7 s
+    params = [rotvec, centre, logs]
+    opt, every_row = LazyAdam(params, config.betas), [torch.ones(n, dtype=torch.bool, device=dev)] * len(params)
     history = []
     for it in tqdm(range(config.iterations), desc="global alignment (Eq. 1)", disable=not progress, leave=False):
-        for group in opt.param_groups:
-            group["lr"] = cosine_lr(config.learning_rate, it, config.iterations, config.warmup)
         R, c, s = current()
         X = chunks.rigid(R, c, P, scale=s)
         loss = eq1_terms(X.index_select(1, ia_t), X.index_select(1, ib_t), w_t, config.robust_g).sum()
-        opt.zero_grad(set_to_none=True)
+        for p in params:
+            p.grad = None
         loss.backward()
-        opt.step()
+        opt.step([cosine_lr(config.learning_rate, it, config.iterations, config.warmup)] * len(params), every_row)
         history.append(float(loss.detach()))
 
     with torch.no_grad():

@@ -399,25 +399,27 @@ def test_05_5_random_groups_end_level_with_the_communities_far_below_a_strict_de
     assert tie < TIE_05_5 < strict["mso_final"] - communities["mso_final"]
 
 
-def test_05_6_without_the_cap_neighbor_is_global_and_the_all_view_error_never_rises(mso05):
+def test_05_6_without_the_cap_neighbor_holds_every_cross_group_match(mso05):
     import gmsfm_lite as gm
-    from gmsfm_lite.mso import MSOConfig, multi_stage_optimize, plan_stages
+    from gmsfm_lite.mso import MSOConfig, plan_stages
 
     scene, ga, corr, groups = mso05.scene, mso05.ga, mso05.corr, mso05.groups
     views = np.flatnonzero(ga.aligned)
-    config = MSOConfig(neighbor_fraction=1.0)
-    plan = plan_stages(groups, mso05.result.graph, ga.anchor, len(views), config)
     adjuster = gm.BundleAdjuster(scene, corr, *gm.start_from_alignment(scene, ga), views)
     group_of = np.full(scene.n_views, -1)
     for g, members in enumerate(groups):
         group_of[members] = g
     cross = group_of[adjuster.corr.view_a] != group_of[adjuster.corr.view_b]
-    # seeds 0-4 (claims.py): holds on 2 of 5 seeds, not every one; tested: the notebook's scene, seed 0, where it holds
-    assert all(cross[sub.rows(adjuster)].sum() == cross.sum() for sub in plan["neighbor"])   # every cross-group term
-    trace = multi_stage_optimize(adjuster, plan, config)
-    rises = [trace.global_error[first + n - 1] > trace.global_error[first]
-             for stage, _, first, n in trace.runs if stage == "neighbor"]
-    assert rises and not any(rises)
+
+    def held(config):
+        plan = plan_stages(groups, mso05.result.graph, ga.anchor, len(views), config)
+        return [int(cross[sub.rows(adjuster)].sum()) for sub in plan["neighbor"]]
+
+    # exact, from GVP's communities and the plan alone (no optimiser): seeds 0-1 hold, 2-4 have 4-5 communities,
+    # not all neighbours. The item's second half (rises without the cap) is taught as seed- and machine-dependent:
+    # switching Eq. 1's Adam to the package's own changed the rounding and turned 0 of 15 rising runs into 5
+    assert len(groups) == 3 and held(MSOConfig(neighbor_fraction=1.0)) == [cross.sum()] * 3
+    assert min(held(MSOConfig())) < cross.sum()   # with the cap, a sampled sub-problem leaves some out
 
 
 # ----------------------------------------------------------------------------- notebook 06

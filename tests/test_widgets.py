@@ -389,8 +389,6 @@ def test_real_pair_panel_draws_on_images_and_headless(small_outliers):
 def test_panels_that_only_redraw_run_no_optimiser_and_verify_at_most_one_pair(small_outliers, monkeypatch):
     # what the panels of notebooks 01, 04, 06 and 07 promise, checked by counting (the browser test only times them):
     # a move recomputes and redraws, it never runs Adam, LM or bundle adjustment, nor GVP's verification of all pairs
-    import torch
-
     from gmsfm_lite import alignment, bundle_adjustment, gvp, optim
 
     scene, result, *_ = small_outliers
@@ -401,8 +399,7 @@ def test_panels_that_only_redraw_run_no_optimiser_and_verify_at_most_one_pair(sm
             raise AssertionError(f"a panel that only redraws called {name}")
         return call
 
-    monkeypatch.setattr(torch.optim.Adam, "step", forbidden("Adam.step"))        # Eq. 1's optimiser
-    monkeypatch.setattr(optim.LazyAdam, "step", forbidden("LazyAdam.step"))     # Eq. 2's
+    monkeypatch.setattr(optim.LazyAdam, "step", forbidden("LazyAdam.step"))     # the one Adam, Eq. 1's and Eq. 2's
     monkeypatch.setattr(alignment, "levenberg_marquardt", forbidden("levenberg_marquardt (alignment)"))
     monkeypatch.setattr(bundle_adjustment, "levenberg_marquardt", forbidden("levenberg_marquardt (BA)"))
     monkeypatch.setattr(bundle_adjustment.BundleAdjuster, "__init__", forbidden("BundleAdjuster"))
@@ -421,7 +418,7 @@ def test_panels_that_only_redraw_run_no_optimiser_and_verify_at_most_one_pair(sm
         assert len(verified) <= (callback is gw.real_pair_panel), (callback.__name__, verified)
         plt.close("all")
     assert len(verified) == 1   # the pair panel does re-verify its pair: the counting sees a call
-    with pytest.raises(AssertionError, match="only redraws called Adam.step"):
+    with pytest.raises(AssertionError, match="only redraws called LazyAdam.step"):
         gw.global_alignment_panel(scene, iterations=2)   # notebook 02's panel optimises, and the guard sees it
 
 
