@@ -456,7 +456,8 @@ def no_cap05(seed: int) -> bool:
         return [cross[sub.rows(adjuster)].sum() for sub in plan_stages(groups, result.graph, ga.anchor, len(views),
                                                                        config)["neighbor"]]
 
-    return all(h == cross.sum() for h in held(MSOConfig(neighbor_fraction=1.0))) and min(held(MSOConfig())) < cross.sum()
+    every = all(h == cross.sum() for h in held(MSOConfig(neighbor_fraction=1.0)))
+    return every and min(held(MSOConfig())) < cross.sum()
 
 
 def auc06(seed: int) -> tuple[bool, bool]:

@@ -119,7 +119,8 @@ def _add_solver_options(p) -> None:
     p.add_argument("--solver", choices=["auto", "adam", "lm"], default="auto",
                    help="Eq. 1 (global alignment) and Eq. 2 (BA, MSO's stages): adam (the paper's), lm "
                         "(Levenberg-Marquardt), or auto (the default): adam, but lm for Eq. 2 where the front end left "
-                        "at least half of the views' focals to it (photos without EXIF, perhaps of many cameras; docs/real-images.md)")
+                        "at least half of the views' focals to it (photos without EXIF, perhaps of many cameras; "
+                        "docs/real-images.md)")
     p.add_argument("--ga-solver", choices=["adam", "lm"], default=None,
                    help="Eq. 1 only, if it should differ from --solver (docs/optimisation.md)")
 

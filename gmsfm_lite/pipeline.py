@@ -73,9 +73,9 @@ class PipelineConfig:
     """Every setting of a run (defaults: the paper's).
 
     ``lm_where_focals_unknown``: where at least half of the views' focals are only a start that the front
-    end left to Eq. 2 (:meth:`~gmsfm_lite.scene.Scene.focal_left_to_eq2`: photos without EXIF,
-    perhaps of many cameras), Eq. 2 runs with LM whatever ``ba.solver`` says (:func:`solver_for`; Eq. 1 has no focal and keeps
-    its solver). The command line's ``--solver auto``, its default; off here, so the library runs what it is told.
+    end left to Eq. 2 (:meth:`~gmsfm_lite.scene.Scene.focal_left_to_eq2`: photos without EXIF, perhaps of
+    many cameras), Eq. 2 runs with LM whatever ``ba.solver`` says (:func:`solver_for`; Eq. 1 has no focal and
+    keeps its solver). The command line's ``--solver auto``, its default; off here, so the library runs what it is told.
     """
 
     gvp: GVPConfig = GVPConfig()
@@ -101,7 +101,8 @@ def solver_for(scene: Scene, config: PipelineConfig) -> tuple[PipelineConfig, st
         return config, None
     return replace(config, ba=replace(config.ba, solver="lm")), (
         f"{left} of {scene.n_views} views' focals are left to Eq. 2 by the front end (no EXIF focal, and a camera "
-        "of their own or one known only by its files' size): Eq. 2 runs with LM, whose steps take a focal as far as it must go (--solver adam to keep Adam)")
+        "of their own or one known only by its files' size): Eq. 2 runs with LM, whose steps take a focal as far "
+        "as it must go (--solver adam to keep Adam)")
 
 
 @dataclass

@@ -330,7 +330,8 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     3 or more; one or two (a portrait photo among landscapes) take the field of view of the groups
     that were decided, if any (focal per long side), marked as left to Eq. 2. A group known by its
     files' size alone (``camera_mode="auto"``, no EXIF camera) may be several cameras resized alike,
-    so its views are marked too: the sweep gives them a start. The principal point stays at the image centre. Returns ``(K (N, 3, 3), label, view_sources (N,), {group: estimate})``.
+    so its views are marked too: the sweep gives them a start. The principal point stays at the image
+    centre. Returns ``(K (N, 3, 3), label, view_sources (N,), {group: estimate})``.
     """
     K = K_prior.copy()
     sources = np.empty(imageset.n_views, dtype=object)
