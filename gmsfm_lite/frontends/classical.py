@@ -284,9 +284,10 @@ def camera_groups(imageset: ImageSet, mode: str = "auto") -> dict[str, np.ndarra
     """Views that share one camera: ``{label: views (n,)}``.
 
     ``mode="auto"``: by file size and EXIF camera — views whose files have the same size and the
-    same EXIF Make, Model and FocalLength (or no EXIF at all) form one group; EXIF saying the
-    cameras differ splits them. ``"single"``: one camera for every view (e.g. one camera whose
-    photos were resized differently). ``"per-image"``: every view its own camera (photos from
+    same EXIF Make, Model and FocalLength (or no EXIF at all) form one group, labelled ``"WxH"`` or
+    ``"WxH, camera"`` (:func:`_known_by_size_alone` reads that); EXIF saying the cameras differ
+    splits them. ``"single"``: one camera for every view (e.g. one camera whose photos were resized
+    differently). ``"per-image"``: every view its own camera (photos from
     many cameras: views without an EXIF focal are then swept together as one field of view,
     :func:`_estimate_field_of_view`, and Eq. 2 refines a focal per view).
     """
@@ -301,6 +302,11 @@ def camera_groups(imageset: ImageSet, mode: str = "auto") -> dict[str, np.ndarra
         w, h = (int(x) for x in imageset.original_sizes[v])
         keys.append(f"{w}x{h}" + (f", {cam}" if (cam := exif_camera(path)) else ""))
     return {key: np.array([v for v, k in enumerate(keys) if k == key]) for key in dict.fromkeys(keys)}
+
+
+def _known_by_size_alone(label: str, mode: str) -> bool:
+    """Whether a :func:`camera_groups` group is known only by its files' size (``"auto"``, no EXIF camera)."""
+    return mode == "auto" and ", " not in label
 
 
 def focals_left_to_eq2(imageset: ImageSet, K: np.ndarray, config: ClassicalConfig,
@@ -345,8 +351,7 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
     few = {k: v for k, v in groups.items() if np.isin(v, alone).all()}
     # a group known only by its files' size may hold several cameras (photos of many cameras resized alike):
     # its swept focal is a start, and each view's focal is Eq. 2's to find
-    by_size_alone = {k for k, v in groups.items()
-                     if config.camera_mode == "auto" and exif_camera(imageset.paths[v[0]]) is None}
+    by_size_alone = {k for k in groups if _known_by_size_alone(k, config.camera_mode)}
 
     def sweep(key, views):
         prior = float(np.median(0.5 * (K_prior[views, 0, 0] + K_prior[views, 1, 1])))
@@ -363,7 +368,7 @@ def _estimate_intrinsics(imageset: ImageSet, K_prior: np.ndarray, prior_label: s
                     + f"; sweep and bundle adjustment of {len(est.views)} views; prior {prior:.1f} px: {prior_label}")
         else:
             text = f"prior kept, {prior:.1f} px ({prior_label}): the images could not decide ({est.note})"
-        if key in by_size_alone and not text.endswith(FOCAL_LEFT_TO_EQ2):
+        if key in by_size_alone:
             text += f"; one size and no EXIF camera, so perhaps several cameras: {FOCAL_LEFT_TO_EQ2}"
         sources[views] = text
         labels.append(text if len(groups) == 1 else f"camera {key} ({len(views)} views): {text}")
